@@ -1,0 +1,271 @@
+"""Typed configuration: one dataclass per part, YAML presets, `key=value` overrides.
+
+Every field carries a help string and, where it makes sense, an allowed range or set of
+choices. `load_config` refuses unknown keys, wrong types and out-of-range values with a
+`ConfigError` that names the field, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+FLOAT_RE = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+PRESET_DIR = Path(__file__).resolve().parent.parent / "deploy" / "configs"
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, mistyped or out of range; the message names the field."""
+
+
+def opt(default: Any, help: str, *, lo: float | None = None, hi: float | None = None,
+        choices: tuple | None = None) -> Any:
+    """A config field with its help text and allowed values (checked by `validate`)."""
+    meta = {"help": help, "lo": lo, "hi": hi, "choices": choices}
+    if isinstance(default, list):  # mutable defaults need a factory
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass
+class RunConfig:
+    name: str = opt("default", "run name; also the Zenoh key prefix sesa/<name>/...")
+    dir: str = opt("runs", "parent directory for run outputs (config, logs, checkpoints)")
+    seed: int = opt(0, "master seed; every component derives its own seed from it", lo=0, hi=2**31 - 1)
+
+    def check(self) -> None:
+        from common.transport import check_segment  # the run name becomes a Zenoh key segment
+        check_segment(self.name, "run.name")
+
+
+@dataclass
+class SimConfig:
+    image_size: int = opt(64, "camera image side in pixels (square RGB and depth)", lo=16, hi=512)
+    fov_deg: float = opt(80.0, "camera vertical field of view in degrees", lo=20.0, hi=150.0)
+    camera_height_m: float = opt(0.17, "camera height above the floor in metres", lo=0.05, hi=1.0)
+    depth_max_m: float = opt(5.0, "far clip of the camera; depth is reported in [near, depth_max_m]",
+                             lo=1.0, hi=50.0)
+    arena_size_m: float = opt(5.0, "side of the square walled arena in metres", lo=2.0, hi=20.0)
+    obstacles_min: int = opt(4, "fewest random obstacles per episode", lo=0, hi=40)
+    obstacles_max: int = opt(8, "most random obstacles per episode", lo=0, hi=40)
+    black_fraction: float = opt(0.25, "probability an obstacle is matte black (no LiDAR echo)", lo=0.0, hi=1.0)
+    mirror_fraction: float = opt(0.15, "probability an obstacle is mirror-like (no LiDAR echo)", lo=0.0, hi=1.0)
+    control_period_s: float = opt(0.1, "seconds of simulated time per env step", lo=0.01, hi=1.0)
+    max_episode_steps: int = opt(500, "episode cut (truncation) in steps, as in the paper", lo=1, hi=100000)
+    goal_radius_m: float = opt(0.2, "distance to the goal that counts as reached", lo=0.05, hi=1.0)
+    min_start_goal_m: float = opt(1.5, "smallest start-to-goal distance when drawing an episode", lo=0.3, hi=20.0)
+    reward_goal: float = opt(100.0, "reward for reaching the goal (terminal)", lo=-1e6, hi=1e6)
+    reward_collision: float = opt(-100.0, "reward for a collision (terminal)", lo=-1e6, hi=1e6)
+    shaping_progress: float = opt(0.0, "optional dense shaping: reward per metre of progress to the goal (0 = off)",
+                                  lo=-1e3, hi=1e3)
+    shaping_step: float = opt(0.0, "optional dense shaping: reward added every step, e.g. -0.01 (0 = off)",
+                              lo=-1e3, hi=1e3)
+    lidar_beams: int = opt(24, "beams of the simulated cheap 2D LiDAR over 360 degrees", lo=1, hi=1440)
+    lidar_range_m: float = opt(3.5, "LiDAR max range in metres (returned when there is no echo)", lo=0.2, hi=50.0)
+    frame_stack: int = opt(4, "depth maps stacked into the state S_t (paper: 4)", lo=1, hi=16)
+    depth_source: str = opt("oracle", "where the policy's depth maps come from: the renderer or the depth model",
+                            choices=("oracle", "model"))
+
+    def check(self) -> None:
+        if self.obstacles_min > self.obstacles_max:
+            raise ConfigError(f"sim.obstacles_min={self.obstacles_min} is larger than "
+                              f"sim.obstacles_max={self.obstacles_max}")
+        if self.black_fraction + self.mirror_fraction > 1.0:
+            raise ConfigError("sim.black_fraction + sim.mirror_fraction must be <= 1")
+        if self.min_start_goal_m > 0.7 * self.arena_size_m:
+            raise ConfigError(f"sim.min_start_goal_m={self.min_start_goal_m} cannot fit in an arena of "
+                              f"{self.arena_size_m} m (at most 0.7 x arena_size_m)")
+
+
+@dataclass
+class ExpertConfig:
+    episodes: int = opt(200, "expert episodes to collect into the replay seed (paper: 200)", lo=1, hi=100000)
+    out: str = opt("data/expert", "directory the expert episodes are written to")
+    grid_m: float = opt(0.05, "planner occupancy-grid cell size in metres", lo=0.01, hi=0.5)
+    clearance_m: float = opt(0.12, "extra clearance the planner keeps from obstacles beyond the robot radius",
+                             lo=0.0, hi=1.0)
+    lookahead_m: float = opt(0.3, "pure-pursuit look-ahead distance along the planned path", lo=0.05, hi=2.0)
+    store_rgb: bool = opt(False, "also store RGB frames (lets the depth model re-derive depth later; ~4x larger)")
+
+
+@dataclass
+class LearnerConfig:
+    variant: str = opt("sesa", "network/algorithm variant: SESA-SAC or the paper's two SAC baselines",
+                       choices=("sesa", "sac_norm", "sac"))
+    lr: float = opt(3e-4, "Adam learning rate of actor, critics and temperature (Table I)", lo=1e-7, hi=1.0)
+    gamma: float = opt(0.99, "discount factor (Table I)", lo=0.0, hi=1.0)
+    tau: float = opt(5e-3, "Polyak step of the target critics (Table I)", lo=0.0, hi=1.0)
+    log_std_min: float = opt(-20.0, "lower clamp of the policy log-std (Table I)", lo=-100.0, hi=0.0)
+    log_std_max: float = opt(2.0, "upper clamp of the policy log-std (Table I)", lo=-10.0, hi=10.0)
+    batch_size: int = opt(128, "transitions per update (Table I)", lo=1, hi=65536)
+
+    def check(self) -> None:
+        if self.log_std_min >= self.log_std_max:
+            raise ConfigError(f"learner.log_std_min={self.log_std_min} must be below "
+                              f"learner.log_std_max={self.log_std_max}")
+
+
+@dataclass
+class TransportConfig:
+    mode: str = opt("peer", "Zenoh session mode", choices=("peer", "client", "router"))
+    connect: list = opt([], "Zenoh endpoints to connect to, e.g. tcp/127.0.0.1:7447")
+    listen: list = opt([], "Zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447")
+    max_message_bytes: int = opt(64 * 2**20, "largest wire message accepted, in bytes", lo=1024, hi=2**31 - 1)
+
+
+@dataclass
+class MetricsConfig:
+    host: str = opt("127.0.0.1", "address the /metrics endpoint binds to")
+    port: int = opt(0, "port of the /metrics endpoint (0 = pick a free one)", lo=0, hi=65535)
+
+
+@dataclass
+class Config:
+    run: RunConfig = field(default_factory=RunConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    transport: TransportConfig = field(default_factory=TransportConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(path: str, value: Any, tp: Any) -> Any:
+    """Check `value` against the annotated type; ints are accepted where floats are expected."""
+    origin = typing.get_origin(tp)
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if tp is float and isinstance(value, str) and FLOAT_RE.match(value):
+        return float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string
+    if tp in (int, float, str, bool):
+        if isinstance(value, tp) and not (tp is int and isinstance(value, bool)):
+            return value
+        raise ConfigError(f"{path}: expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
+    if tp is list or origin is list:
+        if isinstance(value, list) and all(isinstance(v, str) for v in value):
+            return list(value)
+        raise ConfigError(f"{path}: expected a list of strings, got {value!r}")
+    if origin in (typing.Union, types.UnionType):
+        raise ConfigError(f"{path}: union types are not supported in config")  # keep types simple
+    raise ConfigError(f"{path}: unsupported config type {tp!r}")
+
+
+def _build(cls: type, data: dict, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = f"{prefix}." if prefix else ""
+        raise ConfigError(f"unknown key '{where}{unknown[0]}'; known keys: {', '.join(sorted(fields))}")
+    kwargs = {}
+    for name, f in fields.items():
+        path = f"{prefix}.{name}" if prefix else name
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[name] = _build(tp, data.get(name, {}), path)
+        elif name in data:
+            kwargs[name] = _coerce(path, data[name], tp)
+    obj = cls(**kwargs)
+    validate(obj, prefix)
+    return obj
+
+
+def validate(obj: Any, prefix: str = "") -> None:
+    """Range/choice checks from field metadata, then the dataclass's own cross-field `check()`."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        path = f"{prefix}.{f.name}" if prefix else f.name
+        lo, hi, choices = f.metadata.get("lo"), f.metadata.get("hi"), f.metadata.get("choices")
+        if choices is not None and value not in choices:
+            raise ConfigError(f"{path}={value!r} is not one of {', '.join(map(str, choices))}")
+        if lo is not None and not (lo <= value <= hi):
+            raise ConfigError(f"{path}={value!r} is out of range [{lo}, {hi}]")
+    if hasattr(obj, "check"):
+        obj.check()
+
+
+def _set_path(data: dict, dotted: str, value: Any) -> None:
+    *parents, leaf = dotted.split(".")
+    node = data
+    for p in parents:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"override {dotted!r}: {p!r} is not a section")
+    node[leaf] = value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """`sim.image_size=32` -> ("sim.image_size", 32); the value is read as YAML."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise ConfigError(f"override {text!r} must look like section.key=value")
+    try:
+        return key.strip(), yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as e:
+        raise ConfigError(f"override {text!r}: value is not valid YAML ({e})") from None
+
+
+def preset_path(preset: str | Path) -> Path:
+    p = Path(preset)
+    if p.suffix in (".yaml", ".yml") and p.exists():
+        return p
+    candidate = PRESET_DIR / f"{preset}.yaml"
+    if candidate.exists():
+        return candidate
+    known = sorted(x.stem for x in PRESET_DIR.glob("*.yaml"))
+    raise ConfigError(f"unknown preset {str(preset)!r}; presets: {', '.join(known)} (or a path to a .yaml file)")
+
+
+def load_config(preset: str | Path | None = "default", overrides: list[str] | None = None) -> Config:
+    """Preset YAML (name under deploy/configs/ or a path), then `key=value` overrides, then validation."""
+    data: dict = {}
+    if preset is not None:
+        path = preset_path(preset)
+        loaded = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{path}: top level must be a mapping")
+        data = loaded
+    for text in overrides or []:
+        key, value = parse_override(text)
+        _set_path(data, key, value)
+    return _build(Config, data, "")
+
+
+def to_dict(cfg: Any) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def dump_yaml(cfg: Config) -> str:
+    return yaml.safe_dump(to_dict(cfg), sort_keys=False)
+
+
+def describe(cls: type = Config, prefix: str = "") -> list[tuple[str, str, Any, str]]:
+    """(key, type, default, help) for every option: the text of `sesa config help`."""
+    rows = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        path = f"{prefix}.{f.name}" if prefix else f.name
+        tp = hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            rows += describe(tp, path)
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        extra = ""
+        if f.metadata.get("choices"):
+            extra = f" (one of {', '.join(map(str, f.metadata['choices']))})"
+        elif f.metadata.get("lo") is not None:
+            extra = f" (range [{f.metadata['lo']}, {f.metadata['hi']}])"
+        rows.append((path, _type_name(tp), default, f.metadata.get("help", "") + extra))
+    return rows

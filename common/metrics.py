@@ -1,0 +1,93 @@
+"""Metric names (defined once, here) and the `/metrics` endpoint helper.
+
+Names follow Prometheus conventions: `sesa_` prefix, base units (`_seconds`, `_bytes`),
+`_total` for counters. Every metric carries `service` and `instance` labels so one
+Prometheus configuration tells the processes apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import prometheus_client as pc
+
+from common.config import MetricsConfig
+
+BASE_LABELS = ("service", "instance")
+LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0, 2.5)
+
+
+@dataclass(frozen=True)
+class MetricDef:
+    name: str
+    kind: str  # "counter" | "gauge" | "histogram"
+    help: str
+    labels: tuple[str, ...] = ()
+    buckets: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        if not self.name.startswith("sesa_"):
+            raise ValueError(f"metric {self.name!r} must start with sesa_")
+        if (self.kind == "counter") != self.name.endswith("_total"):
+            raise ValueError(f"metric {self.name!r}: counters, and only counters, end in _total")
+
+
+# The simulator / rollout side.
+ENV_STEPS = MetricDef("sesa_env_steps_total", "counter", "environment steps taken")
+EPISODES = MetricDef("sesa_episodes_total", "counter", "episodes finished, by outcome", ("outcome",))
+ENV_STEP_SECONDS = MetricDef("sesa_env_step_seconds", "histogram", "wall time of one env step",
+                             buckets=LATENCY_BUCKETS)
+# The wire (every endpoint).
+WIRE_REJECTS = MetricDef("sesa_wire_rejects_total", "counter", "messages rejected, by endpoint and reason",
+                         ("endpoint", "reason"))
+WIRE_BYTES = MetricDef("sesa_wire_received_bytes_total", "counter", "payload bytes received, by endpoint",
+                       ("endpoint",))
+
+ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, WIRE_REJECTS, WIRE_BYTES)
+
+
+class Metrics:
+    """The metrics of one process, in their own registry (no global state for tests to reset)."""
+
+    def __init__(self, service: str, instance: str, defs: tuple[MetricDef, ...] = ALL):
+        self.registry = pc.CollectorRegistry()
+        self.base = {"service": service, "instance": instance}
+        self._m: dict[str, object] = {}
+        for d in defs:
+            labels = BASE_LABELS + d.labels
+            if d.kind == "counter":
+                m = pc.Counter(d.name.removesuffix("_total"), d.help, labels, registry=self.registry)
+            elif d.kind == "gauge":
+                m = pc.Gauge(d.name, d.help, labels, registry=self.registry)
+            elif d.kind == "histogram":
+                m = pc.Histogram(d.name, d.help, labels, registry=self.registry,
+                                 buckets=d.buckets or pc.Histogram.DEFAULT_BUCKETS)
+            else:
+                raise ValueError(f"metric {d.name!r}: unknown kind {d.kind!r}")
+            self._m[d.name] = m
+
+    def __call__(self, d: MetricDef, **labels: str):
+        """The child of metric `d` with this process's base labels plus `labels`."""
+        return self._m[d.name].labels(**self.base, **labels)
+
+    def expose(self) -> bytes:
+        return pc.generate_latest(self.registry)
+
+    def serve(self, cfg: MetricsConfig) -> "MetricsServer":
+        return MetricsServer(self, cfg)
+
+
+class MetricsServer:
+    """Serves one registry's /metrics on cfg.host:cfg.port (127.0.0.1 unless configured)."""
+
+    def __init__(self, metrics: Metrics, cfg: MetricsConfig):
+        self._server, self._thread = pc.start_http_server(cfg.port, addr=cfg.host, registry=metrics.registry)
+        self.host, self.port = self._server.server_address[:2]
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}/metrics"
+
+    def close(self) -> None:
+        self._server.shutdown()
+        self._server.server_close()

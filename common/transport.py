@@ -1,0 +1,86 @@
+"""The Zenoh session factory and the key expressions of the data plane.
+
+Safe by default: explicit endpoints only, multicast and gossip scouting off (Zenoh's
+defaults scout the LAN), so nothing leaves 127.0.0.1 unless a user configures endpoints
+that do. Every key lives under one run prefix `sesa/<run>/`, so runs never cross-talk.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+import zenoh
+
+from common.config import ConfigError, TransportConfig
+
+KEY_SEGMENT = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+
+def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
+    for ep in [*t.connect, *t.listen]:
+        if not re.match(r"^(tcp|tls|quic|udp)/", ep):
+            raise ConfigError(f"transport endpoint {ep!r} must be explicit, e.g. tcp/127.0.0.1:7447")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(t.mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps(list(t.connect)))
+    conf.insert_json5("listen/endpoints", json.dumps(list(t.listen)))
+    return conf
+
+
+def open_session(t: TransportConfig) -> zenoh.Session:
+    """A Zenoh session with the project's safe defaults. Close it (or use `with`) when done."""
+    return zenoh.open(make_zenoh_config(t))
+
+
+def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Reliable, blocking publisher: a slow receiver slows the sender, nothing is dropped."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+def check_segment(name: str, what: str) -> str:
+    if not KEY_SEGMENT.match(name):
+        raise ConfigError(f"{what} {name!r} must be 1-64 characters of letters, digits, '_', '-', '.'")
+    return name
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one run; the one place their layout is written down."""
+    run: str
+
+    def __post_init__(self):
+        check_segment(self.run, "run name")
+
+    @property
+    def prefix(self) -> str:
+        return f"sesa/{self.run}"
+
+    def transitions(self, actor: str = "*") -> str:
+        return f"{self.prefix}/replay/insert/{actor}"
+
+    def acks(self, actor: str = "*") -> str:
+        return f"{self.prefix}/replay/ack/{actor}"
+
+    @property
+    def sample(self) -> str:
+        return f"{self.prefix}/replay/sample"
+
+    @property
+    def priorities(self) -> str:
+        return f"{self.prefix}/replay/priorities"
+
+    @property
+    def depth(self) -> str:
+        return f"{self.prefix}/depth/infer"
+
+    @property
+    def weights(self) -> str:
+        return f"{self.prefix}/learner/weights"
+
+    def stats(self, service: str = "*") -> str:
+        return f"{self.prefix}/stats/{service}"

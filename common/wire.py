@@ -1,0 +1,258 @@
+"""The wire schema: msgpack only, versioned, checked field by field.
+
+Every message is a msgpack map `{"v": SCHEMA_VERSION, "k": kind, <fields>}`. Arrays travel as
+`{"d": dtype, "s": shape, "b": raw little-endian bytes}`; the schema fixes each array's dtype
+and shape (named dimensions such as "N" must agree across the fields of one message), so the
+receiver never trusts the sender's description. `decode` executes nothing (no pickle, no ext
+types) and raises `WireError`, with a short `reason` for per-reason reject counters, on any
+bad input: oversize payload, malformed msgpack, wrong version or kind, missing/extra fields,
+wrong dtype or shape, non-finite floats, out-of-range scalars.
+
+Message kinds are built from the observation spec (`make_schemas`), so a change of image size
+or stack depth changes the wire contract in one place.
+
+Transitions (`transitions`): rows of consecutive steps of one environment, in the order the
+actor saw them. Row i holds the observation at i (its new depth frame and P_i), and the action
+taken there with its reward and flags: `terminated`/`truncated` on row i mean the step i -> i+1
+ended the episode, so row i+1 is the episode's final observation, sent with `step_type` LAST
+and zero action/reward. A new episode starts with `step_type` FIRST.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from common import spec as S
+
+SCHEMA_VERSION = 1
+DEFAULT_MAX_BYTES = 64 * 2**20
+
+STEP_FIRST, STEP_MID, STEP_LAST = 0, 1, 2
+
+# Reasons a message is rejected (the label values of the reject counters).
+REASONS = ("size", "msgpack", "version", "kind", "fields", "dtype", "shape", "nonfinite", "range")
+
+
+class WireError(ValueError):
+    """Bad input on the wire. `reason` is one of REASONS; the message says what was wrong."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(f"{reason}: {message}")
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Arr:
+    """An array field: exact dtype, shape of ints and named dims (str), optional finite check."""
+    dtype: str
+    shape: tuple
+    finite: bool = True
+    max_dim: int = 1 << 20
+
+
+@dataclass(frozen=True)
+class Num:
+    type: type  # int or float
+    lo: float = float("-inf")
+    hi: float = float("inf")
+
+
+@dataclass(frozen=True)
+class Str:
+    max_len: int = 256
+
+
+@dataclass(frozen=True)
+class ArrMap:
+    """A map name -> array of one dtype with free shapes (e.g. a network's state dict)."""
+    dtype: str
+    max_items: int = 512
+    max_rank: int = 6
+
+
+@dataclass(frozen=True)
+class Schema:
+    kind: str
+    fields: dict = field(default_factory=dict)
+
+
+def make_schemas(spec: S.Spec) -> dict[str, Schema]:
+    """Every message kind of the data plane, with shapes taken from the observation spec."""
+    h = w = spec.image_size
+    k = spec.frame_stack
+    i64 = Num(int, 0, 2**63 - 1)
+    schemas = [
+        Schema("transitions", {
+            "actor": Str(), "seq": i64, "env": Num(int, 0, 2**31 - 1),
+            "step_type": Arr("|u1", ("N",)),
+            "depth_mm": Arr("<u2", ("N", h, w)),
+            "pos": Arr("<f4", ("N", 4)),
+            "action": Arr("<f4", ("N", 2)),
+            "reward": Arr("<f4", ("N",)),
+            "terminated": Arr("|b1", ("N",)),
+            "truncated": Arr("|b1", ("N",)),
+        }),
+        Schema("ack", {"actor": Str(), "seq": Num(int, -1, 2**63 - 1)}),
+        Schema("depth_request", {"id": i64, "rgb": Arr("|u1", ("N", h, w, 3))}),
+        Schema("depth_reply", {"id": i64, "depth_mm": Arr("<u2", ("N", h, w))}),
+        Schema("sample_request", {"batch_size": Num(int, 1, 1 << 16)}),
+        Schema("batch", {
+            "key": Arr("<i8", ("B",)), "prob": Arr("<f8", ("B",)), "weight": Arr("<f4", ("B",)),
+            "stack": Arr("<u2", ("B", k, h, w)), "pos": Arr("<f4", ("B", 4)),
+            "action": Arr("<f4", ("B", 2)), "reward": Arr("<f4", ("B",)),
+            "done": Arr("|b1", ("B",)),
+            "next_stack": Arr("<u2", ("B", k, h, w)), "next_pos": Arr("<f4", ("B", 4)),
+        }),
+        Schema("priorities", {"key": Arr("<i8", ("B",)), "priority": Arr("<f8", ("B",))}),
+        Schema("weights", {"version": i64, "variant": Str(32), "params": ArrMap("<f4")}),
+        Schema("error", {"reason": Str(32), "message": Str(1024)}),
+    ]
+    return {s.kind: s for s in schemas}
+
+
+def _pack_array(name: str, a: np.ndarray, spec: Arr | ArrMap) -> dict:
+    a = np.asarray(a)
+    want = np.dtype(spec.dtype)
+    if a.dtype != want:
+        raise WireError("dtype", f"field {name!r}: expected {want.str}, got {a.dtype.str}")
+    a = np.ascontiguousarray(a)
+    return {"d": want.str, "s": list(a.shape), "b": a.tobytes()}
+
+
+def encode(schema: Schema, body: dict[str, Any]) -> bytes:
+    """Check `body` against `schema` and pack it; raises WireError on a mismatch (sender bug)."""
+    out: dict[str, Any] = {"v": SCHEMA_VERSION, "k": schema.kind}
+    _check_names(schema, body)
+    for name, fs in schema.fields.items():
+        value = body[name]
+        if isinstance(fs, Arr):
+            out[name] = _pack_array(name, value, fs)
+        elif isinstance(fs, ArrMap):
+            out[name] = {str(n): _pack_array(f"{name}.{n}", _check_finite(f"{name}.{n}", np.asarray(a)), fs)
+                         for n, a in value.items()}
+        elif isinstance(fs, Num):
+            out[name] = fs.type(value)
+        else:
+            out[name] = str(value)
+    dims: dict[str, int] = {}
+    for name, fs in schema.fields.items():  # the sender is held to the receiver's checks
+        if isinstance(fs, Arr):
+            _check_array(name, np.asarray(body[name]), fs, dims)
+    return msgpack.packb(out, use_bin_type=True)
+
+
+def _check_names(schema: Schema, msg: dict) -> None:
+    have = set(msg) - {"v", "k"}
+    want = set(schema.fields)
+    if have != want:
+        missing, extra = sorted(want - have), sorted(have - want)
+        raise WireError("fields", f"{schema.kind}: missing {missing}, unexpected {extra}")
+
+
+def _unpack(raw: bytes, max_bytes: int) -> Any:
+    if not isinstance(raw, (bytes, bytearray, memoryview)):
+        raise WireError("msgpack", f"expected bytes, got {type(raw).__name__}")
+    if len(raw) > max_bytes:
+        raise WireError("size", f"{len(raw)} bytes exceeds the limit of {max_bytes}")
+
+    def no_ext(code, data):
+        raise WireError("msgpack", f"extension type {code} is not allowed")
+
+    try:
+        return msgpack.unpackb(bytes(raw), raw=False, strict_map_key=True, use_list=True,
+                               ext_hook=no_ext, max_bin_len=max_bytes, max_str_len=1 << 16,
+                               max_array_len=1 << 16, max_map_len=1 << 12)
+    except WireError:
+        raise
+    except Exception as e:  # msgpack raises several unrelated types on garbage
+        raise WireError("msgpack", f"undecodable payload ({type(e).__name__}: {e})") from None
+
+
+def _unpack_array(name: str, obj: Any, dtype: str, max_rank: int) -> np.ndarray:
+    if not isinstance(obj, dict) or set(obj) != {"d", "s", "b"}:
+        raise WireError("fields", f"field {name!r}: not an encoded array")
+    want = np.dtype(dtype)
+    if obj["d"] != want.str:
+        raise WireError("dtype", f"field {name!r}: expected {want.str}, got {obj['d']!r}")
+    shape = obj["s"]
+    if (not isinstance(shape, list) or len(shape) > max_rank
+            or not all(isinstance(d, int) and not isinstance(d, bool) and 0 <= d < 1 << 31 for d in shape)):
+        raise WireError("shape", f"field {name!r}: invalid shape {shape!r}")
+    data = obj["b"]
+    if not isinstance(data, bytes):
+        raise WireError("fields", f"field {name!r}: array data is not binary")
+    if len(data) != int(np.prod(shape, dtype=np.int64)) * want.itemsize:
+        raise WireError("shape", f"field {name!r}: {len(data)} bytes do not match shape {shape}")
+    return np.frombuffer(data, dtype=want).reshape(shape)
+
+
+def _check_finite(name: str, a: np.ndarray) -> np.ndarray:
+    if a.dtype.kind == "f" and not np.isfinite(a).all():
+        raise WireError("nonfinite", f"field {name!r}: contains NaN or inf")
+    return a
+
+
+def _check_array(name: str, a: np.ndarray, fs: Arr, dims: dict[str, int]) -> np.ndarray:
+    """Shape against the schema (named dims bind on first use), and finiteness of floats."""
+    if a.ndim != len(fs.shape):
+        raise WireError("shape", f"field {name!r}: rank {a.ndim}, expected {len(fs.shape)}")
+    for got, want in zip(a.shape, fs.shape):
+        if isinstance(want, str):
+            if got > fs.max_dim:
+                raise WireError("shape", f"field {name!r}: dimension {got} exceeds {fs.max_dim}")
+            want = dims.setdefault(want, got)
+        if got != want:
+            raise WireError("shape", f"field {name!r}: shape {a.shape} does not match {fs.shape} (with {dims})")
+    return _check_finite(name, a) if fs.finite else a
+
+
+def _validate(schema: Schema, msg: Any) -> dict[str, Any]:
+    if not isinstance(msg, dict):
+        raise WireError("fields", "message is not a map")
+    if msg.get("v") != SCHEMA_VERSION:
+        raise WireError("version", f"schema version {msg.get('v')!r}, this build speaks {SCHEMA_VERSION}")
+    if msg.get("k") != schema.kind:
+        raise WireError("kind", f"expected a {schema.kind!r} message, got {msg.get('k')!r}")
+    _check_names(schema, msg)
+    out: dict[str, Any] = {}
+    dims: dict[str, int] = {}
+    for name, fs in schema.fields.items():
+        value = msg[name]
+        if isinstance(fs, Arr):
+            out[name] = _check_array(name, _unpack_array(name, value, fs.dtype, len(fs.shape)), fs, dims)
+        elif isinstance(fs, ArrMap):
+            if not isinstance(value, dict) or len(value) > fs.max_items:
+                raise WireError("fields", f"field {name!r}: expected a map of at most {fs.max_items} arrays")
+            out[name] = {n: _check_finite(f"{name}.{n}", _unpack_array(f"{name}.{n}", a, fs.dtype, fs.max_rank))
+                         for n, a in value.items()}
+        elif isinstance(fs, Num):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if fs.type is int and not isinstance(value, int):
+                ok = False
+            if not ok:
+                raise WireError("fields", f"field {name!r}: expected {fs.type.__name__}, got {type(value).__name__}")
+            if value != value or not (fs.lo <= value <= fs.hi):
+                raise WireError("range", f"field {name!r}={value!r} outside [{fs.lo}, {fs.hi}]")
+            out[name] = value
+        else:
+            if not isinstance(value, str) or len(value) > fs.max_len:
+                raise WireError("fields", f"field {name!r}: expected a string of at most {fs.max_len} chars")
+            out[name] = value
+    return out
+
+
+def decode(schema: Schema, raw: bytes, max_bytes: int = DEFAULT_MAX_BYTES) -> dict[str, Any]:
+    """Bytes from the network -> checked fields (read-only numpy views). Raises WireError only."""
+    return _validate(schema, _unpack(raw, max_bytes))
+
+
+def peek_kind(raw: bytes, max_bytes: int = DEFAULT_MAX_BYTES) -> str:
+    """The kind of a message (for endpoints that accept several); raises WireError."""
+    msg = _unpack(raw, max_bytes)
+    if not isinstance(msg, dict) or not isinstance(msg.get("k"), str):
+        raise WireError("kind", "message has no kind")
+    return msg["k"]

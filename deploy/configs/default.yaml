@@ -1,0 +1,2 @@
+# Default preset: CPU-sized, runs on one 2-core machine.
+{}
