@@ -1,0 +1,20 @@
+# The two commands of the README: `make run` and `make test`. Both set everything up first.
+VENV  := .venv
+STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
+
+.PHONY: setup run test
+
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(VENV)/bin/pip install --disable-pip-version-check -q -e '.[test]'
+	rm -f $(VENV)/.installed-*
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+# The main job on its embedded default: one local machine, nothing else to start.
+run: setup
+	$(VENV)/bin/sesa collect-expert
+
+test: setup
+	$(VENV)/bin/python -m pytest

@@ -1,0 +1,87 @@
+"""`sesa`: the one command-line entry point.
+
+    sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
+    sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
+    sesa config show    [--preset NAME] [section.key=value ...]
+    sesa config help
+
+Every command takes a preset (a name under deploy/configs/ or a YAML path) and `key=value`
+overrides; `sesa config help` lists every option with its help text and allowed range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from common.config import Config, ConfigError, describe, dump_yaml, load_config
+
+
+def _config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", default="default", help="preset name under deploy/configs/ or a .yaml path")
+    p.add_argument("overrides", nargs="*", metavar="section.key=value",
+                   help="config overrides, e.g. sim.image_size=32 (see `sesa config help`)")
+
+
+def _cmd_collect_expert(args: argparse.Namespace, cfg: Config) -> int:
+    from services.actor.collect import collect_expert
+
+    summary = collect_expert(cfg, args.episodes or cfg.expert.episodes, args.out or cfg.expert.out)
+    print(json.dumps(summary))
+    return 0
+
+
+def _cmd_bench_env(args: argparse.Namespace, cfg: Config) -> int:
+    from common.sim.bench import run_env_bench
+
+    print(json.dumps(run_env_bench(cfg.sim, steps=args.steps, repeats=args.repeats)))
+    return 0
+
+
+def _cmd_config(args: argparse.Namespace, cfg: Config) -> int:
+    if args.what == "show":
+        sys.stdout.write(dump_yaml(cfg))
+    else:
+        for key, tp, default, help_text in describe(Config):
+            print(f"{key:32s} {tp:6s} default={default!r}\n    {help_text}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sesa", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("collect-expert", help="roll out the privileged expert and write its episodes to disk")
+    p.add_argument("--episodes", type=int, help="episodes to collect (default: expert.episodes)")
+    p.add_argument("--out", help="output directory (default: expert.out)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_collect_expert)
+
+    bench = sub.add_parser("bench", help="benchmarks; each prints its figures as a JSON line last")
+    bsub = bench.add_subparsers(dest="bench", required=True)
+    p = bsub.add_parser("env", help="env steps/s at the configured image size, against render and physics alone")
+    p.add_argument("--steps", type=int, default=2000, help="env steps per measurement")
+    p.add_argument("--repeats", type=int, default=5, help="measurements; the median is reported")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_env)
+
+    p = sub.add_parser("config", help="show the resolved config, or list every option")
+    p.add_argument("what", choices=("show", "help"), help="show: resolved YAML; help: every option")
+    _config_args(p)
+    p.set_defaults(func=_cmd_config)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = load_config(args.preset, args.overrides)
+    except ConfigError as e:
+        print(f"sesa: config error: {e}", file=sys.stderr)
+        return 2
+    return args.func(args, cfg)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+import pytest
+
+from common.config import Config, ConfigError, describe, dump_yaml, load_config, preset_path
+
+
+def test_defaults_match_table_one():
+    cfg = load_config()
+    assert (cfg.learner.lr, cfg.learner.gamma, cfg.learner.tau) == (3e-4, 0.99, 5e-3)
+    assert (cfg.learner.log_std_min, cfg.learner.log_std_max, cfg.learner.batch_size) == (-20.0, 2.0, 128)
+    assert cfg.sim.frame_stack == 4 and cfg.sim.max_episode_steps == 500 and cfg.expert.episodes == 200
+
+
+def test_overrides_are_typed():
+    cfg = load_config(None, ["sim.image_size=32", "learner.lr=1e-3", "transport.connect=[tcp/127.0.0.1:7000]"])
+    assert cfg.sim.image_size == 32 and cfg.learner.lr == pytest.approx(1e-3)
+    assert cfg.transport.connect == ["tcp/127.0.0.1:7000"]
+
+
+@pytest.mark.parametrize("override, names", [
+    ("sim.no_such_key=1", "sim.no_such_key"),
+    ("nosection.x=1", "nosection"),
+    ("sim.image_size=4", "sim.image_size"),
+    ("sim.image_size=abc", "sim.image_size"),
+    ("sim.image_size=2.5", "sim.image_size"),
+    ("expert.store_rgb=3", "expert.store_rgb"),
+    ("learner.variant=ppo", "learner.variant"),
+    ("learner.gamma=1.5", "learner.gamma"),
+    ("learner.lr=.nan", "learner.lr"),
+    ("run.name=../etc", "run.name"),
+    ("sim.obstacles_min=9", "sim.obstacles_min"),
+    ("learner.log_std_min=3", "learner.log_std_min"),
+    ("transport.connect=5", "transport.connect"),
+])
+def test_bad_config_names_the_field(override, names):
+    with pytest.raises(ConfigError, match=names.replace(".", r"\.")):
+        load_config(None, [override])
+
+
+def test_malformed_override_and_unknown_preset():
+    with pytest.raises(ConfigError, match="section.key=value"):
+        load_config(None, ["image_size"])
+    with pytest.raises(ConfigError, match="unknown preset 'nope'"):
+        preset_path("nope")
+
+
+def test_preset_file_round_trip(tmp_path):
+    cfg = load_config(None, ["sim.image_size=48", "run.name=r1"])
+    path = tmp_path / "resolved.yaml"
+    path.write_text(dump_yaml(cfg))
+    assert load_config(path) == cfg
+
+
+def test_preset_with_unknown_key_is_refused(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("sim:\n  imagesize: 64\n")
+    with pytest.raises(ConfigError, match="sim.imagesize"):
+        load_config(path)
+
+
+def test_every_option_has_help():
+    rows = describe(Config)
+    assert len(rows) > 30
+    assert all(help_text.strip() for _, _, _, help_text in rows), [r[0] for r in rows if not r[3].strip()]

@@ -1,0 +1,27 @@
+import urllib.request
+
+import pytest
+
+from common.config import MetricsConfig
+from common.metrics import ENV_STEPS, WIRE_REJECTS, MetricDef, Metrics
+
+
+def test_metrics_served_on_loopback_with_base_labels():
+    m = Metrics("actor", "a0")
+    m(ENV_STEPS).inc(3)
+    m(WIRE_REJECTS, endpoint="insert", reason="shape").inc()
+    server = m.serve(MetricsConfig(port=0))
+    try:
+        assert server.host == "127.0.0.1"
+        body = urllib.request.urlopen(server.url, timeout=5).read().decode()
+        assert 'sesa_env_steps_total{instance="a0",service="actor"} 3.0' in body
+        assert 'sesa_wire_rejects_total{endpoint="insert",instance="a0",reason="shape",service="actor"} 1.0' in body
+    finally:
+        server.close()
+
+
+@pytest.mark.parametrize("name, kind", [("env_steps_total", "counter"), ("sesa_steps", "counter"),
+                                        ("sesa_size_total", "gauge")])
+def test_naming_rules_are_enforced(name, kind):
+    with pytest.raises(ValueError):
+        MetricDef(name, kind, "help")

@@ -1,0 +1,53 @@
+import json
+import threading
+import time
+
+import pytest
+import zenoh
+
+from common.config import ConfigError, TransportConfig
+from common.transport import Keys, make_zenoh_config, open_session, reliable_publisher
+from tests.ports import free_port
+
+
+def test_safe_defaults():
+    conf = json.loads(make_zenoh_config(TransportConfig()).get_json("scouting"))
+    assert conf["multicast"]["enabled"] is False and conf["gossip"]["enabled"] is False
+
+
+def test_endpoints_must_be_explicit():
+    with pytest.raises(ConfigError, match="explicit"):
+        make_zenoh_config(TransportConfig(connect=["127.0.0.1:7447"]))
+
+
+def test_keys_stay_under_the_run_prefix():
+    k = Keys("run1")
+    assert k.transitions("a0") == "sesa/run1/replay/insert/a0"
+    assert all(x.startswith("sesa/run1/") for x in (k.sample, k.priorities, k.depth, k.weights, k.acks()))
+    with pytest.raises(ConfigError):
+        Keys("a/b")
+
+
+def test_reliable_pub_sub_and_query_over_loopback():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    keys = Keys("t")
+    got, done = [], threading.Event()
+    with open_session(TransportConfig(mode="router", listen=[ep])), \
+            open_session(TransportConfig(mode="client", connect=[ep])) as a, \
+            open_session(TransportConfig(mode="client", connect=[ep])) as b:
+        def on_sample(s):
+            got.append(s.payload.to_bytes())
+            if len(got) == 200:
+                done.set()
+        sub = b.declare_subscriber(keys.transitions("*"), on_sample)
+        qbl = b.declare_queryable(keys.sample, lambda q: q.reply(q.key_expr, b"batch:" + q.payload.to_bytes()))
+        time.sleep(0.3)
+        pub = reliable_publisher(a, keys.transitions("a0"))
+        for i in range(200):
+            pub.put(i.to_bytes(4, "little"))
+        assert done.wait(5.0)
+        assert [int.from_bytes(x, "little") for x in got] == list(range(200))  # in order, none lost
+        replies = list(a.get(keys.sample, payload=b"8", timeout=2.0))
+        assert [r.ok.payload.to_bytes() for r in replies] == [b"batch:8"]
+        sub.undeclare()
+        qbl.undeclare()
