@@ -105,11 +105,55 @@ class LearnerConfig:
     log_std_min: float = opt(-20.0, "lower clamp of the policy log-std (Table I)", lo=-100.0, hi=0.0)
     log_std_max: float = opt(2.0, "upper clamp of the policy log-std (Table I)", lo=-10.0, hi=10.0)
     batch_size: int = opt(128, "transitions per update (Table I)", lo=1, hi=65536)
+    conv_channels: int = opt(32, "channels of each of the 4 encoder conv layers (paper: 32)", lo=1, hi=1024)
+    feature_dim: int = opt(50, "width of the encoder's FC compression of the conv features "
+                           "(paper: unstated; 50 as in SAC-AE)", lo=1, hi=4096)
+    pos_features: int = opt(128, "FC(ReLU) width that P_t passes through (paper: 128; raw P_t in variant sac)",
+                            lo=1, hi=4096)
+    hidden_1: int = opt(800, "first FC(ReLU) width of the actor and critic heads (paper: 800)", lo=1, hi=8192)
+    hidden_2: int = opt(600, "second FC(ReLU) width of the actor and critic heads (paper: 600)", lo=1, hi=8192)
+    alpha_init: float = opt(0.1, "initial entropy temperature alpha (paper: unstated; 0.1 as in SAC-AE)",
+                            lo=1e-8, hi=1e4)
+    autotune_alpha: bool = opt(True, "tune alpha toward the target entropy -|A|; false keeps alpha_init fixed")
+    max_grad_norm: float = opt(0.0, "clip each network's gradient to this global norm (0 = no clipping; "
+                               "non-finite gradients are always refused)", lo=0.0, hi=1e6)
+    device: str = opt("auto", "where the learner runs: auto = CUDA when present, else CPU",
+                      choices=("auto", "cpu", "cuda"))
+    precision: str = opt("auto", "autocast precision: auto = bf16 on CUDA or on a CPU with native bf16, else fp32",
+                         choices=("auto", "fp32", "bf16"))
+    memory_format: str = opt("auto", "conv tensor layout: auto = channels_last when running bf16",
+                             choices=("auto", "contiguous", "channels_last"))
+    checkpoint_keep: int = opt(2, "checkpoints kept on disk; older ones are deleted after a good save",
+                               lo=1, hi=1000)
 
     def check(self) -> None:
         if self.log_std_min >= self.log_std_max:
             raise ConfigError(f"learner.log_std_min={self.log_std_min} must be below "
                               f"learner.log_std_max={self.log_std_max}")
+
+
+@dataclass
+class ReplayConfig:
+    capacity: int = opt(100_000, "agent transitions kept (FIFO); the expert region comes on top (Table I)",
+                        lo=16, hi=100_000_000)
+    sampler: str = opt("prioritized", "how items are drawn: proportional PER over everything, uniform, "
+                       "or a fixed expert/agent mix (uniform within each)", choices=("prioritized", "uniform", "mix"))
+    alpha: float = opt(0.6, "PER exponent: P(i) ~ p_i^alpha", lo=0.0, hi=1.0)
+    beta_start: float = opt(0.4, "initial importance-sampling exponent, annealed to beta_end", lo=0.0, hi=1.0)
+    beta_end: float = opt(1.0, "final importance-sampling exponent", lo=0.0, hi=1.0)
+    beta_steps: int = opt(100_000, "sample calls over which beta is annealed linearly", lo=1, hi=10**12)
+    priority_eps: float = opt(1e-6, "added to |TD error| so no item's priority is zero", lo=1e-12, hi=1.0)
+    expert_bonus: float = opt(1e-3, "priority bonus of expert items (DQfD's epsilon_d)", lo=0.0, hi=1e6)
+    expert_fraction: float = opt(0.5, "share of each batch drawn from expert data with sampler=mix (RLPD: 0.5)",
+                                 lo=0.0, hi=1.0)
+    min_size: int = opt(1000, "agent items stored before the first sample is served", lo=1, hi=100_000_000)
+    samples_per_insert: float = opt(0.0, "items sampled per agent item inserted (0 = unlimited)", lo=0.0, hi=1e6)
+    error_buffer: float = opt(10_000.0, "tolerance of the samples-per-insert ratio, in items", lo=1.0, hi=1e12)
+
+    def check(self) -> None:
+        if self.samples_per_insert > 0 and self.error_buffer < max(1.0, self.samples_per_insert):
+            raise ConfigError(f"replay.error_buffer={self.error_buffer} must be >= max(1, replay.samples_per_insert="
+                              f"{self.samples_per_insert}), or one insert could overshoot the ratio for good")
 
 
 @dataclass
@@ -132,8 +176,16 @@ class Config:
     sim: SimConfig = field(default_factory=SimConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
     transport: TransportConfig = field(default_factory=TransportConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
+
+    def check(self) -> None:
+        # A sample needs batch_size items of slack; less than that and the limiter blocks both sides.
+        if self.replay.samples_per_insert > 0 and 2 * self.replay.error_buffer < self.learner.batch_size:
+            raise ConfigError(f"replay.error_buffer={self.replay.error_buffer} must be >= learner.batch_size / 2 = "
+                              f"{self.learner.batch_size / 2} when replay.samples_per_insert > 0 "
+                              "(inserts and samples would block each other forever)")
 
 
 def _type_name(tp: Any) -> str:

@@ -11,7 +11,8 @@ COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
 COPY deploy/configs ./deploy/configs
-RUN pip install --no-cache-dir . \
+# Editable, as in development: presets are read from /app/deploy/configs.
+RUN pip install --no-cache-dir -e . \
     && mkdir -p /data /runs && chown sesa:sesa /data /runs
 USER sesa
 ENV PYTHONUNBUFFERED=1

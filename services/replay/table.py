@@ -1,0 +1,264 @@
+"""The replay table: frame storage, expert region, prioritized sampling, priority updates.
+
+Storage keeps each step's new depth frame once (uint16 millimetres, exactly as it came over
+the wire) with P_t, action, reward and flags; the 4-frame states `s` and `s'` are assembled at
+sample time by following per-row `prev` links, so frames are never stored 4 times and stacks
+at episode starts are padded exactly as the env's frame stack pads them (first map repeated).
+
+Rows live in one id space: ids [0, E) are the expert region (loaded once, never evicted);
+agent rows get ids E, E+1, ... in arrival order and live in a FIFO ring of `capacity` slots.
+A row id is also the item's key: a priority update for a key whose slot has since been
+overwritten names an id older than the ring and is ignored (the generation check).
+
+An item is a row with a successor in the same episode (the successor holds `s'`). Rows of
+one (actor, env) stream are linked as they arrive, so streams may interleave freely.
+When a row is evicted, items whose 4-frame history reached it are disabled.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.config import ReplayConfig
+from common.spec import Spec
+from common.wire import STEP_FIRST, STEP_LAST
+from services.replay.sumtree import SumMinTree
+
+ROW_FIELDS = ("depth_mm", "pos", "action", "reward", "terminated", "truncated", "step_type")
+
+
+class Table:
+    def __init__(self, spec: Spec, cfg: ReplayConfig, expert_rows: int = 0):
+        self.spec, self.cfg = spec, cfg
+        self.E, self.C, self.K = expert_rows, cfg.capacity, spec.frame_stack
+        n = self.E + self.C
+        h = w = spec.image_size
+        self.depth_mm = np.zeros((n, h, w), np.uint16)
+        self.pos = np.zeros((n, 4), np.float32)
+        self.action = np.zeros((n, 2), np.float32)
+        self.reward = np.zeros(n, np.float32)
+        self.terminated = np.zeros(n, bool)
+        self.truncated = np.zeros(n, bool)
+        self.step_type = np.zeros(n, np.uint8)
+        self.prev = np.full(n, -1, np.int64)
+        self.next = np.full(n, -1, np.int64)
+        self.priority = np.zeros(n, np.float64)
+        self.expert_tree = SumMinTree(max(1, self.E))
+        self.agent_tree = SumMinTree(self.C)
+        self.expert_filled = 0
+        self.agent_total = 0          # agent rows ever inserted
+        self.sample_calls = 0
+        self.max_priority = 1.0
+        self.streams: dict[tuple[str, int], int] = {}  # (actor, env) -> last row id
+        self.counters = {"broken_links": 0, "stale_priority_updates": 0, "evicted_items": 0}
+
+    # ---- ids and slots -------------------------------------------------------------------
+    @property
+    def oldest_agent_id(self) -> int:
+        return self.E + max(0, self.agent_total - self.C)
+
+    def slot(self, ids: np.ndarray) -> np.ndarray:
+        ids = np.asarray(ids, np.int64)
+        return np.where(ids < self.E, ids, self.E + (ids - self.E) % self.C)
+
+    def live(self, ids: np.ndarray) -> np.ndarray:
+        ids = np.asarray(ids, np.int64)
+        expert = (ids >= 0) & (ids < self.expert_filled)
+        agent = (ids >= self.oldest_agent_id) & (ids < self.E + self.agent_total)
+        return expert | agent
+
+    @property
+    def size(self) -> int:
+        """Sampleable items (expert and agent)."""
+        return self.num_items(expert=True) + self.num_items(expert=False)
+
+    def num_items(self, expert: bool) -> int:
+        tree = self.expert_tree if expert else self.agent_tree
+        leaves = tree._sum[tree.cap:tree.cap + tree.size]
+        return int(np.count_nonzero(leaves))
+
+    # ---- priorities ----------------------------------------------------------------------
+    def _leaf(self, ids: np.ndarray, priority: np.ndarray) -> np.ndarray:
+        if self.cfg.sampler != "prioritized":
+            return np.ones(len(ids))  # uniform and mix draw uniformly within a region
+        bonus = np.where(ids < self.E, self.cfg.expert_bonus, 0.0)
+        return (priority + self.cfg.priority_eps + bonus) ** self.cfg.alpha
+
+    def _set_items(self, ids: np.ndarray, priority: np.ndarray | None) -> None:
+        """Enable items at `priority` (None: disable). Ids must be live."""
+        ids = np.asarray(ids, np.int64)
+        if ids.size == 0:
+            return
+        if priority is None:
+            leaf = np.zeros(len(ids))
+        else:
+            priority = np.broadcast_to(np.asarray(priority, np.float64), ids.shape)
+            self.priority[self.slot(ids)] = priority
+            leaf = self._leaf(ids, priority)
+        ex = ids < self.E
+        self.expert_tree.set(ids[ex], leaf[ex])
+        self.agent_tree.set(self.slot(ids[~ex]) - self.E, leaf[~ex])
+
+    def _history(self, ids: np.ndarray) -> list[np.ndarray]:
+        """[h_0 = ids, h_1 = parents, ...] K deep; a missing parent repeats the row (padding)."""
+        out = [np.asarray(ids, np.int64)]
+        for _ in range(self.K - 1):
+            p = self.prev[self.slot(out[-1])]
+            out.append(np.where(p >= 0, p, out[-1]))
+        return out
+
+    def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> int:
+        """Set |TD| priorities; keys whose slot was overwritten (or is no item) are ignored. Returns applied."""
+        keys = np.asarray(keys, np.int64)
+        priorities = np.asarray(priorities, np.float64)
+        if keys.shape != priorities.shape or not np.all(np.isfinite(priorities)) or np.any(priorities < 0):
+            raise ValueError("priorities must be finite, >= 0 and one per key")
+        ok = self.live(keys)
+        ok[ok] &= self._is_item(keys[ok])
+        self.counters["stale_priority_updates"] += int((~ok).sum())
+        self._set_items(keys[ok], priorities[ok])
+        if ok.any():
+            self.max_priority = max(self.max_priority, float(priorities[ok].max()))
+        return int(ok.sum())
+
+    def _is_item(self, ids: np.ndarray) -> np.ndarray:
+        ex = ids < self.E
+        out = np.zeros(len(ids), bool)
+        out[ex] = self.expert_tree.get(ids[ex]) > 0
+        out[~ex] = self.agent_tree.get(self.slot(ids[~ex]) - self.E) > 0
+        return out
+
+    # ---- inserting -----------------------------------------------------------------------
+    def load_expert(self, episodes: list[dict]) -> int:
+        """Episodes in the on-disk format (T+1 frames, T actions) -> the never-evicted region."""
+        for ep in episodes:
+            t = len(ep["action"])
+            rows = {
+                "depth_mm": ep["depth_mm"], "pos": ep["pos"],
+                "action": np.concatenate([ep["action"], np.zeros((1, 2), np.float32)]),
+                "reward": np.append(ep["reward"], np.float32(0)),
+                "terminated": np.append(ep["terminated"], False),
+                "truncated": np.append(ep["truncated"], False),
+                "step_type": np.array([STEP_FIRST] + [1] * (t - 1) + [STEP_LAST], np.uint8),
+            }
+            start = self.expert_filled
+            if start + t + 1 > self.E:
+                raise ValueError(f"expert region holds {self.E} rows; episodes need more")
+            ids = np.arange(start, start + t + 1)
+            self._write(ids, rows)
+            self.prev[ids[1:]] = ids[:-1]
+            self.next[ids[:-1]] = ids[1:]
+            self.expert_filled += t + 1
+            self._set_items(ids[:-1], self.max_priority)
+        return self.expert_filled
+
+    def _write(self, ids: np.ndarray, rows: dict) -> None:
+        s = self.slot(ids)
+        for name in ROW_FIELDS:
+            getattr(self, name)[s] = rows[name]
+        self.prev[s] = -1
+        self.next[s] = -1
+
+    def insert(self, stream: tuple[str, int], rows: dict) -> int:
+        """Append one chunk of consecutive rows of one env (wire `transitions` layout)."""
+        n = len(rows["step_type"])
+        if n > self.C:
+            raise ValueError(f"chunk of {n} rows exceeds the capacity of {self.C}")
+        first_id = self.E + self.agent_total
+        ids = np.arange(first_id, first_id + n)
+        self._evict(max(0, self.agent_total + n - self.C) - max(0, self.agent_total - self.C))
+        self._write(ids, rows)
+        self.agent_total += n
+        # Link each row to its predecessor in the stream; a FIRST row starts a new episode.
+        prev = np.concatenate([[self.streams.get(stream, -1)], ids[:-1]])
+        first = rows["step_type"] == STEP_FIRST
+        prev[first] = -1
+        gone = (prev >= 0) & ~self.live(prev)
+        prev_last = np.zeros(n, bool)
+        prev_last[prev >= 0] = self.step_type[self.slot(prev[prev >= 0])] == STEP_LAST
+        broken = (~first & (prev < 0)) | gone | prev_last
+        self.counters["broken_links"] += int(broken.sum())
+        prev[broken] = -1
+        linked = prev >= 0
+        self.prev[self.slot(ids)] = prev
+        self.next[self.slot(prev[linked])] = ids[linked]
+        self.streams[stream] = int(ids[-1])
+        # A linked predecessor now has its s'; it becomes an item if its history is all present.
+        parents = prev[linked]
+        hist_ok = np.ones(parents.shape, bool)
+        for h in self._history(parents):
+            hist_ok &= self.live(h)
+        self._set_items(parents[hist_ok], self.max_priority)
+        return n
+
+    def _evict(self, count: int) -> None:
+        """Before `count` oldest agent rows are overwritten: disable them and items stacked on them."""
+        if count <= 0:
+            return
+        old = np.arange(self.oldest_agent_id, self.oldest_agent_id + count)
+        hit = [old]
+        for _ in range(self.K - 1):  # descendants whose 4-frame history includes an evicted row
+            nxt = self.next[self.slot(hit[-1])]
+            nxt = nxt[(nxt >= 0) & self.live(nxt)]
+            hit.append(nxt)
+        ids = np.unique(np.concatenate(hit))
+        ids = ids[self._is_item(ids)]
+        self.counters["evicted_items"] += len(ids)
+        self._set_items(ids, None)
+
+    # ---- sampling ------------------------------------------------------------------------
+    @property
+    def beta(self) -> float:
+        frac = min(1.0, self.sample_calls / self.cfg.beta_steps)
+        return self.cfg.beta_start + frac * (self.cfg.beta_end - self.cfg.beta_start)
+
+    def _draw(self, rng: np.random.Generator, batch: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """(ids, P(i), P_min) for the configured sampler."""
+        te, ta = self.expert_tree, self.agent_tree
+        if self.cfg.sampler == "mix":
+            n_ex, n_ag = self.num_items(True), self.num_items(False)
+            f = self.cfg.expert_fraction if n_ex and n_ag else float(n_ex > 0)
+            b_ex = int(round(f * batch))
+            ids = np.concatenate([te.find(rng.uniform(0, te.total, b_ex)),
+                                  self._agent_leaf_to_id(ta.find(rng.uniform(0, ta.total, batch - b_ex)))])
+            p_ex, p_ag = f / max(1, n_ex), (1 - f) / max(1, n_ag)
+            prob = np.concatenate([np.full(b_ex, p_ex), np.full(batch - b_ex, p_ag)])
+            return ids, prob, min(p for p, live in ((p_ex, n_ex and f), (p_ag, n_ag and 1 - f)) if live)
+        total = te.total + ta.total
+        # Stratified: one draw per equal slice of the mass, lower variance than i.i.d. draws.
+        mass = (np.arange(batch) + rng.random(batch)) * (total / batch)
+        mass = np.minimum(mass, np.nextafter(total, 0))
+        in_e = mass < te.total
+        ids, leaf = np.empty(batch, np.int64), np.empty(batch)
+        ids[in_e] = te.find(mass[in_e])
+        leaf[in_e] = te.get(ids[in_e])
+        agent_leaf = ta.find(mass[~in_e] - te.total)
+        ids[~in_e] = self._agent_leaf_to_id(agent_leaf)
+        leaf[~in_e] = ta.get(agent_leaf)
+        return ids, leaf / total, min(te.min_positive, ta.min_positive) / total
+
+    def _agent_leaf_to_id(self, leaf: np.ndarray) -> np.ndarray:
+        """Agent ring slot -> the live row id stored there (the newest id with that slot)."""
+        last = self.agent_total - 1
+        return self.E + leaf + self.C * ((last - leaf) // self.C)
+
+    def sample(self, rng: np.random.Generator, batch: int) -> dict:
+        if self.size == 0:
+            raise ValueError("cannot sample: the table has no items")
+        ids, prob, pmin = self._draw(rng, batch)
+        n_items = self.size
+        beta = self.beta
+        # Importance weights (N P(i))^-beta, normalised by the largest possible weight (Schaul et al.).
+        weight = (n_items * prob) ** -beta / (n_items * pmin) ** -beta
+        self.sample_calls += 1
+        hist = self._history(ids)
+        nxt = self.next[self.slot(ids)]
+        s_ids = np.stack(hist[::-1], axis=1)                      # oldest first
+        ns_ids = np.concatenate([s_ids[:, 1:], nxt[:, None]], axis=1)
+        si, ni = self.slot(ids), self.slot(nxt)
+        return {
+            "key": ids, "prob": prob, "weight": weight.astype(np.float32),
+            "stack": self.depth_mm[self.slot(s_ids)], "pos": self.pos[si],
+            "action": self.action[si], "reward": self.reward[si], "done": self.terminated[si],
+            "next_stack": self.depth_mm[self.slot(ns_ids)], "next_pos": self.pos[ni],
+        }
