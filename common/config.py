@@ -149,6 +149,14 @@ class ReplayConfig:
     min_size: int = opt(1000, "agent items stored before the first sample is served", lo=1, hi=100_000_000)
     samples_per_insert: float = opt(0.0, "items sampled per agent item inserted (0 = unlimited)", lo=0.0, hi=1e6)
     error_buffer: float = opt(10_000.0, "tolerance of the samples-per-insert ratio, in items", lo=1.0, hi=1e12)
+    expert_dir: str = opt("data/expert", "expert episodes (from `sesa collect-expert`) loaded at start; '' = none")
+    snapshot_dir: str = opt("", "where snapshots go and are restored from ('' = <run.dir>/<run.name>/replay)")
+    snapshot_every_s: float = opt(300.0, "seconds between periodic snapshots (0 = only on SIGTERM)", lo=0.0, hi=1e6)
+    insert_queue: int = opt(64, "decoded-insert queue length; when full, inserts block upstream (backpressure)",
+                            lo=1, hi=100_000)
+    max_chunk_rows: int = opt(4096, "largest transitions chunk accepted, in rows", lo=1, hi=1_000_000)
+    sample_timeout_s: float = opt(1.0, "how long a sample query waits for the rate limiter before 'not_ready'",
+                                  lo=0.0, hi=3600.0)
 
     def check(self) -> None:
         if self.samples_per_insert > 0 and self.error_buffer < max(1.0, self.samples_per_insert):

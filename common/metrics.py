@@ -43,7 +43,25 @@ WIRE_REJECTS = MetricDef("sesa_wire_rejects_total", "counter", "messages rejecte
 WIRE_BYTES = MetricDef("sesa_wire_received_bytes_total", "counter", "payload bytes received, by endpoint",
                        ("endpoint",))
 
-ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, WIRE_REJECTS, WIRE_BYTES)
+# The replay server.
+REPLAY_ITEMS = MetricDef("sesa_replay_items", "gauge", "sampleable items, by region (expert, agent)", ("region",))
+REPLAY_ROWS = MetricDef("sesa_replay_inserted_rows_total", "counter", "agent rows inserted")
+REPLAY_SAMPLED = MetricDef("sesa_replay_sampled_items_total", "counter", "items handed out in batches")
+REPLAY_GAPS = MetricDef("sesa_replay_sequence_gaps_total", "counter", "chunks missing between a sender's sequence numbers")
+REPLAY_DUPLICATES = MetricDef("sesa_replay_duplicates_total", "counter", "chunks received twice and dropped")
+REPLAY_PRIORITY_UPDATES = MetricDef("sesa_replay_priority_updates_total", "counter",
+                                    "priority updates, by outcome (applied, stale)", ("outcome",))
+REPLAY_QUEUE = MetricDef("sesa_replay_insert_queue_depth", "gauge", "insert chunks waiting to be stored")
+REPLAY_INSERT_WAIT = MetricDef("sesa_replay_insert_wait_seconds", "histogram",
+                               "time an insert waited for the rate limiter", buckets=LATENCY_BUCKETS)
+REPLAY_SAMPLE_SECONDS = MetricDef("sesa_replay_sample_seconds", "histogram",
+                                  "time to answer a sample query (wait + draw + encode)", buckets=LATENCY_BUCKETS)
+REPLAY_SNAPSHOT_SECONDS = MetricDef("sesa_replay_snapshot_seconds", "histogram", "time to write a snapshot",
+                                    buckets=(0.01, 0.1, 0.5, 1, 2.5, 5, 10, 30, 60, 120))
+
+ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, WIRE_REJECTS, WIRE_BYTES,
+       REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_PRIORITY_UPDATES,
+       REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS)
 
 
 class Metrics:

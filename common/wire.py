@@ -75,6 +75,12 @@ class ArrMap:
 
 
 @dataclass(frozen=True)
+class NumMap:
+    """A map name -> finite number (stats, heartbeats)."""
+    max_items: int = 256
+
+
+@dataclass(frozen=True)
 class Schema:
     kind: str
     fields: dict = field(default_factory=dict)
@@ -109,6 +115,7 @@ def make_schemas(spec: S.Spec) -> dict[str, Schema]:
         }),
         Schema("priorities", {"key": Arr("<i8", ("B",)), "priority": Arr("<f8", ("B",))}),
         Schema("weights", {"version": i64, "variant": Str(32), "params": ArrMap("<f4")}),
+        Schema("stats", {"service": Str(64), "values": NumMap()}),
         Schema("error", {"reason": Str(32), "message": Str(1024)}),
     ]
     return {s.kind: s for s in schemas}
@@ -136,6 +143,8 @@ def encode(schema: Schema, body: dict[str, Any]) -> bytes:
                          for n, a in value.items()}
         elif isinstance(fs, Num):
             out[name] = fs.type(value)
+        elif isinstance(fs, NumMap):
+            out[name] = {str(n): _number(f"{name}.{n}", v) for n, v in value.items()}
         else:
             out[name] = str(value)
     dims: dict[str, int] = {}
@@ -190,6 +199,16 @@ def _unpack_array(name: str, obj: Any, dtype: str, max_rank: int) -> np.ndarray:
     return np.frombuffer(data, dtype=want).reshape(shape)
 
 
+def _number(name: str, v: Any) -> int | float:
+    if isinstance(v, (np.integer, np.floating)):
+        v = v.item()
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise WireError("fields", f"field {name!r}: expected a number, got {type(v).__name__}")
+    if v != v or v in (float("inf"), float("-inf")):
+        raise WireError("nonfinite", f"field {name!r}: {v!r}")
+    return v
+
+
 def _check_finite(name: str, a: np.ndarray) -> np.ndarray:
     if a.dtype.kind == "f" and not np.isfinite(a).all():
         raise WireError("nonfinite", f"field {name!r}: contains NaN or inf")
@@ -229,6 +248,10 @@ def _validate(schema: Schema, msg: Any) -> dict[str, Any]:
                 raise WireError("fields", f"field {name!r}: expected a map of at most {fs.max_items} arrays")
             out[name] = {n: _check_finite(f"{name}.{n}", _unpack_array(f"{name}.{n}", a, fs.dtype, fs.max_rank))
                          for n, a in value.items()}
+        elif isinstance(fs, NumMap):
+            if not isinstance(value, dict) or len(value) > fs.max_items:
+                raise WireError("fields", f"field {name!r}: expected a map of at most {fs.max_items} numbers")
+            out[name] = {n: _number(f"{name}.{n}", v) for n, v in value.items()}
         elif isinstance(fs, Num):
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
             if fs.type is int and not isinstance(value, int):

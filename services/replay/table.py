@@ -25,6 +25,8 @@ from common.wire import STEP_FIRST, STEP_LAST
 from services.replay.sumtree import SumMinTree
 
 ROW_FIELDS = ("depth_mm", "pos", "action", "reward", "terminated", "truncated", "step_type")
+STATE_ARRAYS = ROW_FIELDS + ("prev", "next", "priority")
+STATE_SCALARS = ("expert_filled", "agent_total", "sample_calls", "max_priority")
 
 
 class Table:
@@ -262,3 +264,34 @@ class Table:
             "action": self.action[si], "reward": self.reward[si], "done": self.terminated[si],
             "next_stack": self.depth_mm[self.slot(ns_ids)], "next_pos": self.pos[ni],
         }
+
+    # ---- snapshots -----------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything needed to continue exactly: arrays, tree leaves, counters, stream links."""
+        state = {name: getattr(self, name) for name in STATE_ARRAYS}
+        for name in ("expert_tree", "agent_tree"):
+            tree = getattr(self, name)
+            state[f"{name}_sum"], state[f"{name}_min"] = tree._sum, tree._min
+        state["meta"] = {
+            "E": self.E, "C": self.C, "K": self.K, "image_size": self.spec.image_size,
+            **{k: getattr(self, k) for k in STATE_SCALARS},
+            "counters": dict(self.counters),
+            "streams": [[a, e, last] for (a, e), last in self.streams.items()],
+        }
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        meta = state["meta"]
+        mine = {"E": self.E, "C": self.C, "K": self.K, "image_size": self.spec.image_size}
+        theirs = {k: meta[k] for k in mine}
+        if mine != theirs:
+            raise ValueError(f"snapshot layout {theirs} does not match this table {mine}")
+        for name in STATE_ARRAYS:
+            getattr(self, name)[...] = state[name]
+        for name in ("expert_tree", "agent_tree"):
+            tree = getattr(self, name)
+            tree._sum[...], tree._min[...] = state[f"{name}_sum"], state[f"{name}_min"]
+        for k in STATE_SCALARS:
+            setattr(self, k, type(getattr(self, k))(meta[k]))
+        self.counters = {k: int(v) for k, v in meta["counters"].items()}
+        self.streams = {(str(a), int(e)): int(last) for a, e, last in meta["streams"]}

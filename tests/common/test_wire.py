@@ -107,3 +107,13 @@ def test_encode_refuses_what_decode_would():
         encode(TR, bad)
     with pytest.raises(WireError, match="fields"):
         encode(TR, {"actor": "a"})
+
+
+def test_stats_numbers_only():
+    st = SCHEMAS["stats"]
+    out = decode(st, encode(st, {"service": "replay", "values": {"size": 3, "rate": 0.5}}))
+    assert out["values"] == {"size": 3, "rate": 0.5}
+    for bad in ({"x": float("nan")}, {"x": "3"}, {"x": True}):
+        raw = msgpack.packb({"v": SCHEMA_VERSION, "k": "stats", "service": "r", "values": bad})
+        with pytest.raises(WireError):
+            decode(st, raw)

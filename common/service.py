@@ -1,0 +1,42 @@
+"""What every `python -m services.<name>` entry point shares: args, config, stop signal."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+from common.config import Config, ConfigError, load_config
+
+
+def parse_service_args(name: str, argv: list[str] | None = None) -> Config:
+    p = argparse.ArgumentParser(prog=f"python -m services.{name}",
+                                description=f"the {name} service (see `sesa config help` for options)")
+    p.add_argument("--preset", default="default", help="preset name under deploy/configs/ or a .yaml path")
+    p.add_argument("overrides", nargs="*", metavar="section.key=value", help="config overrides")
+    args = p.parse_args(argv)
+    try:
+        return load_config(args.preset, args.overrides)
+    except ConfigError as e:
+        print(f"{name}: config error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGTERM or SIGINT, so a service can snapshot/checkpoint before it exits."""
+    stop = threading.Event()
+
+    def handler(signum, frame):
+        logging.getLogger("sesa").info("signal %d: stopping", signum)
+        stop.set()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, handler)
+    return stop
+
+
+def setup_logging(name: str) -> logging.Logger:
+    logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s")
+    return logging.getLogger(f"sesa.{name}")

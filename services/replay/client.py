@@ -1,0 +1,90 @@
+"""Clients of the replay server: `ReplayClient` for the learner, `TransitionWriter` for actors."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from common.spec import Spec
+from common.transport import Keys, reliable_publisher
+from common.wire import WireError, decode, encode, make_schemas, peek_kind
+
+
+class ReplayNotReady(RuntimeError):
+    """The server answered, but has no batch yet (minimum size or rate limit); try again."""
+
+
+class ReplayClient:
+    """sample / update_priorities / stats over Zenoh. Every call has a timeout."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, timeout_s: float = 10.0):
+        self.session, self.keys, self.timeout_s = session, keys, timeout_s
+        self.schemas = make_schemas(spec)
+        self._prio = reliable_publisher(session, keys.priorities)
+
+    def _query(self, key: str, payload: bytes) -> bytes:
+        for reply in self.session.get(key, payload=payload, timeout=self.timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        raise TimeoutError(f"no reply from {key} within {self.timeout_s}s")
+
+    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
+        raw = self._query(self.keys.sample, encode(self.schemas["sample_request"], {"batch_size": batch_size}))
+        if peek_kind(raw) == "error":
+            err = decode(self.schemas["error"], raw)
+            if err["reason"] == "not_ready":
+                raise ReplayNotReady(err["message"])
+            raise WireError(err["reason"], f"replay refused the request: {err['message']}")
+        return decode(self.schemas["batch"], raw)
+
+    def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
+        self._prio.put(encode(self.schemas["priorities"], {"key": np.asarray(keys, np.int64),
+                                                           "priority": np.asarray(priorities, np.float64)}))
+
+    def stats(self) -> dict:
+        return decode(self.schemas["stats"], self._query(self.keys.stats("replay"), b""))["values"]
+
+
+class TransitionWriter:
+    """Publishes seq-numbered `transitions` chunks for one actor and tracks the acked watermark."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, actor: str, next_seq: int = 0):
+        self.actor, self.next_seq = actor, next_seq
+        self.schemas = make_schemas(spec)
+        self.acked = -1
+        self._cond = threading.Condition()
+        self._pub = reliable_publisher(session, keys.transitions(actor))
+        self._sub = session.declare_subscriber(keys.acks(actor), self._on_ack)
+
+    def _on_ack(self, sample) -> None:
+        try:
+            ack = decode(self.schemas["ack"], sample.payload.to_bytes(), 4096)
+        except WireError:
+            return
+        with self._cond:
+            self.acked = max(self.acked, ack["seq"])
+            self._cond.notify_all()
+
+    def send(self, env: int, rows: dict[str, np.ndarray]) -> int:
+        """Publish one chunk (blocks under backpressure); returns its sequence number."""
+        seq = self.next_seq
+        self._pub.put(encode(self.schemas["transitions"], {"actor": self.actor, "seq": seq, "env": env, **rows}))
+        self.next_seq += 1
+        return seq
+
+    def wait_acked(self, seq: int, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self.acked < seq:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return True
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._pub.undeclare()

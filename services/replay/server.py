@@ -1,0 +1,295 @@
+"""The prioritized replay server: Zenoh endpoints around one `Table`.
+
+Endpoints (keys from `common.transport.Keys`):
+- `replay/insert/<actor>`  subscriber, wire `transitions`; acked on `replay/ack/<actor>` with the
+  sender's watermark (highest contiguous-or-later sequence number stored).
+- `replay/sample`          queryable, wire `sample_request` -> `batch` (or `error` "not_ready").
+- `replay/priorities`      subscriber, wire `priorities`.
+- `stats/replay`           queryable -> wire `stats`.
+
+Inserts and queries use two Zenoh sessions: an insert that waits for the rate limiter blocks
+its session's receive path (that is how backpressure reaches the actors: their reliable,
+blocking publishers stall), and sample queries must still get through on the other one.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import metrics as M
+from common.config import Config
+from common.durable import CorruptFileError
+from common.spec import make_spec
+from common.transport import KEY_SEGMENT, Keys, open_session, reliable_publisher
+from common.wire import STEP_LAST, WireError, decode, encode, make_schemas
+from services.replay.rate_limiter import RateLimiter
+from services.replay.snapshot import latest_good_snapshot, save_snapshot
+from services.replay.table import Table
+
+log = logging.getLogger("sesa.replay")
+
+
+class ReplayServer:
+    """Transport-free core: `handle_*` take wire bytes and return wire bytes (tests call them directly)."""
+
+    def __init__(self, cfg: Config, table: Table, metrics: M.Metrics | None = None):
+        self.cfg, self.table = cfg, table
+        self.schemas = make_schemas(table.spec)
+        self.metrics = metrics or M.Metrics("replay", "0")
+        r = cfg.replay
+        self.limiter = RateLimiter(r.min_size, r.samples_per_insert, r.error_buffer)
+        self.rng = np.random.default_rng(cfg.run.seed + 7)
+        self.cond = threading.Condition()
+        self.watermarks: dict[str, int] = {}
+        self.counts = {"gaps": 0, "duplicates": 0, "rejected": 0, "inserted_chunks": 0, "sampled_batches": 0,
+                       "not_ready": 0}
+        self.restored: dict = {}
+        self.stopping = threading.Event()
+
+    # ---- endpoints -----------------------------------------------------------------------
+    def _reject(self, endpoint: str, e: WireError) -> None:
+        self.counts["rejected"] += 1
+        self.metrics(M.WIRE_REJECTS, endpoint=endpoint, reason=e.reason).inc()
+        log.warning("rejected %s message: %s", endpoint, e)
+
+    def handle_insert(self, raw: bytes) -> tuple[str, bytes] | None:
+        """Store one chunk; returns (actor, ack to publish), or None for a rejected message."""
+        self.metrics(M.WIRE_BYTES, endpoint="insert").inc(len(raw))
+        try:
+            msg = decode(self.schemas["transitions"], raw, self.cfg.transport.max_message_bytes)
+            self._check_chunk(msg)
+        except WireError as e:
+            self._reject("insert", e)
+            return None
+        actor, seq = msg["actor"], msg["seq"]
+        with self.cond:
+            last = self.watermarks.get(actor, -1)
+            if seq <= last:  # a resend of something already stored: drop it, ack again
+                self.counts["duplicates"] += 1
+                self.metrics(M.REPLAY_DUPLICATES).inc()
+            else:
+                if seq > last + 1:
+                    self.counts["gaps"] += seq - last - 1
+                    self.metrics(M.REPLAY_GAPS).inc(seq - last - 1)
+                    log.warning("actor %s: sequence gap %d..%d", actor, last + 1, seq - 1)
+                self._wait_insert_slot()
+                n = self.table.insert((actor, msg["env"]), msg)
+                self.limiter.inserted(n)
+                self.watermarks[actor] = seq
+                self.counts["inserted_chunks"] += 1
+                self.metrics(M.REPLAY_ROWS).inc(n)
+                self.cond.notify_all()
+            ack = {"actor": actor, "seq": self.watermarks.get(actor, -1)}
+        return actor, encode(self.schemas["ack"], ack)
+
+    def _check_chunk(self, msg: dict) -> None:
+        if not KEY_SEGMENT.match(msg["actor"]):
+            raise WireError("fields", f"actor name {msg['actor']!r} is not a valid key segment")
+        n = len(msg["step_type"])
+        if not 1 <= n <= self.cfg.replay.max_chunk_rows:
+            raise WireError("shape", f"chunk of {n} rows outside [1, {self.cfg.replay.max_chunk_rows}]")
+        if msg["step_type"].max() > STEP_LAST:
+            raise WireError("range", "step_type must be FIRST, MID or LAST")
+
+    def _wait_insert_slot(self) -> None:
+        """Block (holding nothing but the condition) until the rate limiter admits an insert."""
+        t0 = time.perf_counter()
+        while not self.limiter.can_insert() and not self.stopping.is_set():
+            self.cond.wait(0.5)
+        self.metrics(M.REPLAY_INSERT_WAIT).observe(time.perf_counter() - t0)
+
+    def handle_sample(self, raw: bytes) -> bytes:
+        t0 = time.perf_counter()
+        try:
+            req = decode(self.schemas["sample_request"], raw, 4096)
+        except WireError as e:
+            self._reject("sample", e)
+            return encode(self.schemas["error"], {"reason": e.reason, "message": str(e)[:1000]})
+        b = req["batch_size"]
+        deadline = t0 + self.cfg.replay.sample_timeout_s
+        with self.cond:
+            while not (self.limiter.can_sample(b) and self.table.size > 0):
+                left = deadline - time.perf_counter()
+                if left <= 0 or self.stopping.is_set():
+                    self.counts["not_ready"] += 1
+                    return encode(self.schemas["error"], {"reason": "not_ready", "message": self._not_ready(b)})
+                self.cond.wait(left)
+            batch = self.table.sample(self.rng, b)
+            self.limiter.sampled(b)
+            self.counts["sampled_batches"] += 1
+            self.cond.notify_all()
+        self.metrics(M.REPLAY_SAMPLED).inc(b)
+        out = encode(self.schemas["batch"], batch)
+        self.metrics(M.REPLAY_SAMPLE_SECONDS).observe(time.perf_counter() - t0)
+        return out
+
+    def _not_ready(self, b: int) -> str:
+        return (f"batch of {b} not available within {self.cfg.replay.sample_timeout_s}s: "
+                f"{self.limiter.inserts}/{self.limiter.min_size} agent items before sampling starts, "
+                f"inserts={self.limiter.inserts} samples={self.limiter.samples}")
+
+    def handle_priorities(self, raw: bytes) -> int:
+        try:
+            msg = decode(self.schemas["priorities"], raw, self.cfg.transport.max_message_bytes)
+            if (msg["priority"] < 0).any():
+                raise WireError("range", "priorities must be >= 0")
+        except WireError as e:
+            self._reject("priorities", e)
+            return 0
+        with self.cond:
+            applied = self.table.update_priorities(msg["key"], msg["priority"])
+        self.metrics(M.REPLAY_PRIORITY_UPDATES, outcome="applied").inc(applied)
+        self.metrics(M.REPLAY_PRIORITY_UPDATES, outcome="stale").inc(len(msg["key"]) - applied)
+        return applied
+
+    def stats(self) -> dict:
+        with self.cond:
+            t = self.table
+            values = {"size": t.size, "expert_items": t.num_items(True), "agent_items": t.num_items(False),
+                      "agent_rows_total": t.agent_total, "capacity": t.C, "beta": t.beta,
+                      **self.counts, **t.counters, **self.limiter.state(), **self.restored}
+        self.metrics(M.REPLAY_ITEMS, region="expert").set(values["expert_items"])
+        self.metrics(M.REPLAY_ITEMS, region="agent").set(values["agent_items"])
+        return values
+
+    def watermark(self, actor: str) -> int:
+        with self.cond:
+            return self.watermarks.get(actor, -1)
+
+    # ---- snapshots -----------------------------------------------------------------------
+    def snapshot(self, directory: str | Path) -> Path:
+        t0 = time.perf_counter()
+        with self.cond:  # consistent: nothing moves while the arrays are written
+            path = save_snapshot(directory, self.table.state_dict(),
+                                 {"watermarks": self.watermarks, "limiter": self.limiter.state(),
+                                  "counts": self.counts})
+        self.metrics(M.REPLAY_SNAPSHOT_SECONDS).observe(time.perf_counter() - t0)
+        log.info("snapshot %s (%.2fs)", path, time.perf_counter() - t0)
+        return path
+
+    def restore(self, directory: str | Path) -> bool:
+        """Load the newest good snapshot; True if one was restored. Reports what it restored."""
+        found = latest_good_snapshot(directory)
+        self.restored = {"restore_refused_snapshots": len(found.problems)}
+        if found.state is None:
+            return False
+        try:
+            self.table.load_state_dict(found.state)
+        except (ValueError, KeyError) as e:
+            raise CorruptFileError(f"{found.path}: {e}") from None
+        self.watermarks = {str(a): int(s) for a, s in found.server["watermarks"].items()}
+        self.limiter.restore(found.server["limiter"])
+        self.counts.update(found.server["counts"])
+        self.restored.update({"restored_agent_rows": self.table.agent_total,
+                              "restored_expert_rows": self.table.expert_filled})
+        log.info("restored %s: %d expert rows, %d agent rows, watermarks %s", found.path,
+                 self.table.expert_filled, self.table.agent_total, self.watermarks)
+        return True
+
+
+class ZenohReplay:
+    """The server's Zenoh wiring, insert worker and snapshot timer."""
+
+    def __init__(self, server: ReplayServer, keys: Keys):
+        self.server, self.keys = server, keys
+        t = server.cfg.transport
+        self.insert_session = open_session(t)
+        self.query_session = open_session(t)
+        self.inbox: queue.Queue = queue.Queue(maxsize=server.cfg.replay.insert_queue)
+        self._ack_pubs: dict[str, object] = {}
+        self._threads = [threading.Thread(target=self._insert_worker, name="replay-insert", daemon=True)]
+        self._decl = [
+            self.insert_session.declare_subscriber(keys.transitions("*"), self._on_insert),
+            self.query_session.declare_subscriber(keys.priorities, self._on_priorities),
+            self.query_session.declare_queryable(keys.sample, self._on_sample),
+            self.query_session.declare_queryable(keys.stats("replay"), self._on_stats),
+        ]
+        for th in self._threads:
+            th.start()
+
+    def _on_insert(self, sample) -> None:
+        # Blocking put: a full queue stalls this session's receive path, which stalls the senders.
+        self.inbox.put(sample.payload.to_bytes())
+        self.server.metrics(M.REPLAY_QUEUE).set(self.inbox.qsize())
+
+    def _insert_worker(self) -> None:
+        while True:
+            raw = self.inbox.get()
+            if raw is None:
+                return
+            done = self.server.handle_insert(raw)
+            if done is not None:
+                actor, ack = done
+                pub = self._ack_pubs.get(actor)
+                if pub is None:
+                    pub = self._ack_pubs[actor] = reliable_publisher(self.insert_session, self.keys.acks(actor))
+                pub.put(ack)
+
+    def _on_priorities(self, sample) -> None:
+        self.server.handle_priorities(sample.payload.to_bytes())
+
+    def _on_sample(self, query) -> None:
+        raw = query.payload.to_bytes() if query.payload is not None else b""
+        query.reply(query.key_expr, self.server.handle_sample(raw))
+
+    def _on_stats(self, query) -> None:
+        query.reply(query.key_expr, encode(self.server.schemas["stats"],
+                                           {"service": "replay", "values": self.server.stats()}))
+
+    def close(self) -> None:
+        self.server.stopping.set()
+        with self.server.cond:
+            self.server.cond.notify_all()
+        self.inbox.put(None)
+        for th in self._threads:
+            th.join(timeout=10)
+        for d in self._decl:
+            d.undeclare()
+        self.insert_session.close()
+        self.query_session.close()
+
+
+def snapshot_dir(cfg: Config) -> Path:
+    return Path(cfg.replay.snapshot_dir or Path(cfg.run.dir) / cfg.run.name / "replay")
+
+
+def build_server(cfg: Config, metrics: M.Metrics | None = None) -> ReplayServer:
+    """A server with its table: restored from the last good snapshot, else seeded with expert data."""
+    spec = make_spec(cfg.sim)
+    episodes = []
+    if cfg.replay.expert_dir:
+        from common.episodes import read_episodes  # the expert format's reader
+        episodes = read_episodes(cfg.replay.expert_dir, spec)
+    expert_rows = sum(len(ep["action"]) + 1 for ep in episodes)
+    server = ReplayServer(cfg, Table(spec, cfg.replay, expert_rows=expert_rows), metrics)
+    if not server.restore(snapshot_dir(cfg)):
+        server.table.load_expert(episodes)
+        log.info("seeded with %d expert episodes (%d rows)", len(episodes), expert_rows)
+    return server
+
+
+def serve(cfg: Config, stop: threading.Event) -> None:
+    """Run until `stop` is set; snapshot periodically and once more on the way out."""
+    metrics = M.Metrics("replay", cfg.run.name)
+    server = build_server(cfg, metrics)
+    http = metrics.serve(cfg.metrics)
+    log.info("metrics at %s", http.url)
+    z = ZenohReplay(server, Keys(cfg.run.name))
+    every = cfg.replay.snapshot_every_s
+    next_snap = time.monotonic() + every if every > 0 else float("inf")
+    try:
+        while not stop.wait(1.0):
+            server.stats()
+            if time.monotonic() >= next_snap:
+                server.snapshot(snapshot_dir(cfg))
+                next_snap = time.monotonic() + every
+    finally:
+        z.close()
+        server.snapshot(snapshot_dir(cfg))
+        http.close()

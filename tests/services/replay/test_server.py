@@ -1,0 +1,146 @@
+"""The replay server over real Zenoh on 127.0.0.1."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.config import load_config
+from common.transport import Keys, open_session
+from common.wire import STEP_FIRST, STEP_MID
+from services.replay.client import ReplayClient, ReplayNotReady, TransitionWriter
+from services.replay.server import ReplayServer, ZenohReplay
+from services.replay.table import Table
+from tests.services.replay.helpers import SPEC, rows
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def config(router, **replay):
+    over = [f"replay.{k}={v}" for k, v in replay.items()]
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "learner.batch_size=16"] + over)
+    cfg.transport = router
+    return cfg
+
+
+@pytest.fixture
+def replay(zenoh_router, request):
+    cfg = config(zenoh_router, **getattr(request, "param", {}))
+    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
+    z = ZenohReplay(server, Keys("t"))
+    session = open_session(zenoh_router)
+    time.sleep(0.3)
+    yield server, session
+    session.close()
+    z.close()
+
+
+def chunk(start, n, first=False):
+    return rows(np.arange(start, start + n), [STEP_FIRST if first and i == 0 else STEP_MID for i in range(n)])
+
+
+@pytest.mark.parametrize("replay", [{"min_size": 5, "capacity": 1000}], indirect=True)
+def test_insert_ack_sample_priorities_stats(replay):
+    server, session = replay
+    writers = [TransitionWriter(session, Keys("t"), SPEC, f"a{i}") for i in range(2)]
+    client = ReplayClient(session, Keys("t"), SPEC, timeout_s=5)
+    for w in writers:
+        for c in range(5):
+            w.send(0, chunk(10 * c, 10, first=c == 0))
+    assert all(w.wait_acked(4, 5.0) for w in writers)
+    b = client.sample(32)
+    assert b["stack"].shape == (32, 4, 16, 16) and b["next_stack"].dtype == np.uint16
+    client.update_priorities(b["key"], np.full(32, 7.0))
+    deadline = time.time() + 5
+    while server.table.max_priority != 7.0 and time.time() < deadline:
+        time.sleep(0.05)
+    assert server.table.max_priority == 7.0
+    st = client.stats()
+    assert st["agent_rows_total"] == 100 and st["gaps"] == 0 and st["duplicates"] == 0 and st["rejected"] == 0
+
+
+def test_gaps_duplicates_and_garbage_are_counted_and_serving_goes_on(replay):
+    server, session = replay
+    w = TransitionWriter(session, Keys("t"), SPEC, "a0")
+    w.send(0, chunk(0, 3, first=True))      # seq 0
+    w.next_seq = 2
+    w.send(0, chunk(3, 3))                   # seq 2: one missing
+    w.next_seq = 2
+    w.send(0, chunk(3, 3))                   # seq 2 again: duplicate
+    pub = session.declare_publisher(Keys("t").transitions("evil"))
+    for raw in (b"", b"\x00\xff" * 50, os.urandom(300)):
+        pub.put(raw)
+    w.send(0, chunk(6, 3))                   # seq 3 still stored after the garbage
+    assert w.wait_acked(3, 5.0)
+    st = ReplayClient(session, Keys("t"), SPEC).stats()
+    assert (st["gaps"], st["duplicates"], st["agent_rows_total"]) == (1, 1, 9)
+    assert st["rejected"] >= 2  # the empty payload may not count as a message at all
+
+
+@pytest.mark.parametrize("replay", [{"min_size": 100, "sample_timeout_s": 0.2}], indirect=True)
+def test_sample_before_min_size_says_not_ready(replay):
+    _, session = replay
+    with pytest.raises(ReplayNotReady, match="0/100"):
+        ReplayClient(session, Keys("t"), SPEC).sample(8)
+
+
+@pytest.mark.parametrize("replay", [{"min_size": 20, "samples_per_insert": 1, "error_buffer": 40,
+                                     "insert_queue": 2}], indirect=True)
+def test_slow_learner_slows_inserts_and_nothing_is_dropped(replay):
+    server, session = replay
+    w = TransitionWriter(session, Keys("t"), SPEC, "a0")
+    sender = threading.Thread(target=lambda: [w.send(0, chunk(10 * c, 10, first=c == 0)) for c in range(40)])
+    sender.start()
+    time.sleep(1.5)
+    stalled_at = w.acked
+    assert stalled_at < 39  # the rate limiter holds inserts back while nobody samples
+    client = ReplayClient(session, Keys("t"), SPEC, timeout_s=5)
+    deadline = time.time() + 30
+    while w.acked < 39 and time.time() < deadline:
+        try:
+            client.sample(16)
+        except ReplayNotReady:
+            pass
+    sender.join(10)
+    st = client.stats()
+    assert w.acked == 39 and st["agent_rows_total"] == 400 and st["gaps"] == 0 and st["duplicates"] == 0
+
+
+def test_service_snapshots_on_sigterm_and_restores(zenoh_router, tmp_path):
+    ep = zenoh_router.connect[0]
+    args = [sys.executable, "-m", "services.replay", "sim.image_size=16", "run.name=t", "replay.expert_dir=''",
+            f"replay.snapshot_dir={tmp_path}", "transport.mode=client", f"transport.connect=[{ep}]",
+            "replay.min_size=1"]
+    proc = subprocess.Popen(args, cwd=ROOT)
+    session = open_session(zenoh_router)
+    try:
+        time.sleep(2.0)
+        w = TransitionWriter(session, Keys("t"), SPEC, "a0")
+        for c in range(3):
+            w.send(0, chunk(10 * c, 10, first=c == 0))
+        assert w.wait_acked(2, 20.0)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+        assert list(tmp_path.glob("snapshot-*.json"))
+        proc = subprocess.Popen(args, cwd=ROOT)
+        client = ReplayClient(session, Keys("t"), SPEC, timeout_s=2)
+        deadline, st = time.time() + 30, None
+        while st is None and time.time() < deadline:
+            try:
+                st = client.stats()
+            except TimeoutError:
+                time.sleep(0.5)
+        assert st["restored_agent_rows"] == 30 and st["agent_rows_total"] == 30
+        w.send(0, chunk(30, 10))   # seq 3 continues the restored watermark: no gap
+        assert w.wait_acked(3, 20.0)
+        assert client.stats()["gaps"] == 0
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+        session.close()
