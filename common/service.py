@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
 import signal
 import sys
@@ -35,6 +36,21 @@ def stop_on_signals() -> threading.Event:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, handler)
     return stop
+
+
+def tune_allocator() -> None:
+    """Keep freed multi-MB buffers in the heap instead of returning them to the OS.
+
+    Why: batches and frame chunks are several MB; glibc's default mmaps each one afresh and
+    page-faults it in, which measured ~3x slower per sample query on this machine.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc: nothing to tune
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    libc.mallopt(m_mmap_threshold, 256 << 20)
+    libc.mallopt(m_trim_threshold, 1 << 30)
 
 
 def setup_logging(name: str) -> logging.Logger:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 from dataclasses import dataclass
 
 import zenoh
@@ -40,6 +41,13 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
     """Reliable, blocking publisher: a slow receiver slows the sender, nothing is dropped."""
     return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
                                      reliability=zenoh.Reliability.RELIABLE)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A port free on `host` right now (for embedded routers, tests and benchmarks)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
 
 
 def check_segment(name: str, what: str) -> str:

@@ -16,6 +16,10 @@ actor saw them. Row i holds the observation at i (its new depth frame and P_i), 
 taken there with its reward and flags: `terminated`/`truncated` on row i mean the step i -> i+1
 ended the episode, so row i+1 is the episode's final observation, sent with `step_type` LAST
 and zero action/reward. A new episode starts with `step_type` FIRST.
+
+Batches (`batch`): `frames` holds K+1 depth frames per item, oldest first, because s and s'
+share K-1 of them: s = frames[:, :K], s' = frames[:, 1:] (uint16 mm, `spec.dequantize_depth`).
+`done` is `terminated` only: a truncated step still bootstraps.
 """
 
 from __future__ import annotations
@@ -108,10 +112,9 @@ def make_schemas(spec: S.Spec) -> dict[str, Schema]:
         Schema("sample_request", {"batch_size": Num(int, 1, 1 << 16)}),
         Schema("batch", {
             "key": Arr("<i8", ("B",)), "prob": Arr("<f8", ("B",)), "weight": Arr("<f4", ("B",)),
-            "stack": Arr("<u2", ("B", k, h, w)), "pos": Arr("<f4", ("B", 4)),
+            "frames": Arr("<u2", ("B", k + 1, h, w)), "pos": Arr("<f4", ("B", 4)),
             "action": Arr("<f4", ("B", 2)), "reward": Arr("<f4", ("B",)),
-            "done": Arr("|b1", ("B",)),
-            "next_stack": Arr("<u2", ("B", k, h, w)), "next_pos": Arr("<f4", ("B", 4)),
+            "done": Arr("|b1", ("B",)), "next_pos": Arr("<f4", ("B", 4)),
         }),
         Schema("priorities", {"key": Arr("<i8", ("B",)), "priority": Arr("<f8", ("B",))}),
         Schema("weights", {"version": i64, "variant": Str(32), "params": ArrMap("<f4")}),
@@ -127,7 +130,7 @@ def _pack_array(name: str, a: np.ndarray, spec: Arr | ArrMap) -> dict:
     if a.dtype != want:
         raise WireError("dtype", f"field {name!r}: expected {want.str}, got {a.dtype.str}")
     a = np.ascontiguousarray(a)
-    return {"d": want.str, "s": list(a.shape), "b": a.tobytes()}
+    return {"d": want.str, "s": list(a.shape), "b": a.data if a.size else b""}  # packed without a copy
 
 
 def encode(schema: Schema, body: dict[str, Any]) -> bytes:

@@ -2,6 +2,7 @@
 
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
+    sesa bench replay   [--repeats R] [--seconds S] [--preset NAME] [section.key=value ...]
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
 
@@ -39,6 +40,14 @@ def _cmd_bench_env(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _cmd_bench_replay(args: argparse.Namespace, cfg: Config) -> int:
+    from services.replay.bench import run_replay_bench
+
+    print(json.dumps(run_replay_bench(cfg, batch=cfg.learner.batch_size, repeats=args.repeats,
+                                      seconds=args.seconds)))
+    return 0
+
+
 def _cmd_config(args: argparse.Namespace, cfg: Config) -> int:
     if args.what == "show":
         sys.stdout.write(dump_yaml(cfg))
@@ -65,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=5, help="measurements; the median is reported")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_env)
+
+    p = bsub.add_parser("replay", help="replay in-process vs cpprb (pip install cpprb), then over Zenoh")
+    p.add_argument("--repeats", type=int, default=5, help="in-process measurements; the median is reported")
+    p.add_argument("--seconds", type=float, default=5.0, help="seconds for each Zenoh phase (insert, sample)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_replay)
 
     p = sub.add_parser("config", help="show the resolved config, or list every option")
     p.add_argument("what", choices=("show", "help"), help="show: resolved YAML; help: every option")

@@ -2,7 +2,7 @@ import pytest
 
 from common.config import TransportConfig
 from common.transport import open_session
-from tests.ports import free_port
+from common.transport import free_port
 
 
 @pytest.fixture

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 
@@ -46,6 +47,56 @@ class ReplayClient:
 
     def stats(self) -> dict:
         return decode(self.schemas["stats"], self._query(self.keys.stats("replay"), b""))["values"]
+
+
+class Prefetcher:
+    """Keeps up to `depth` sample queries in flight so the learner rarely waits for a batch.
+
+    Each worker thread loops query -> queue; `get()` takes the oldest ready batch. A server
+    that is not ready yet is retried with a short pause (counted in `not_ready`).
+    """
+
+    def __init__(self, client: ReplayClient, batch_size: int, depth: int = 2, retry_s: float = 0.05):
+        self.client, self.batch_size, self.retry_s = client, batch_size, retry_s
+        self.ready: queue.Queue = queue.Queue(maxsize=depth)
+        self.not_ready = 0
+        self.errors: list[BaseException] = []
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._run, name=f"prefetch-{i}", daemon=True) for i in range(depth)]
+        for t in self._threads:
+            t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                batch = self.client.sample(self.batch_size)
+            except ReplayNotReady:
+                self.not_ready += 1
+                self._stop.wait(self.retry_s)
+                continue
+            except (TimeoutError, WireError) as e:  # surfaced to the caller of get()
+                self.errors.append(e)
+                self._stop.wait(self.retry_s)
+                continue
+            while not self._stop.is_set():
+                try:
+                    self.ready.put(batch, timeout=0.1)
+                    break
+                except queue.Full:
+                    pass
+
+    def get(self, timeout_s: float) -> dict[str, np.ndarray]:
+        """The next batch; raises TimeoutError (with the last error seen, if any) when none comes."""
+        try:
+            return self.ready.get(timeout=timeout_s)
+        except queue.Empty:
+            last = f" (last error: {self.errors[-1]})" if self.errors else ""
+            raise TimeoutError(f"no batch within {timeout_s}s{last}") from None
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=5)
 
 
 class TransitionWriter:

@@ -19,6 +19,7 @@ class SumMinTree:
         self.cap = 1 << max(0, int(size - 1).bit_length())
         self._sum = np.zeros(2 * self.cap, np.float64)
         self._min = np.full(2 * self.cap, np.inf, np.float64)  # min over positive leaves
+        self.count = 0  # positive leaves
 
     @property
     def total(self) -> float:
@@ -45,6 +46,7 @@ class SumMinTree:
         idx_rev, first = np.unique(idx[::-1], return_index=True)
         values = values[::-1][first]
         node = idx_rev + self.cap
+        self.count += int(np.count_nonzero(values > 0)) - int(np.count_nonzero(self._sum[node] > 0))
         self._sum[node] = values
         self._min[node] = np.where(values > 0, values, np.inf)
         while node[0] > 1:
@@ -61,8 +63,8 @@ class SumMinTree:
             left = 2 * node
             left_sum = self._sum[left]
             go_right = mass >= left_sum
-            mass = np.where(go_right, mass - left_sum, mass)
-            node = np.where(go_right, left + 1, left)
+            mass -= left_sum * go_right
+            node = left + go_right
         leaf = node - self.cap
         # Float round-off can land on an empty leaf at the right edge; step back to a live one.
         bad = self._sum[node] <= 0

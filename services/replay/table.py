@@ -75,9 +75,7 @@ class Table:
         return self.num_items(expert=True) + self.num_items(expert=False)
 
     def num_items(self, expert: bool) -> int:
-        tree = self.expert_tree if expert else self.agent_tree
-        leaves = tree._sum[tree.cap:tree.cap + tree.size]
-        return int(np.count_nonzero(leaves))
+        return (self.expert_tree if expert else self.agent_tree).count
 
     # ---- priorities ----------------------------------------------------------------------
     def _leaf(self, ids: np.ndarray, priority: np.ndarray) -> np.ndarray:
@@ -245,24 +243,24 @@ class Table:
         return self.E + leaf + self.C * ((last - leaf) // self.C)
 
     def sample(self, rng: np.random.Generator, batch: int) -> dict:
-        if self.size == 0:
+        n_items = self.size
+        if n_items == 0:
             raise ValueError("cannot sample: the table has no items")
         ids, prob, pmin = self._draw(rng, batch)
-        n_items = self.size
         beta = self.beta
         # Importance weights (N P(i))^-beta, normalised by the largest possible weight (Schaul et al.).
         weight = (n_items * prob) ** -beta / (n_items * pmin) ** -beta
         self.sample_calls += 1
-        hist = self._history(ids)
-        nxt = self.next[self.slot(ids)]
-        s_ids = np.stack(hist[::-1], axis=1)                      # oldest first
-        ns_ids = np.concatenate([s_ids[:, 1:], nxt[:, None]], axis=1)
-        si, ni = self.slot(ids), self.slot(nxt)
+        si = self.slot(ids)
+        nxt = self.next[si]
+        # s and s' share K-1 frames: gather K+1 frames once; s = frames[:, :K], s' = frames[:, 1:].
+        frame_ids = np.stack(self._history(ids)[::-1] + [nxt], axis=1)  # oldest first
+        frames = np.take(self.depth_mm, self.slot(frame_ids).ravel(), axis=0)
         return {
             "key": ids, "prob": prob, "weight": weight.astype(np.float32),
-            "stack": self.depth_mm[self.slot(s_ids)], "pos": self.pos[si],
-            "action": self.action[si], "reward": self.reward[si], "done": self.terminated[si],
-            "next_stack": self.depth_mm[self.slot(ns_ids)], "next_pos": self.pos[ni],
+            "frames": frames.reshape(len(ids), self.K + 1, *self.depth_mm.shape[1:]),
+            "pos": self.pos[si], "action": self.action[si], "reward": self.reward[si],
+            "done": self.terminated[si], "next_pos": self.pos[self.slot(nxt)],
         }
 
     # ---- snapshots -----------------------------------------------------------------------
@@ -291,6 +289,7 @@ class Table:
         for name in ("expert_tree", "agent_tree"):
             tree = getattr(self, name)
             tree._sum[...], tree._min[...] = state[f"{name}_sum"], state[f"{name}_min"]
+            tree.count = int(np.count_nonzero(tree._sum[tree.cap:tree.cap + tree.size]))
         for k in STATE_SCALARS:
             setattr(self, k, type(getattr(self, k))(meta[k]))
         self.counters = {k: int(v) for k, v in meta["counters"].items()}

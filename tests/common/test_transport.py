@@ -6,8 +6,7 @@ import pytest
 import zenoh
 
 from common.config import ConfigError, TransportConfig
-from common.transport import Keys, make_zenoh_config, open_session, reliable_publisher
-from tests.ports import free_port
+from common.transport import Keys, free_port, make_zenoh_config, open_session, reliable_publisher
 
 
 def test_safe_defaults():

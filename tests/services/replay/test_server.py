@@ -55,7 +55,7 @@ def test_insert_ack_sample_priorities_stats(replay):
             w.send(0, chunk(10 * c, 10, first=c == 0))
     assert all(w.wait_acked(4, 5.0) for w in writers)
     b = client.sample(32)
-    assert b["stack"].shape == (32, 4, 16, 16) and b["next_stack"].dtype == np.uint16
+    assert b["frames"].shape == (32, 5, 16, 16) and b["frames"].dtype == np.uint16
     client.update_priorities(b["key"], np.full(32, 7.0))
     deadline = time.time() + 5
     while server.table.max_priority != 7.0 and time.time() < deadline:

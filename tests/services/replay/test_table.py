@@ -6,7 +6,9 @@ from tests.services.replay.helpers import episode_rows, expert_episode, make_tab
 
 
 def stack_values(batch, key="stack"):
-    return batch[key][:, :, 0, 0].astype(int)
+    """s = frames[:, :K], s' = frames[:, 1:], as the wire format documents."""
+    frames = batch["frames"][:, :, 0, 0].astype(int)
+    return frames[:, :-1] if key == "stack" else frames[:, 1:]
 
 
 def test_stacks_are_exact_at_episode_start_and_across_episodes():

@@ -1,0 +1,154 @@
+"""`sesa bench replay`: our replay in-process against cpprb, then our server over Zenoh.
+
+Same shapes for everyone: capacity 100k, 4 x 64 x 64 uint16 depth stacks, batch 128. cpprb
+(installed for the benchmark only: `pip install cpprb`) gets its most frugal layout
+(`next_of` + `stack_compress`), so both store about one frame per transition.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from common.config import Config, TransportConfig, load_config
+from common.service import tune_allocator
+from common.spec import make_spec
+from common.transport import Keys, free_port, open_session
+from common.wire import STEP_FIRST, STEP_MID
+from services.replay.client import Prefetcher, ReplayClient, TransitionWriter
+from services.replay.table import Table
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _chunks(rng: np.random.Generator, n_chunks: int, rows: int, size: int) -> list[dict]:
+    out = []
+    for c in range(n_chunks):
+        st = np.full(rows, STEP_MID, np.uint8)
+        st[0] = STEP_FIRST if c == 0 else STEP_MID
+        out.append({"step_type": st, "depth_mm": rng.integers(0, 5000, (rows, size, size), dtype=np.uint16),
+                    "pos": rng.standard_normal((rows, 4)).astype(np.float32),
+                    "action": rng.uniform(-1, 1, (rows, 2)).astype(np.float32),
+                    "reward": np.zeros(rows, np.float32), "terminated": np.zeros(rows, bool),
+                    "truncated": np.zeros(rows, bool)})
+    return out
+
+
+def _rate(fn, n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return n / (time.perf_counter() - t0)
+
+
+def bench_in_process(cfg: Config, batch: int, repeats: int, samples: int) -> dict:
+    """Both buffers filled side by side, then sample(batch) timed alternately (same noise for both)."""
+    import cpprb  # benchmark-only dependency
+
+    spec = make_spec(cfg.sim)
+    size, k, cap = spec.image_size, spec.frame_stack, cfg.replay.capacity
+    rng = np.random.default_rng(0)
+    pool = _chunks(rng, 8, 500, size)
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    table = Table(spec, cfg.replay)
+    t0 = time.perf_counter()
+    for i in tqdm(range(cap // 500 + 1), desc="fill ours", leave=False):
+        table.insert(("a", 0), pool[i % len(pool)])
+    ours_insert = (cap // 500 + 1) * 500 / (time.perf_counter() - t0)
+    rss_table = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0
+    table_bytes = sum(a.nbytes for a in vars(table).values() if isinstance(a, np.ndarray))
+    table_bytes += sum(t._sum.nbytes + t._min.nbytes for t in (table.expert_tree, table.agent_tree))
+    raw = cap * size * size * 2  # one uint16 frame per transition
+
+    rb = cpprb.PrioritizedReplayBuffer(cap, {"obs": {"shape": (k, size, size), "dtype": np.uint16},
+                                             "act": {"shape": 2}, "rew": {}, "done": {}},
+                                       next_of="obs", stack_compress="obs", alpha=0.6)
+    obs = [rng.integers(0, 5000, (500, k, size, size), dtype=np.uint16) for _ in range(2)]
+    t0 = time.perf_counter()
+    for i in tqdm(range(cap // 500 + 1), desc="fill cpprb", leave=False):
+        rb.add(obs=obs[i % 2], next_obs=obs[(i + 1) % 2], act=np.zeros((500, 2)), rew=np.zeros(500), done=np.zeros(500))
+    cpprb_insert = (cap // 500 + 1) * 500 / (time.perf_counter() - t0)
+    ours, theirs = [], []
+    for _ in tqdm(range(repeats), desc="sample", leave=False):
+        ours.append(_rate(lambda: table.sample(rng, batch), samples))
+        theirs.append(_rate(lambda: rb.sample(batch, beta=0.4), samples))
+    return {
+        "ours_sample_per_s": statistics.median(ours), "cpprb_sample_per_s": statistics.median(theirs),
+        "sample_ratio_vs_cpprb": statistics.median(o / t for o, t in zip(ours, theirs)),
+        "ours_insert_rows_per_s": ours_insert, "cpprb_insert_rows_per_s": cpprb_insert,
+        "table_bytes": table_bytes, "raw_frame_bytes": raw, "memory_ratio": table_bytes / raw,
+        "rss_growth_ratio": rss_table / raw,
+    }
+
+
+def bench_zenoh(cfg: Config, batch: int, seconds: float) -> dict:
+    """Server as its own process (as deployed); inserts then samples from this process."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(TransportConfig(mode="router", listen=[ep]))
+    client_t = TransportConfig(mode="client", connect=[ep])
+    spec = make_spec(cfg.sim)
+    with tempfile.TemporaryDirectory() as tmp:
+        proc = subprocess.Popen([sys.executable, "-m", "services.replay", f"run.name={cfg.run.name}",
+                                 f"sim.image_size={spec.image_size}", f"replay.capacity={cfg.replay.capacity}",
+                                 "replay.expert_dir=''", f"replay.snapshot_dir={tmp}", "replay.snapshot_every_s=0",
+                                 "replay.min_size=1", "transport.mode=client", f"transport.connect=[{ep}]"],
+                                cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            return _drive(cfg, spec, client_t, batch, seconds)
+        finally:
+            proc.send_signal(signal.SIGKILL)  # no final snapshot needed for a benchmark
+            proc.wait()
+            router.close()
+
+
+def _drive(cfg, spec, client_t, batch, seconds) -> dict:
+    keys = Keys(cfg.run.name)
+    rng = np.random.default_rng(1)
+    pool = _chunks(rng, 4, 250, spec.image_size)
+    with open_session(client_t) as session:
+        client = ReplayClient(session, keys, spec, timeout_s=10)
+        deadline = time.time() + 60
+        while True:
+            try:
+                client.stats()
+                break
+            except TimeoutError:
+                if time.time() > deadline:
+                    raise
+        writer = TransitionWriter(session, keys, spec, "bench")
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds or writer.next_seq * 250 < 2000:
+            writer.send(0, pool[n % len(pool)])
+            n += 1
+        writer.wait_acked(writer.next_seq - 1, 60)
+        insert_rate = n * 250 / (time.perf_counter() - t0)
+        prefetch = Prefetcher(client, batch, depth=2)  # as the learner reads: two queries in flight
+        got, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            prefetch.get(10.0)
+            got += 1
+        sample_rate = got / (time.perf_counter() - t0)
+        prefetch.close()
+        writer.close()
+    return {"zenoh_inserted_transitions_per_s": insert_rate, "zenoh_sampled_batches_per_s": sample_rate}
+
+
+def run_replay_bench(cfg: Config, batch: int = 128, repeats: int = 5, samples: int = 300,
+                     seconds: float = 5.0) -> dict:
+    tune_allocator()  # the same allocator settings for ours and cpprb, as the services run with
+    out = {"capacity": cfg.replay.capacity, "image_size": cfg.sim.image_size, "frame_stack": cfg.sim.frame_stack,
+           "batch": batch, "cpu_count": os.cpu_count()}
+    out.update(bench_in_process(cfg, batch, repeats, samples))
+    out.update(bench_zenoh(cfg, batch, seconds))
+    return out
