@@ -1,0 +1,244 @@
+"""Episodes on disk: the expert data the replay server seeds itself with.
+
+A directory holds one compressed `.npz` per episode and a `manifest.json`:
+
+    <dir>/manifest.json
+    <dir>/episode_000000.npz
+    <dir>/episode_000001.npz ...
+
+Each episode file has, for an episode of T actions (T >= 1):
+
+    depth_mm    (T+1, H, W)    uint16  observed depth in millimetres (`spec.quantize_depth`):
+                                       the reset frame, then the frame after every action
+    pos         (T+1, 4)       float32 P_t for the same T+1 observations
+    action      (T, 2)         float32 the [-1, 1]^2 action taken after observation t
+    reward      (T,)           float32 reward of that step
+    terminated  (T,)           bool    the episode ended there (goal or collision)
+    truncated   (T,)           bool    the episode was cut there (time limit); exactly one of
+                                       terminated/truncated is true, at the last step only
+    rgb         (T+1, H, W, 3) uint8   only when the manifest says "has_rgb": true
+
+`manifest.json`:
+
+    {"format": "sesa-episodes", "version": 1,
+     "spec": {"image_size": H, "depth_max_m": 5.0,
+              "fields": {"depth_mm": {"shape": [H, W], "dtype": "uint16", "unit": "mm"},
+                         "pos": {"shape": [4], "dtype": "float32"},
+                         "action": {"shape": [2], "dtype": "float32"},
+                         "rgb": {...}   (only with has_rgb)}},
+     "has_rgb": false, "episode_count": N, "steps": total T,
+     "episodes": [{"file": "episode_000000.npz", "sha256": "...", "bytes": 123, "steps": T,
+                   ...per-episode facts the writer was given (seed, success, ...)}],
+     "meta": {...free-form: the configs that produced the data}}
+
+Every file (episode or manifest) is written atomically: a temporary file in the same
+directory, fsync, rename, fsync of the directory; the manifest is rewritten after each
+episode, so a crash leaves a consistent, shorter data set. The reader checks the format
+version, the spec against the caller's, each file's sha256, and every array's dtype and
+shape, and raises `EpisodeFormatError` naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from common.spec import ACTION, DEPTH, POS, RGB, Spec
+
+DEPTH_MM = "depth_mm"  # the wire's name for depth as uint16 millimetres
+FORMAT = "sesa-episodes"
+VERSION = 1
+MANIFEST = "manifest.json"
+
+
+class EpisodeFormatError(ValueError):
+    """An episode directory or file is corrupt, inconsistent, or does not match the spec."""
+
+
+@dataclass
+class Episode:
+    depth_mm: np.ndarray       # (T+1, H, W) uint16 mm
+    pos: np.ndarray            # (T+1, 4) float32
+    action: np.ndarray         # (T, 2) float32
+    reward: np.ndarray         # (T,) float32
+    terminated: np.ndarray     # (T,) bool
+    truncated: np.ndarray      # (T,) bool
+    rgb: np.ndarray | None = None  # (T+1, H, W, 3) uint8
+
+    @property
+    def steps(self) -> int:
+        return int(self.action.shape[0])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {DEPTH_MM: self.depth_mm, POS: self.pos, ACTION: self.action, "reward": self.reward,
+               "terminated": self.terminated, "truncated": self.truncated}
+        if self.rgb is not None:
+            out[RGB] = self.rgb
+        return out
+
+
+def spec_fields(spec: Spec, has_rgb: bool) -> dict[str, dict]:
+    """The per-frame fields of the stored format, derived from the observation spec."""
+    fields = {DEPTH_MM: {"shape": list(spec[DEPTH].shape), "dtype": "uint16", "unit": "mm"},
+              POS: {"shape": list(spec[POS].shape), "dtype": str(spec[POS].dtype)},
+              ACTION: {"shape": list(spec[ACTION].shape), "dtype": str(spec[ACTION].dtype)}}
+    if has_rgb:
+        fields[RGB] = {"shape": list(spec[RGB].shape), "dtype": str(spec[RGB].dtype)}
+    return fields
+
+
+def _expected(fields: dict[str, dict], steps: int) -> dict[str, tuple[tuple[int, ...], str]]:
+    exp = {key: ((steps + (0 if key == ACTION else 1), *f["shape"]), f["dtype"]) for key, f in fields.items()}
+    exp.update({"reward": ((steps,), "float32"), "terminated": ((steps,), "bool"), "truncated": ((steps,), "bool")})
+    return exp
+
+
+def check_episode(arrays: dict[str, np.ndarray], fields: dict[str, dict], where: str) -> int:
+    """Validate one episode's arrays against the stored fields; returns its step count."""
+    if ACTION not in arrays or arrays[ACTION].ndim < 1:
+        raise EpisodeFormatError(f"{where}: no '{ACTION}' array")
+    steps = int(arrays[ACTION].shape[0])
+    if steps < 1:
+        raise EpisodeFormatError(f"{where}: an episode needs at least one step")
+    expected = _expected(fields, steps)
+    if set(arrays) != set(expected):
+        raise EpisodeFormatError(f"{where}: arrays {sorted(arrays)} != expected {sorted(expected)}")
+    for key, (shape, dtype) in expected.items():
+        a = arrays[key]
+        if a.shape != shape or str(a.dtype) != dtype:
+            raise EpisodeFormatError(f"{where}: '{key}' is {a.dtype}{list(a.shape)}, expected {dtype}{list(shape)}")
+    done = arrays["terminated"] | arrays["truncated"]
+    if done[:-1].any() or not done[-1] or (arrays["terminated"][-1] and arrays["truncated"][-1]):
+        raise EpisodeFormatError(f"{where}: exactly one of terminated/truncated must be set, at the last step only")
+    if not np.isfinite(arrays["reward"]).all() or not np.isfinite(arrays[POS]).all():
+        raise EpisodeFormatError(f"{where}: reward/pos contain NaN or inf")
+    return steps
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+class EpisodeWriter:
+    """Writes episodes one by one; use as a context manager or call `close()`."""
+
+    def __init__(self, out: str | Path, spec: Spec, store_rgb: bool = False,
+                 meta: dict[str, Any] | None = None, overwrite: bool = False):
+        self.dir = Path(out)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        if (self.dir / MANIFEST).exists():
+            if not overwrite:
+                raise FileExistsError(f"{self.dir} already holds episodes ({MANIFEST}); "
+                                      "pick another directory or pass overwrite=True")
+            for old in self.dir.glob("episode_*.npz"):
+                old.unlink()
+        self.fields = spec_fields(spec, store_rgb)
+        self.manifest = {"format": FORMAT, "version": VERSION,
+                         "spec": {"image_size": spec.image_size, "depth_max_m": spec.depth_max_m,
+                                  "fields": self.fields},
+                         "has_rgb": store_rgb, "episode_count": 0, "steps": 0, "episodes": [],
+                         "meta": meta or {}}
+        self._write_manifest()
+
+    def add(self, episode: Episode, **facts: Any) -> str:
+        """Validate, write atomically, record in the manifest; `facts` (JSON values) go in its entry."""
+        name = f"episode_{self.manifest['episode_count']:06d}.npz"
+        arrays = episode.arrays()
+        steps = check_episode(arrays, self.fields, name)
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        data = buf.getvalue()
+        _atomic_write(self.dir / name, data)
+        self.manifest["episodes"].append({"file": name, "sha256": hashlib.sha256(data).hexdigest(),
+                                          "bytes": len(data), "steps": steps, **facts})
+        self.manifest["episode_count"] += 1
+        self.manifest["steps"] += steps
+        self._write_manifest()
+        return name
+
+    def _write_manifest(self) -> None:
+        _atomic_write(self.dir / MANIFEST, json.dumps(self.manifest, indent=1).encode())
+
+    def close(self) -> dict:
+        return self.manifest
+
+    def __enter__(self) -> "EpisodeWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_manifest(path: str | Path, spec: Spec | None = None) -> dict:
+    """The manifest of an episode directory, checked for format, version and (if given) the spec."""
+    file = Path(path) / MANIFEST
+    try:
+        manifest = json.loads(file.read_text())
+    except FileNotFoundError:
+        raise EpisodeFormatError(f"{path}: no {MANIFEST}; not an episode directory") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise EpisodeFormatError(f"{file}: not valid JSON ({e})") from None
+    if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
+        raise EpisodeFormatError(f"{file}: format {manifest.get('format')!r} version {manifest.get('version')!r}, "
+                                 f"this reader knows {FORMAT!r} version {VERSION}")
+    if len(manifest["episodes"]) != manifest["episode_count"]:
+        raise EpisodeFormatError(f"{file}: episode_count {manifest['episode_count']} but "
+                                 f"{len(manifest['episodes'])} entries")
+    if spec is not None:
+        want = spec_fields(spec, manifest["has_rgb"])
+        if manifest["spec"]["fields"] != want:
+            raise EpisodeFormatError(f"{file}: stored fields {manifest['spec']['fields']} do not match "
+                                     f"the configured spec {want}")
+    return manifest
+
+
+def load_episode(path: str | Path, entry: dict, fields: dict[str, dict]) -> Episode:
+    file = Path(path) / entry["file"]
+    try:
+        data = file.read_bytes()
+    except FileNotFoundError:
+        raise EpisodeFormatError(f"{file}: listed in the manifest but missing") from None
+    if hashlib.sha256(data).hexdigest() != entry["sha256"]:
+        raise EpisodeFormatError(f"{file}: sha256 mismatch (corrupt or modified)")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except Exception as e:  # a file that hashes right but does not parse was written wrong
+        raise EpisodeFormatError(f"{file}: cannot be read as .npz ({e})") from None
+    if check_episode(arrays, fields, str(file)) != entry["steps"]:
+        raise EpisodeFormatError(f"{file}: {arrays[ACTION].shape[0]} steps, manifest says {entry['steps']}")
+    return Episode(depth_mm=arrays[DEPTH_MM], pos=arrays[POS], action=arrays[ACTION], reward=arrays["reward"],
+                   terminated=arrays["terminated"], truncated=arrays["truncated"], rgb=arrays.get(RGB))
+
+
+def iter_episodes(path: str | Path, spec: Spec | None = None) -> Iterator[tuple[dict, Episode]]:
+    """(manifest entry, episode) for every episode, each verified before it is yielded."""
+    manifest = read_manifest(path, spec)
+    for entry in manifest["episodes"]:
+        yield entry, load_episode(path, entry, manifest["spec"]["fields"])
+
+
+def read_episodes(path: str | Path, spec: Spec | None = None) -> list[dict[str, np.ndarray]]:
+    """Every episode as a dict of its arrays (the keys above), verified; what the replay server loads."""
+    return [episode.arrays() for _, episode in iter_episodes(path, spec)]

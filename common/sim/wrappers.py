@@ -1,0 +1,85 @@
+"""The policy's view of the env: S_t (a stack of K depth maps) and P_t, with a depth-source seam.
+
+`DepthSource.predict(rgb, true_depth)` turns camera frames into metric depth maps. The
+wrapper always hands it both the RGB batch and the renderer's ground truth; `OracleDepth`
+returns the ground truth (the ablation and the expert-data path), a model-based source
+(the depth server's client) ignores it and predicts from RGB. Swapping one for the other
+changes nothing else.
+
+`DepthStack` keeps the K most recent maps, oldest first; at reset the first map fills all
+K slots. Its observation is {stack: (K, H, W) float32 m, pos: (4,) float32}: the policy
+never reads RGB or ground-truth depth directly.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import gymnasium as gym
+import numpy as np
+
+from common.config import SimConfig
+from common.sim.env import NavEnv
+from common.spec import DEPTH, POS, RGB, STACK, make_spec
+
+
+class DepthSource(abc.ABC):
+    @abc.abstractmethod
+    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+        """rgb (N, H, W, 3) uint8 [, true_depth (N, H, W) float32 m] -> depth (N, H, W) float32 m.
+
+        `true_depth` is the renderer's ground truth; only an oracle may read it.
+        """
+
+
+class OracleDepth(DepthSource):
+    """The renderer's depth, unchanged: the upper bound a depth model can reach."""
+
+    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+        if true_depth is None:
+            raise ValueError("OracleDepth needs the ground-truth depth batch (true_depth)")
+        if true_depth.shape != rgb.shape[:3]:
+            raise ValueError(f"true_depth {true_depth.shape} does not match rgb {rgb.shape}")
+        return np.asarray(true_depth, dtype=np.float32)
+
+
+class DepthStack(gym.Wrapper):
+    def __init__(self, env: gym.Env, depth_source: DepthSource, sim: SimConfig):
+        super().__init__(env)
+        spec = make_spec(sim)
+        self.depth_source = depth_source
+        self.observation_space = gym.spaces.Dict({
+            key: gym.spaces.Box(spec[key].low, spec[key].high, spec[key].shape, spec[key].dtype)
+            for key in spec.policy_obs})
+        self._stack = spec[STACK].zeros()
+
+    def _depth(self, obs: dict) -> np.ndarray:
+        depth = self.depth_source.predict(obs[RGB][None], obs[DEPTH][None])
+        if depth.shape != (1,) + self._stack.shape[1:]:
+            raise ValueError(f"depth source returned {depth.shape}, expected (1, {self._stack.shape[1:]})")
+        return depth[0]
+
+    def _policy_obs(self, obs: dict) -> dict:
+        return {STACK: self._stack.copy(), POS: obs[POS]}
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._stack[:] = self._depth(obs)[None]
+        return self._policy_obs(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._stack[:-1] = self._stack[1:]
+        self._stack[-1] = self._depth(obs)
+        return self._policy_obs(obs), reward, terminated, truncated, info
+
+
+def make_env(sim: SimConfig, depth_source: DepthSource | None = None, **env_kwargs) -> DepthStack:
+    """The policy env: NavEnv + DepthStack. Without a depth source, sim.depth_source decides
+    ("oracle" -> OracleDepth; "model" needs the depth service's client passed in)."""
+    if depth_source is None:
+        if sim.depth_source != "oracle":
+            raise ValueError(f"sim.depth_source={sim.depth_source!r} needs a DepthSource instance "
+                             "(the depth service client); only 'oracle' is built in")
+        depth_source = OracleDepth()
+    return DepthStack(NavEnv(sim, **env_kwargs), depth_source, sim)

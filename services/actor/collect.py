@@ -1,0 +1,75 @@
+"""Expert data collection (`sesa collect-expert`): the expert drives the real, rendering env.
+
+Episode seeds come from the run's master seed (`expert_seeds`), so the same config writes
+the same data. Every episode is kept, successes and failures alike, with its outcome in
+the manifest entry; the stored depth is the camera's ground truth (quantised to mm), the
+frames the replay server stacks into S_t.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from common.config import Config, to_dict
+from common.episodes import Episode, EpisodeWriter
+from common.sim.env import NavEnv
+from common.spec import DEPTH, POS, RGB, make_spec, quantize_depth
+from services.actor.expert import Expert, ExpertStats, expert_seeds
+
+
+def record_episode(env: NavEnv, expert: Expert, seed: int, store_rgb: bool) -> tuple[Episode, dict]:
+    obs, _ = env.reset(seed=seed)
+    expert.reset(env)
+    depth, pos, rgb = [quantize_depth(obs[DEPTH])], [obs[POS]], [obs[RGB]]
+    actions, rewards, terms, truncs = [], [], [], []
+    while True:
+        action = expert.act(env)
+        obs, reward, terminated, truncated, info = env.step(action)
+        depth.append(quantize_depth(obs[DEPTH]))
+        pos.append(obs[POS])
+        if store_rgb:
+            rgb.append(obs[RGB])
+        actions.append(action)
+        rewards.append(reward)
+        terms.append(terminated)
+        truncs.append(truncated)
+        if terminated or truncated:
+            break
+    episode = Episode(depth_mm=np.stack(depth), pos=np.stack(pos).astype(np.float32),
+                      action=np.stack(actions).astype(np.float32), reward=np.array(rewards, np.float32),
+                      terminated=np.array(terms, bool), truncated=np.array(truncs, bool),
+                      rgb=np.stack(rgb) if store_rgb else None)
+    facts = {"seed": seed, "success": bool(info["success"]), "collision": bool(info["collision"]),
+             "truncated": bool(truncated), "return": float(np.sum(rewards)),
+             "path_length_m": float(info["path_length_m"]), "optimal_path_m": float(info["optimal_path_m"])}
+    return episode, facts
+
+
+def collect_expert(cfg: Config, episodes: int, out: str | Path) -> dict:
+    """Run the expert for `episodes` seeded episodes and write them to `out`; returns a summary."""
+    if episodes < 1:
+        raise ValueError(f"episodes={episodes} must be >= 1")
+    t0 = time.perf_counter()
+    env, expert = NavEnv(cfg.sim), Expert(cfg.expert)
+    stats = ExpertStats(0, 0, 0, 0, 0)
+    meta = {"source": "expert", "run_seed": cfg.run.seed, "sim": to_dict(cfg.sim), "expert": to_dict(cfg.expert)}
+    try:
+        with EpisodeWriter(out, make_spec(cfg.sim), cfg.expert.store_rgb, meta) as writer, \
+                tqdm(total=episodes, desc="expert episodes", unit="ep") as bar:
+            for seed in expert_seeds(cfg.run.seed, episodes):
+                episode, facts = record_episode(env, expert, seed, cfg.expert.store_rgb)
+                writer.add(episode, **facts)
+                stats.episodes += 1
+                stats.steps += episode.steps
+                stats.successes += facts["success"]
+                stats.collisions += facts["collision"]
+                stats.timeouts += facts["truncated"]
+                bar.update(1)
+                bar.set_postfix(success=f"{stats.successes / stats.episodes:.0%}")
+    finally:
+        env.close()
+    return {**stats.rates(), "seconds": round(time.perf_counter() - t0, 2)}

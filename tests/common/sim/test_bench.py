@@ -1,0 +1,19 @@
+"""The env benchmark: figures present and mutually consistent (a smoke run, not a speed gate)."""
+
+import pytest
+
+from common.config import SimConfig
+from common.sim.bench import run_env_bench
+
+
+def test_bench_reports_consistent_costs():
+    out = run_env_bench(SimConfig(image_size=32), steps=150, repeats=1)
+    assert {"steps_per_s", "step_ms", "render_ms", "physics_ms", "reset_ms", "step_to_render"} <= set(out)
+    assert 0 < out["physics_ms"] < out["step_ms"]
+    assert 0 < out["render_ms"] < out["step_ms"]  # a full step contains one render
+    assert out["step_to_render"] == pytest.approx(out["step_ms"] / out["render_ms"], rel=0.01)
+
+
+def test_bench_refuses_empty_runs():
+    with pytest.raises(ValueError):
+        run_env_bench(SimConfig(), steps=0)

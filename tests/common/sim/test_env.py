@@ -1,0 +1,213 @@
+"""The navigation env: API conformance, determinism, sensors, termination, frame stack."""
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import common.sim  # noqa: F401  (registers SesaNav-v0)
+from common.config import SimConfig
+from common.sim.env import NavEnv
+from common.sim.layout import BLACK, BOX, MATTE, MIRROR, Layout, Obstacle
+from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M
+from common.sim.wrappers import DepthSource, OracleDepth, make_env
+from common.spec import DEPTH, LIDAR, POS, RGB, STACK, ROBOT_RADIUS_M, make_spec
+
+FORWARD = np.array([1.0, 0.0], np.float32)      # full speed ahead, no turn
+SPIN = np.array([-1.0, 1.0], np.float32)        # v = 0, full turn rate
+FAR_GOAL = (-2.0, -2.0)
+
+
+def _box_ahead(material: str, face_x: float) -> Layout:
+    """The robot at the origin facing +x, one 0.4 x 0.6 m box whose near face is at x = face_x."""
+    rgba = {MATTE: (0.5, 0.5, 0.5, 1.0), BLACK: (0.02, 0.02, 0.02, 1.0), MIRROR: (0.78, 0.79, 0.82, 1.0)}[material]
+    box = Obstacle(BOX, face_x + 0.2, 0.0, 0.0, (0.2, 0.3), 0.5, material, rgba)
+    return Layout((box,), (0.0, 0.0, 0.0), FAR_GOAL)
+
+
+def _empty(goal=(1.0, 0.0)) -> Layout:
+    return Layout((), (0.0, 0.0, 0.0), goal)
+
+
+def test_check_env_passes_on_the_registered_env():
+    env = gymnasium.make("SesaNav-v0", config=SimConfig(image_size=32))
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_observation_matches_the_spec():
+    cfg = SimConfig(image_size=48, lidar_beams=16)
+    env = NavEnv(cfg)
+    obs, info = env.reset(seed=3)
+    spec = make_spec(cfg)
+    for key in (RGB, DEPTH, POS, LIDAR):
+        assert obs[key].shape == spec[key].shape and obs[key].dtype == spec[key].dtype, key
+    assert env.observation_space.contains(obs)
+    assert {"success", "collision", "path_length_m", "closest_obstacle_m", "optimal_path_m"} <= set(info)
+    assert info["optimal_path_m"] >= cfg.min_start_goal_m - 0.1
+    env.close()
+
+
+def _rollout(env: NavEnv, actions: np.ndarray):
+    """Yields every observation/reward/flags tuple; resets (unseeded) when an episode ends."""
+    for a in actions:
+        obs, reward, terminated, truncated, _ = env.step(a)
+        yield obs, reward, terminated, truncated
+        if terminated or truncated:
+            yield env.reset()[0], 0.0, False, False
+
+
+def test_same_seed_is_byte_identical_and_envs_do_not_interfere():
+    cfg = SimConfig(image_size=32)
+    a, b, other = NavEnv(cfg), NavEnv(cfg), NavEnv(cfg)
+    first_a, first_b = a.reset(seed=11)[0], b.reset(seed=11)[0]
+    first_other = other.reset(seed=12)[0]
+    assert all(np.array_equal(first_a[k], first_b[k]) for k in first_a)
+    assert not np.array_equal(first_a[RGB], first_other[RGB])
+    assert a.layout != other.layout
+    actions = np.random.default_rng(0).uniform(-1, 1, (200, 2)).astype(np.float32)
+    noise = np.random.default_rng(1).uniform(-1, 1, (200, 2)).astype(np.float32)
+    steps_b = _rollout(b, actions)
+    steps_other = _rollout(other, noise)
+    for step_a in _rollout(a, actions):  # interleaved: a, other, b share one process
+        next(steps_other, None)
+        step_b = next(steps_b)
+        for k in step_a[0]:
+            assert step_a[0][k].tobytes() == step_b[0][k].tobytes(), k
+        assert step_a[1:] == step_b[1:]
+    for env in (a, b, other):
+        env.close()
+
+
+@pytest.mark.parametrize("material,echo", [(MATTE, True), (BLACK, False), (MIRROR, False)])
+def test_lidar_misses_black_and_mirror_while_the_camera_sees_them(material, echo):
+    cfg = SimConfig()
+    env = NavEnv(cfg)
+    face_x = 1.0
+    obs, _ = env.reset(options={"layout": _box_ahead(material, face_x)})
+    beam0 = float(obs[LIDAR][0])  # beam 0 points straight ahead
+    if echo:
+        assert beam0 == pytest.approx(face_x - LIDAR_XYZ_M[0], abs=0.02)
+    else:
+        assert beam0 == pytest.approx(cfg.lidar_range_m)  # no echo, not the wall behind it
+    h = cfg.image_size // 2
+    centre = obs[DEPTH][h - 4:h + 4, h - 4:h + 4]
+    assert np.allclose(centre, face_x - CAMERA_X_M, atol=0.02)
+    side = obs[LIDAR][len(obs[LIDAR]) // 4]  # beam 90 deg left sees the wall 2.5 m away
+    assert side == pytest.approx(2.5, abs=0.05)
+    env.close()
+
+
+def test_collision_terminates_with_the_collision_reward():
+    cfg = SimConfig(reward_collision=-7.0)
+    env = NavEnv(cfg)
+    env.reset(options={"layout": _box_ahead(MATTE, 0.4)})
+    for step in range(1, 100):
+        _, reward, terminated, truncated, info = env.step(FORWARD)
+        if terminated:
+            break
+        assert reward == 0.0 and info["closest_obstacle_m"] > 0
+    gap = 0.4 - ROBOT_RADIUS_M  # metres to drive before the disc touches the face
+    per_step = 0.22 * cfg.control_period_s
+    assert step == int(np.ceil(gap / per_step))
+    assert info["collision"] and not info["success"] and not truncated
+    assert reward == -7.0
+    assert info["path_length_m"] == pytest.approx(step * per_step)
+    env.close()
+
+
+def test_reaching_the_goal_terminates_with_the_goal_reward_and_shaping_adds_up():
+    cfg = SimConfig(reward_goal=50.0, shaping_progress=2.0, shaping_step=-0.01)
+    env = NavEnv(cfg)
+    env.reset(options={"layout": _empty(goal=(1.0, 0.0))})
+    rewards = []
+    while True:
+        _, reward, terminated, truncated, info = env.step(FORWARD)
+        rewards.append(reward)
+        if terminated or truncated:
+            break
+    assert terminated and info["success"] and not info["collision"]
+    per_step = 0.22 * cfg.control_period_s
+    assert len(rewards) == int(np.ceil((1.0 - cfg.goal_radius_m) / per_step))
+    progress = len(rewards) * per_step
+    assert sum(rewards) == pytest.approx(50.0 + 2.0 * progress - 0.01 * len(rewards), abs=1e-6)
+    assert rewards[-1] == pytest.approx(50.0 + 2.0 * per_step - 0.01, abs=1e-6)
+    env.close()
+
+
+def test_sparse_reward_by_default():
+    env = NavEnv(SimConfig())
+    env.reset(options={"layout": _empty(goal=(1.5, 0.0))})
+    assert [env.step(FORWARD)[1] for _ in range(10)] == [0.0] * 10
+    env.close()
+
+
+def test_truncation_at_max_episode_steps():
+    env = NavEnv(SimConfig(max_episode_steps=5))
+    env.reset(options={"layout": _empty()})
+    flags = [env.step(SPIN)[2:4] for _ in range(5)]
+    assert flags == [(False, False)] * 4 + [(False, True)]
+    obs, _ = env.reset(options={"layout": _empty()})
+    assert env.step(SPIN)[3] is False  # the counter restarts with the episode
+    env.close()
+
+
+def test_previous_twist_and_goal_bearing_in_pos():
+    env = NavEnv(SimConfig())
+    obs, _ = env.reset(options={"layout": _empty(goal=(0.0, 1.0))})
+    assert obs[POS][0] == pytest.approx(1.0, abs=1e-5)
+    assert obs[POS][1] == pytest.approx(np.pi / 2, abs=1e-5)  # goal to the left
+    obs = env.step(SPIN)[0]
+    assert obs[POS][2] == pytest.approx(0.0, abs=1e-6) and obs[POS][3] == pytest.approx(2.84, abs=1e-5)
+    env.close()
+
+
+class _Recorder(DepthSource):
+    def __init__(self):
+        self.seen = []
+
+    def predict(self, rgb, true_depth=None):
+        self.seen.append(true_depth[0].copy())
+        return true_depth + 0.0
+
+
+def test_frame_stack_is_oldest_first_and_filled_at_reset():
+    cfg = SimConfig(image_size=24, frame_stack=3)
+    recorder = _Recorder()
+    env = make_env(cfg, depth_source=recorder)
+    obs, _ = env.reset(seed=5)
+    assert set(obs) == {STACK, POS}
+    assert obs[STACK].shape == (3, 24, 24) and obs[STACK].dtype == np.float32
+    assert all(np.array_equal(obs[STACK][k], recorder.seen[0]) for k in range(3))
+    for t in range(1, 6):
+        obs, *_ = env.step(SPIN)  # spinning changes the view every step
+        want = [recorder.seen[max(t - 2 + k, 0)] for k in range(3)]
+        assert all(np.array_equal(obs[STACK][k], want[k]) for k in range(3)), t
+    assert not np.array_equal(obs[STACK][0], obs[STACK][2])
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
+def test_oracle_depth_needs_ground_truth():
+    rgb = np.zeros((2, 8, 8, 3), np.uint8)
+    with pytest.raises(ValueError):
+        OracleDepth().predict(rgb)
+    depth = np.ones((2, 8, 8), np.float32)
+    assert np.array_equal(OracleDepth().predict(rgb, depth), depth)
+    with pytest.raises(ValueError, match="needs a DepthSource"):
+        make_env(SimConfig(depth_source="model"))
+
+
+def test_camera_off_changes_only_the_images():
+    cfg = SimConfig(image_size=24)
+    on, off = NavEnv(cfg), NavEnv(cfg, render_camera=False)
+    a, b = on.reset(seed=2)[0], off.reset(seed=2)[0]
+    assert not b[RGB].any() and not b[DEPTH].any() and a[RGB].any()
+    for action in np.random.default_rng(0).uniform(-1, 1, (50, 2)).astype(np.float32):
+        (a, ra, ta, ua, _), (b, rb, tb, ub, _) = on.step(action), off.step(action)
+        assert np.array_equal(a[POS], b[POS]) and np.array_equal(a[LIDAR], b[LIDAR])
+        assert (ra, ta, ua) == (rb, tb, ub)
+        if ta or ua:
+            break
+    on.close()
+    off.close()

@@ -1,0 +1,65 @@
+"""The privileged expert: near-perfect over 200 seeded episodes; collection writes valid data."""
+
+import numpy as np
+import pytest
+
+from common.config import Config, ExpertConfig, SimConfig
+from common.episodes import iter_episodes, read_manifest
+from common.sim.env import NavEnv
+from common.sim.layout import BOX, MATTE, Layout, Obstacle
+from common.spec import make_spec
+from services.actor.collect import collect_expert
+from services.actor.expert import Expert, evaluate_expert, expert_seeds
+
+
+def test_expert_succeeds_over_200_seeded_episodes():
+    stats = evaluate_expert(SimConfig(), ExpertConfig(), expert_seeds(0, 200))
+    rates = stats.rates()
+    print(f"\nexpert over 200 episodes: {rates}")
+    assert stats.episodes == 200
+    assert rates["success_rate"] >= 0.95
+    assert rates["collision_rate"] <= 0.03
+
+
+def test_expert_goes_around_a_wall_it_cannot_drive_through():
+    wall = Obstacle(BOX, 0.0, -0.6, 0.0, (0.1, 1.9), 0.5, MATTE, (0.5, 0.5, 0.5, 1.0))
+    env, expert = NavEnv(SimConfig(), render_camera=False), Expert(ExpertConfig())
+    env.reset(options={"layout": Layout((wall,), (-1.0, 0.0, 0.0), (1.0, 0.0))})
+    expert.reset(env)
+    ys = []
+    for _ in range(500):
+        action = expert.act(env)
+        assert action.dtype == np.float32 and np.all(np.abs(action) <= 1.0)
+        _, _, terminated, truncated, info = env.step(action)
+        ys.append(env.pose[1])
+        if terminated or truncated:
+            break
+    assert info["success"]
+    assert max(ys) > 1.3  # it went round the top end of the wall (y up to 1.3)
+    env.close()
+
+
+def test_expert_needs_a_plan():
+    with pytest.raises(RuntimeError, match="reset"):
+        Expert(ExpertConfig()).act(NavEnv(SimConfig(), render_camera=False))
+
+
+def test_collect_writes_valid_deterministic_episodes(tmp_path):
+    cfg = Config()
+    cfg.sim.image_size = 24
+    cfg.expert.store_rgb = True
+    summary = collect_expert(cfg, 3, tmp_path / "a")
+    assert set(summary) == {"episodes", "steps", "success_rate", "collision_rate", "timeout_rate",
+                            "mean_steps", "seconds"}
+    assert summary["episodes"] == 3 and summary["success_rate"] == 1.0
+    spec = make_spec(cfg.sim)
+    steps = 0
+    for entry, ep in iter_episodes(tmp_path / "a", spec):
+        assert ep.depth_mm.shape == (ep.steps + 1, 24, 24) and ep.rgb.shape == (ep.steps + 1, 24, 24, 3)
+        assert ep.depth_mm.min() > 0  # rendered, not the camera-off zeros
+        assert entry["success"] and ep.terminated[-1] and ep.reward[-1] == cfg.sim.reward_goal
+        steps += ep.steps
+    assert steps == summary["steps"]
+    collect_expert(cfg, 3, tmp_path / "b")
+    sums = [[e["sha256"] for e in read_manifest(tmp_path / d)["episodes"]] for d in ("a", "b")]
+    assert sums[0] == sums[1]  # same run seed, same bytes
