@@ -43,13 +43,13 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
+from common.durable import atomic_write_bytes
 from common.spec import ACTION, DEPTH, POS, RGB, Spec
 
 DEPTH_MM = "depth_mm"  # the wire's name for depth as uint16 millimetres
@@ -122,24 +122,6 @@ def check_episode(arrays: dict[str, np.ndarray], fields: dict[str, dict], where:
     return steps
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-
-
 class EpisodeWriter:
     """Writes episodes one by one; use as a context manager or call `close()`."""
 
@@ -169,7 +151,7 @@ class EpisodeWriter:
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         data = buf.getvalue()
-        _atomic_write(self.dir / name, data)
+        atomic_write_bytes(self.dir / name, data)
         self.manifest["episodes"].append({"file": name, "sha256": hashlib.sha256(data).hexdigest(),
                                           "bytes": len(data), "steps": steps, **facts})
         self.manifest["episode_count"] += 1
@@ -178,7 +160,7 @@ class EpisodeWriter:
         return name
 
     def _write_manifest(self) -> None:
-        _atomic_write(self.dir / MANIFEST, json.dumps(self.manifest, indent=1).encode())
+        atomic_write_bytes(self.dir / MANIFEST, json.dumps(self.manifest, indent=1).encode())
 
     def close(self) -> dict:
         return self.manifest

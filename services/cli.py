@@ -17,6 +17,8 @@ import json
 import sys
 
 from common.config import Config, ConfigError, describe, dump_yaml, load_config
+from common.durable import CorruptFileError
+from common.episodes import EpisodeFormatError
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -28,7 +30,7 @@ def _config_args(p: argparse.ArgumentParser) -> None:
 def _cmd_collect_expert(args: argparse.Namespace, cfg: Config) -> int:
     from services.actor.collect import collect_expert
 
-    summary = collect_expert(cfg, args.episodes or cfg.expert.episodes, args.out or cfg.expert.out)
+    summary = collect_expert(cfg, args.episodes or cfg.expert.episodes, args.out or cfg.expert.out, args.overwrite)
     print(json.dumps(summary))
     return 0
 
@@ -64,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("collect-expert", help="roll out the privileged expert and write its episodes to disk")
     p.add_argument("--episodes", type=int, help="episodes to collect (default: expert.episodes)")
     p.add_argument("--out", help="output directory (default: expert.out)")
+    p.add_argument("--overwrite", action="store_true", help="replace episodes already in the output directory")
     _config_args(p)
     p.set_defaults(func=_cmd_collect_expert)
 
@@ -95,7 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"sesa: config error: {e}", file=sys.stderr)
         return 2
-    return args.func(args, cfg)
+    try:
+        return args.func(args, cfg)
+    except (ConfigError, FileExistsError, EpisodeFormatError, CorruptFileError) as e:
+        print(f"sesa {args.command}: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

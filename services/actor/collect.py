@@ -15,7 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from common.config import Config, to_dict
-from common.episodes import Episode, EpisodeWriter
+from common.episodes import MANIFEST, Episode, EpisodeWriter, read_manifest
 from common.sim.env import NavEnv
 from common.spec import DEPTH, POS, RGB, make_spec, quantize_depth
 from services.actor.expert import Expert, ExpertStats, expert_seeds
@@ -49,16 +49,34 @@ def record_episode(env: NavEnv, expert: Expert, seed: int, store_rgb: bool) -> t
     return episode, facts
 
 
-def collect_expert(cfg: Config, episodes: int, out: str | Path) -> dict:
-    """Run the expert for `episodes` seeded episodes and write them to `out`; returns a summary."""
+def _summary(entries: list[dict]) -> dict:
+    stats = ExpertStats(len(entries), sum(e["success"] for e in entries), sum(e["collision"] for e in entries),
+                        sum(e["truncated"] for e in entries), sum(e["steps"] for e in entries))
+    return stats.rates()
+
+
+def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool = False) -> dict:
+    """Run the expert for `episodes` seeded episodes and write them to `out`; returns a summary.
+
+    A complete data set already in `out` from the same config is kept (the job is re-runnable);
+    a different or partial one is refused unless `overwrite`.
+    """
     if episodes < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
     t0 = time.perf_counter()
+    meta = {"source": "expert", "run_seed": cfg.run.seed, "sim": to_dict(cfg.sim), "expert": to_dict(cfg.expert)}
+    meta["expert"].pop("out")  # where it is written is not what it is
+    if (Path(out) / MANIFEST).exists() and not overwrite:
+        manifest = read_manifest(out, make_spec(cfg.sim))
+        if manifest["meta"] == meta and manifest["episode_count"] == episodes:
+            return {**_summary(manifest["episodes"]), "reused": str(out), "seconds": 0.0}
+        raise FileExistsError(f"{out} holds {manifest['episode_count']} episodes that are not these "
+                              f"{episodes} (other count or config); pass --overwrite to replace them "
+                              "or --out to write elsewhere")
     env, expert = NavEnv(cfg.sim), Expert(cfg.expert)
     stats = ExpertStats(0, 0, 0, 0, 0)
-    meta = {"source": "expert", "run_seed": cfg.run.seed, "sim": to_dict(cfg.sim), "expert": to_dict(cfg.expert)}
     try:
-        with EpisodeWriter(out, make_spec(cfg.sim), cfg.expert.store_rgb, meta) as writer, \
+        with EpisodeWriter(out, make_spec(cfg.sim), cfg.expert.store_rgb, meta, overwrite=overwrite) as writer, \
                 tqdm(total=episodes, desc="expert episodes", unit="ep") as bar:
             for seed in expert_seeds(cfg.run.seed, episodes):
                 episode, facts = record_episode(env, expert, seed, cfg.expert.store_rgb)
