@@ -59,9 +59,24 @@ REPLAY_SAMPLE_SECONDS = MetricDef("sesa_replay_sample_seconds", "histogram",
 REPLAY_SNAPSHOT_SECONDS = MetricDef("sesa_replay_snapshot_seconds", "histogram", "time to write a snapshot",
                                     buckets=(0.01, 0.1, 0.5, 1, 2.5, 5, 10, 30, 60, 120))
 
+# The learner.
+LEARNER_UPDATES = MetricDef("sesa_learner_updates_total", "counter", "SAC updates applied")
+LEARNER_SKIPPED = MetricDef("sesa_learner_skipped_updates_total", "counter",
+                            "updates refused because a loss or gradient was not finite")
+LEARNER_BATCH_WAIT = MetricDef("sesa_learner_batch_wait_seconds", "histogram",
+                               "time the update loop waited for a batch", buckets=LATENCY_BUCKETS)
+LEARNER_LOSS = MetricDef("sesa_learner_loss", "gauge", "last loss, by loss (critic, actor, alpha)", ("loss",))
+LEARNER_ALPHA = MetricDef("sesa_learner_alpha", "gauge", "entropy temperature alpha")
+LEARNER_ENTROPY = MetricDef("sesa_learner_policy_entropy", "gauge", "policy entropy estimate -E[log pi] of the batch")
+LEARNER_WEIGHT_VERSION = MetricDef("sesa_learner_weight_version", "gauge", "version of the last weights broadcast")
+LEARNER_STAGE_SECONDS = MetricDef("sesa_learner_stage_seconds_total", "counter",
+                                  "wall time in each update stage (forward, backward, step)", ("stage",))
+
 ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, WIRE_REJECTS, WIRE_BYTES,
        REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_PRIORITY_UPDATES,
-       REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS)
+       REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS,
+       LEARNER_UPDATES, LEARNER_SKIPPED, LEARNER_BATCH_WAIT, LEARNER_LOSS, LEARNER_ALPHA, LEARNER_ENTROPY,
+       LEARNER_WEIGHT_VERSION, LEARNER_STAGE_SECONDS)
 
 
 class Metrics:

@@ -34,12 +34,7 @@ class ReplayClient:
 
     def sample(self, batch_size: int) -> dict[str, np.ndarray]:
         raw = self._query(self.keys.sample, encode(self.schemas["sample_request"], {"batch_size": batch_size}))
-        if peek_kind(raw) == "error":
-            err = decode(self.schemas["error"], raw)
-            if err["reason"] == "not_ready":
-                raise ReplayNotReady(err["message"])
-            raise WireError(err["reason"], f"replay refused the request: {err['message']}")
-        return decode(self.schemas["batch"], raw)
+        return _batch_or_raise(self.schemas, raw)
 
     def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
         self._prio.put(encode(self.schemas["priorities"], {"key": np.asarray(keys, np.int64),
@@ -49,6 +44,38 @@ class ReplayClient:
         return decode(self.schemas["stats"], self._query(self.keys.stats("replay"), b""))["values"]
 
 
+class LocalReplayClient:
+    """The ReplayClient interface over an in-process server: the same wire bytes, no transport.
+
+    For serial mode and tests (Sample Factory's serial mode): every message is still encoded
+    and decoded, so the checks are the ones the Zenoh path runs.
+    """
+
+    def __init__(self, server):
+        self.server = server
+        self.schemas = server.schemas
+
+    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
+        raw = self.server.handle_sample(encode(self.schemas["sample_request"], {"batch_size": batch_size}))
+        return _batch_or_raise(self.schemas, raw)
+
+    def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
+        self.server.handle_priorities(encode(self.schemas["priorities"], {
+            "key": np.asarray(keys, np.int64), "priority": np.asarray(priorities, np.float64)}))
+
+    def stats(self) -> dict:
+        return self.server.stats()
+
+
+def _batch_or_raise(schemas: dict, raw: bytes) -> dict[str, np.ndarray]:
+    if peek_kind(raw) == "error":
+        err = decode(schemas["error"], raw)
+        if err["reason"] == "not_ready":
+            raise ReplayNotReady(err["message"])
+        raise WireError(err["reason"], f"replay refused the request: {err['message']}")
+    return decode(schemas["batch"], raw)
+
+
 class Prefetcher:
     """Keeps up to `depth` sample queries in flight so the learner rarely waits for a batch.
 
@@ -56,7 +83,8 @@ class Prefetcher:
     that is not ready yet is retried with a short pause (counted in `not_ready`).
     """
 
-    def __init__(self, client: ReplayClient, batch_size: int, depth: int = 2, retry_s: float = 0.05):
+    def __init__(self, client: "ReplayClient | LocalReplayClient", batch_size: int, depth: int = 2,
+                 retry_s: float = 0.05):
         self.client, self.batch_size, self.retry_s = client, batch_size, retry_s
         self.ready: queue.Queue = queue.Queue(maxsize=depth)
         self.not_ready = 0

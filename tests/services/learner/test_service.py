@@ -1,0 +1,96 @@
+"""The learner service: batches from replay, priorities back, weights out, checkpoints, resume."""
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.config import load_config
+from common.networks import load_policy_params, make_policy
+from common.spec import make_spec
+from common.transport import Keys, open_session
+from common.wire import decode, make_schemas
+from services.learner.service import BatchSource, Learner
+from services.replay.client import LocalReplayClient
+from services.replay.server import ReplayServer, ZenohReplay
+from services.replay.table import Table
+from services.replay.bench import _chunks
+
+ROOT = Path(__file__).resolve().parents[3]
+TINY = ["sim.image_size=24", "learner.conv_channels=8", "learner.feature_dim=16", "learner.pos_features=16",
+        "learner.hidden_1=32", "learner.hidden_2=32", "learner.batch_size=16", "learner.device=cpu",
+        "learner.precision=fp32", "replay.min_size=1", "replay.capacity=2000", "replay.expert_dir=''",
+        "run.name=t"]
+
+
+def config(tmp_path, *extra):
+    return load_config(None, TINY + [f"run.dir={tmp_path}", *extra])
+
+
+def filled_server(cfg):
+    server = ReplayServer(cfg, Table(make_spec(cfg.sim), cfg.replay))
+    for i, chunk in enumerate(_chunks(np.random.default_rng(0), 4, 100, cfg.sim.image_size)):
+        chunk["reward"] = np.random.default_rng(i).normal(size=100).astype(np.float32)
+        server.table.insert(("a", 0), chunk)
+        server.limiter.inserted(100)
+    return server
+
+
+def test_updates_send_priorities_publish_versions_and_resume(tmp_path):
+    cfg = config(tmp_path, "learner.publish_every=2", "learner.checkpoint_every=3", "learner.max_updates=6")
+    server = filled_server(cfg)
+    versions = []
+    source = BatchSource(LocalReplayClient(server), cfg.learner.batch_size, depth=1)
+    learner = Learner(cfg, source, lambda st: versions.append(st.step) or st.step)
+    learner.run(threading.Event())
+    source.close()
+    assert learner.state.step == 6 and versions == [2, 4, 6]
+    assert server.stats()["sampled_batches"] >= 6
+    assert server.table.max_priority != 1.0  # |TD| priorities came back and were applied
+    ckpts = sorted(p.name for p in (tmp_path / "t" / "learner").glob("ckpt-*"))
+    assert ckpts == ["ckpt-000000000003.sesa", "ckpt-000000000006.sesa"]
+
+    cfg2 = config(tmp_path, "learner.publish_every=2", "learner.max_updates=8")
+    source = BatchSource(LocalReplayClient(server), cfg2.learner.batch_size, depth=1)
+    resumed = Learner(cfg2, source, lambda st: versions.append(st.step) or st.step)
+    assert resumed.state.step == 6 and resumed.resumed_from.name == "ckpt-000000000006.sesa"
+    resumed.run(threading.Event())
+    source.close()
+    assert versions == [2, 4, 6, 8]  # versions keep increasing across the restart
+
+
+def test_service_over_zenoh_broadcasts_weights_and_checkpoints_on_sigterm(zenoh_router, tmp_path):
+    cfg = config(tmp_path)
+    cfg.transport = zenoh_router
+    server = filled_server(cfg)
+    replay = ZenohReplay(server, Keys("t"))
+    got = []
+    session = open_session(zenoh_router)
+    schema = make_schemas(make_spec(cfg.sim))["weights"]
+    sub = session.declare_subscriber(Keys("t").weights, lambda s: got.append(decode(schema, s.payload.to_bytes())))
+    args = [sys.executable, "-m", "services.learner", *TINY, f"run.dir={tmp_path}", "learner.publish_every=5",
+            "transport.mode=client", f"transport.connect=[{zenoh_router.connect[0]}]"]
+    proc = subprocess.Popen(args, cwd=ROOT)
+    try:
+        deadline = time.time() + 90
+        while len(got) < 2 and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert len(got) >= 2, "no weight broadcasts"
+        versions = [m["version"] for m in got]
+        assert versions == sorted(versions) and versions[0] % 5 == 0
+        policy = make_policy(make_spec(cfg.sim), cfg.learner)
+        load_policy_params(policy, got[-1]["params"])  # the broadcast fits the actors' policy exactly
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0
+        assert list((tmp_path / "t" / "learner").glob("ckpt-*.sesa"))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sub.undeclare()
+        session.close()
+        replay.close()
