@@ -119,12 +119,19 @@ class LearnerConfig:
                                "non-finite gradients are always refused)", lo=0.0, hi=1e6)
     device: str = opt("auto", "where the learner runs: auto = CUDA when present, else CPU",
                       choices=("auto", "cpu", "cuda"))
-    precision: str = opt("auto", "autocast precision: auto = bf16 on CUDA or on a CPU with native bf16, else fp32",
+    precision: str = opt("auto", "autocast precision: auto = bf16 on CUDA with bf16 or on a CPU with AMX "
+                         "(AVX512-BF16 alone measured slower than fp32), else fp32",
                          choices=("auto", "fp32", "bf16"))
-    memory_format: str = opt("auto", "conv tensor layout: auto = channels_last when running bf16",
-                             choices=("auto", "contiguous", "channels_last"))
+    memory_format: str = opt("auto", "conv tensor layout: auto = channels_last on CPU and with bf16, "
+                             "contiguous for CUDA fp32", choices=("auto", "contiguous", "channels_last"))
     checkpoint_keep: int = opt(2, "checkpoints kept on disk; older ones are deleted after a good save",
                                lo=1, hi=1000)
+    checkpoint_every: int = opt(1000, "updates between checkpoints (0 = only on SIGTERM and at the end)",
+                                lo=0, hi=10**9)
+    checkpoint_dir: str = opt("", "where checkpoints go and are resumed from ('' = <run.dir>/<run.name>/learner)")
+    publish_every: int = opt(100, "updates between policy weight broadcasts", lo=1, hi=10**9)
+    prefetch: int = opt(2, "sample queries kept in flight so the update rarely waits for a batch", lo=1, hi=64)
+    max_updates: int = opt(0, "stop after this many updates in total (0 = run until stopped)", lo=0, hi=10**12)
 
     def check(self) -> None:
         if self.log_std_min >= self.log_std_max:

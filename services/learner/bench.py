@@ -1,0 +1,183 @@
+"""Learner throughput: updates/s per variant and precision, and where an update's time goes.
+
+`run_learner_bench(cfg)` times, for each variant and mode, `repeats` runs of `updates` SAC
+updates (modes taken round-robin, after warm-up) on one synthetic wire batch (64x64 x 4
+frames, batch 128 by default), split into
+  prep     decoding the wire `batch` message and `batch_from_wire` (what the learner pays per
+           sample when the replay server has the batch ready),
+  forward  Eq. 2 target, critic and actor forwards and the losses,
+  backward the gradients of the three losses,
+  step     the Adam steps and the Polyak update,
+and `publish`: `export_policy` plus encoding the wire `weights` message, once per repeat.
+Figures are medians over repeats. `python -m services.learner.bench` prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from common import wire
+from common.config import Config, load_config
+from common.spec import make_spec, quantize_depth
+from services.learner import sac
+
+# mode -> (precision, memory_format)
+MODES = {"fp32": ("fp32", "contiguous"), "fp32_cl": ("fp32", "channels_last"),
+         "bf16": ("bf16", "channels_last"), "bf16_contig": ("bf16", "contiguous")}
+VARIANTS = ("sesa", "sac_norm", "sac")
+STAGES = ("prep", "forward", "backward", "step")
+
+
+def synthetic_batch_message(spec, batch_size: int, seed: int = 0) -> bytes:
+    r = np.random.default_rng(seed)
+    k, s, b = spec.frame_stack, spec.image_size, batch_size
+    body = {"key": np.arange(b, dtype=np.int64), "prob": np.full(b, 1.0 / b), "weight": np.ones(b, np.float32),
+            "frames": quantize_depth(r.uniform(0.05, spec.depth_max_m, (b, k + 1, s, s))),
+            "pos": r.normal(size=(b, 4)).astype(np.float32), "action": r.uniform(-1, 1, (b, 2)).astype(np.float32),
+            "reward": r.normal(size=b).astype(np.float32), "done": r.uniform(size=b) < 0.02,
+            "next_pos": r.normal(size=(b, 4)).astype(np.float32)}
+    return wire.encode(wire.make_schemas(spec)["batch"], body)
+
+
+def _one_run(state: sac.LearnerState, schemas: dict, raw: bytes, updates: int, warmup: int) -> dict | None:
+    dev = state.runtime.device
+    for _ in range(warmup):  # oneDNN builds its primitives on the first calls
+        sac.update(state, sac.batch_from_wire(wire.decode(schemas["batch"], raw), dev))
+    if updates == 0:
+        return None
+    timer = sac.StageTimer(device=dev)
+    t0 = time.perf_counter()
+    for _ in range(updates):
+        with timer("prep"):
+            batch = sac.batch_from_wire(wire.decode(schemas["batch"], raw), dev)
+        state, _, _ = sac.update(state, batch, timer)
+    wall = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    wire.encode(schemas["weights"], {"version": state.step, "variant": state.cfg.variant,
+                                     "params": sac.export_policy(state)})
+    out = {stage: timer.seconds[stage] / updates for stage in STAGES}
+    out["publish"] = time.perf_counter() - t1
+    out["update"] = (wall - timer.seconds["prep"]) / updates
+    return out
+
+
+def run_learner_bench(cfg: Config | None = None, updates: int = 6, repeats: int = 5,
+                      variants: tuple[str, ...] = VARIANTS, modes: tuple[str, ...] = ("fp32", "fp32_cl", "bf16"),
+                      warmup: int = 2, log=None) -> dict:
+    """Medians over `repeats` of per-update seconds by stage, and updates/s, per variant and mode."""
+    cfg = cfg or load_config(None)
+    spec = make_spec(cfg.sim)
+    schemas = wire.make_schemas(spec)
+    raw = synthetic_batch_message(spec, cfg.learner.batch_size)
+    states = {}
+    for variant in variants:
+        for mode in modes:
+            precision, fmt = MODES[mode]
+            lcfg = dataclasses.replace(cfg.learner, variant=variant, precision=precision, memory_format=fmt)
+            states[variant, mode] = sac.make_learner_state(spec, lcfg, seed=0)
+            _one_run(states[variant, mode], schemas, raw, updates=0, warmup=warmup)
+    runs: dict = {key: [] for key in states}
+    for _ in range(repeats):  # round-robin, so a slow spell on a shared machine hits every mode alike
+        for key, state in states.items():
+            runs[key].append(_one_run(state, schemas, raw, updates, warmup=0))
+    results: dict = {}
+    for (variant, mode), rs in runs.items():
+        med = {k: statistics.median(r[k] for r in rs) for k in rs[0]}
+        results.setdefault(variant, {})[mode] = {
+            "runtime": states[variant, mode].runtime.describe(),
+            "updates_per_s": 1.0 / med["update"],
+            "updates_per_s_with_prep": 1.0 / (med["update"] + med["prep"]),
+            "seconds": {k: med[k] for k in (*STAGES, "publish")},
+            "updates_per_s_runs": [1.0 / r["update"] for r in rs],
+        }
+        if log:
+            log(f"{variant:8s} {mode:11s} {results[variant][mode]['updates_per_s']:6.2f} updates/s")
+    ratios = {v: {m: r[m]["updates_per_s"] / r["fp32"]["updates_per_s"] for m in r if m != "fp32"}
+              for v, r in results.items() if "fp32" in r}
+    return {"host": _host(), "image_size": spec.image_size, "frame_stack": spec.frame_stack,
+            "batch_size": cfg.learner.batch_size, "updates": updates, "repeats": repeats,
+            "results": results, "speedup_vs_fp32": ratios}
+
+
+def profile_update(cfg: Config | None = None, variant: str = "sesa", mode: str = "bf16", updates: int = 3,
+                   rows: int = 12) -> str:
+    """torch.profiler's table of the ops that dominate one mode's updates (self CPU time)."""
+    from torch.profiler import ProfilerActivity, profile
+    cfg = cfg or load_config(None)
+    spec = make_spec(cfg.sim)
+    schemas = wire.make_schemas(spec)
+    raw = synthetic_batch_message(spec, cfg.learner.batch_size)
+    precision, fmt = MODES[mode]
+    state = sac.make_learner_state(spec, dataclasses.replace(cfg.learner, variant=variant, precision=precision,
+                                                             memory_format=fmt))
+    batch = sac.batch_from_wire(wire.decode(schemas["batch"], raw), state.runtime.device)
+    for _ in range(2):
+        sac.update(state, batch)
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if torch.cuda.is_available() else [])
+    with profile(activities=activities, record_shapes=True) as prof:
+        for _ in range(updates):
+            sac.update(state, batch)
+    return prof.key_averages(group_by_input_shape=True).table(sort_by="self_cpu_time_total", row_limit=rows)
+
+
+def _host() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, "torch": torch.__version__, "threads": torch.get_num_threads(),
+            "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
+            "avx512_bf16": bool(torch.cpu._is_avx512_bf16_supported()),
+            "amx": bool(torch.cpu._is_amx_tile_supported()), "onednn": torch.backends.mkldnn.is_available()}
+
+
+def format_bench(res: dict) -> str:
+    h = res["host"]
+    lines = [f"learner bench: {res['image_size']}x{res['image_size']}x{res['frame_stack']}, batch "
+             f"{res['batch_size']}, {res['updates']} updates x {res['repeats']} repeats (medians); "
+             f"{h['cpu']}, {h['threads']} threads, torch {h['torch']}, AVX512-BF16 {h['avx512_bf16']}, "
+             f"AMX {h['amx']}",
+             f"{'variant':8s} {'mode':9s} {'runtime':24s} {'upd/s':>6s} {'x fp32':>6s} "
+             + " ".join(f"{s + '_ms':>11s}" for s in (*STAGES, "publish"))]
+    for v, modes in res["results"].items():
+        for m, r in modes.items():
+            ratio = res["speedup_vs_fp32"].get(v, {}).get(m, 1.0)
+            lines.append(f"{v:8s} {m:9s} {r['runtime']:24s} {r['updates_per_s']:6.2f} {ratio:6.2f} "
+                         + " ".join(f"{r['seconds'][s] * 1e3:11.1f}" for s in (*STAGES, "publish")))
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--updates", type=int, default=6)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--variants", default=",".join(VARIANTS))
+    p.add_argument("--modes", default="fp32,fp32_cl,bf16", help=f"comma list of {', '.join(MODES)}")
+    p.add_argument("--json", help="also write the result here")
+    p.add_argument("--profile", metavar="VARIANT:MODE", help="print the top ops of one mode instead, e.g. sesa:bf16")
+    p.add_argument("overrides", nargs="*", help="config overrides, e.g. learner.batch_size=64")
+    a = p.parse_args(argv)
+    if a.profile:
+        variant, _, mode = a.profile.partition(":")
+        print(profile_update(load_config("default", a.overrides), variant, mode or "bf16"))
+        return
+    res = run_learner_bench(load_config("default", a.overrides), a.updates, a.repeats,
+                            tuple(a.variants.split(",")), tuple(a.modes.split(",")), log=print)
+    print(format_bench(res))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,274 @@
+"""The SAC / SESA-SAC learner step: `update(state, batch) -> (state, metrics, priorities)`.
+
+One update reads top to bottom as the paper: the soft target (Eq. 2) under no_grad, the
+IS-weighted critic loss (Eq. 3), the actor loss on detached features (Eq. 1), the temperature
+loss, then the optimizer steps and the Polyak update of the target critic. As in Acme's SAC,
+every loss is computed from the same parameters theta_k and the steps are applied together:
+one forward of the encoder on s_t serves both critic and actor, and a bad batch is refused
+as a whole (no half-applied update).
+
+`state` is mutated in place and returned, so a service can hold one object and call
+`update` in a loop; `export_policy` is the cheap copy the weight broadcast needs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Iterator, NamedTuple
+
+import numpy as np
+import torch
+
+from common import spec as S
+from common.config import LearnerConfig
+from common.networks import Networks, make_networks, policy_params, tanh_gaussian
+from services.learner import losses as L
+
+Batch = dict[str, torch.Tensor]
+BATCH_FLOAT_FIELDS = ("pos", "action", "reward", "next_pos", "weight")
+
+
+# ---- where and how torch runs ---------------------------------------------------------------
+
+def cpu_bf16_is_fast() -> bool:
+    """AMX tiles make oneDNN's bf16 convs several times faster than fp32. AVX512-BF16 alone
+    measured slower than fp32 here (docs/LEARNER.md), so auto picks bf16 only with AMX."""
+    return bool(torch.backends.mkldnn.is_available() and torch.cpu._is_amx_tile_supported())
+
+
+@dataclass(frozen=True)
+class Runtime:
+    device: torch.device
+    amp_dtype: torch.dtype | None  # None: plain fp32
+    memory_format: torch.memory_format
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        if self.amp_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=self.amp_dtype)
+
+    def describe(self) -> str:
+        fmt = "channels_last" if self.memory_format == torch.channels_last else "contiguous"
+        return f"{self.device.type}/{'bf16' if self.amp_dtype else 'fp32'}/{fmt}"
+
+
+def resolve_runtime(cfg: LearnerConfig) -> Runtime:
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("learner.device=cuda but torch sees no CUDA device")
+    device = torch.device("cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
+                          else "cpu")
+    if device.type == "cuda":
+        native_bf16 = torch.cuda.is_bf16_supported()
+    else:
+        native_bf16 = torch.backends.mkldnn.is_available() and torch.cpu._is_avx512_bf16_supported()
+    if cfg.precision == "bf16" and not native_bf16:
+        raise RuntimeError(f"learner.precision=bf16 but this {device.type} has no native bf16 support")
+    if cfg.precision == "auto":
+        bf16 = native_bf16 if device.type == "cuda" else cpu_bf16_is_fast()
+    else:
+        bf16 = cfg.precision == "bf16"
+    # channels_last lets oneDNN/cuDNN skip layout reorders around every conv; measured faster in
+    # fp32 on this CPU too, so auto uses it everywhere but on CUDA fp32
+    cl = {"contiguous": False, "channels_last": True}.get(cfg.memory_format, bf16 or device.type == "cpu")
+    return Runtime(device, torch.bfloat16 if bf16 else None,
+                   torch.channels_last if cl else torch.contiguous_format)
+
+
+# ---- the state the update carries -----------------------------------------------------------
+
+@dataclass
+class LearnerState:
+    cfg: LearnerConfig
+    runtime: Runtime
+    nets: Networks
+    critic_opt: torch.optim.Optimizer
+    actor_opt: torch.optim.Optimizer
+    alpha_opt: torch.optim.Optimizer | None  # None: fixed alpha
+    log_alpha: torch.Tensor
+    target_entropy: float
+    generator: torch.Generator  # the policy noise; checkpointed, so a resumed run draws the same
+    step: int = 0               # updates applied
+    skipped: int = 0            # updates refused (non-finite loss or gradient)
+
+    @property
+    def alpha(self) -> float:
+        return float(self.log_alpha.detach().exp())
+
+
+def make_learner_state(spec: S.Spec, cfg: LearnerConfig, seed: int = 0,
+                       runtime: Runtime | None = None) -> LearnerState:
+    rt = runtime or resolve_runtime(cfg)
+    with torch.random.fork_rng(devices=[]):  # seeded init without touching the caller's RNG
+        torch.manual_seed(seed)
+        nets = make_networks(spec, cfg)
+    nets = nets.to(rt.device).set_memory_format(rt.memory_format)
+    autotune = cfg.autotune_alpha
+    log_alpha = torch.tensor(float(np.log(cfg.alpha_init)), device=rt.device, requires_grad=autotune)
+    adam = dict(lr=cfg.lr, foreach=True)
+    return LearnerState(
+        cfg=cfg, runtime=rt, nets=nets,
+        critic_opt=torch.optim.Adam(nets.critic_parameters(), **adam),
+        actor_opt=torch.optim.Adam(nets.actor_parameters(), **adam),
+        alpha_opt=torch.optim.Adam([log_alpha], **adam) if autotune else None,
+        log_alpha=log_alpha,
+        target_entropy=-float(spec[S.ACTION].shape[0]),  # -|A|, the usual SAC heuristic
+        generator=torch.Generator(device=rt.device).manual_seed(seed + 1),
+    )
+
+
+def export_policy(state: LearnerState) -> dict[str, np.ndarray]:
+    """The policy's weights as the `params` map of a wire `weights` message (a copy)."""
+    return policy_params(state.nets.policy)
+
+
+# ---- batches --------------------------------------------------------------------------------
+
+def batch_from_wire(fields: dict, device: torch.device | str = "cpu") -> Batch:
+    """Decoded `batch` message fields (numpy) -> tensors on `device`.
+
+    The wire carries K+1 frames per item (s and s' share K-1): they are dequantized once and
+    s = frames[:, :K], s' = frames[:, 1:] are views. Depth travels as uint16 mm and becomes
+    float metres after the copy to the device (half the bytes over PCIe), with the scale of
+    `spec.dequantize_depth`.
+    """
+    def tensor(name: str) -> torch.Tensor:
+        return torch.from_numpy(np.array(fields[name]))  # a writable copy: wire views are read-only
+
+    out = {name: tensor(name).to(device, non_blocking=True) for name in BATCH_FLOAT_FIELDS}
+    frames = tensor("frames").to(device, non_blocking=True).to(torch.float32).mul_(np.float32(1e-3))
+    out[S.STACK], out["next_stack"] = frames[:, :-1], frames[:, 1:]
+    out["done"] = tensor("done").to(device).to(torch.float32)
+    out["key"] = tensor("key")  # stays on the host: it only goes back out with the priorities
+    return out
+
+
+# ---- timing ---------------------------------------------------------------------------------
+
+@dataclass
+class StageTimer:
+    """Wall seconds per named stage, summed over calls (TorchRL-style `timer("stage")`)."""
+    device: torch.device | None = None
+    seconds: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+
+    @contextlib.contextmanager
+    def __call__(self, stage: str) -> Iterator[None]:
+        sync = self.device is not None and self.device.type == "cuda"
+        if sync:
+            torch.cuda.synchronize(self.device)
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            if sync:
+                torch.cuda.synchronize(self.device)
+            self.seconds[stage] += time.perf_counter() - t0
+
+
+def _no_timer(stage: str) -> contextlib.AbstractContextManager:
+    return contextlib.nullcontext()
+
+
+# ---- the update -----------------------------------------------------------------------------
+
+class Losses(NamedTuple):
+    critic: torch.Tensor
+    actor: torch.Tensor
+    alpha: torch.Tensor
+    td_abs: torch.Tensor  # (B,) new priorities
+    logp: torch.Tensor    # (B,) log pi(a|s_t), detached
+    q: torch.Tensor       # (B,) Q1(s_t, a_t), detached
+
+
+def compute_losses(state: LearnerState, b: Batch) -> Losses:
+    """Eq. 2, 3, 1 and the temperature loss, all from the current parameters."""
+    nets, cfg = state.nets, state.cfg
+    alpha = state.log_alpha.detach().exp()
+    with state.runtime.autocast():
+        # Eq. 2: the target uses the online policy for a' and the target critic (own encoder copy)
+        with torch.no_grad():
+            next_a, next_logp = nets.policy.sample(b["next_stack"], b["next_pos"], state.generator)
+            next_q1, next_q2 = nets.critic_target(b["next_stack"], b["next_pos"], next_a)
+        target = L.soft_q_target(b["reward"], b["done"], next_q1.float(), next_q2.float(),
+                                 next_logp, alpha, cfg.gamma)
+
+        # Eq. 3: the only loss that trains the critic's encoder (in sesa, THE encoder)
+        feat = nets.critic.encoder(b[S.STACK])
+        q1, q2 = nets.critic.heads(feat, b["pos"], b["action"])
+        loss_q, td_abs = L.critic_loss(q1.float(), q2.float(), target, b["weight"])
+
+        # Eq. 1: in sesa the actor reads detached shared features, so the actor loss cannot pull
+        # the encoder toward what flatters the current Q (the SAC-AE/DrQ rule the paper adopts)
+        feat_pi = feat.detach() if nets.shared_encoder else nets.policy.encoder(b[S.STACK])
+        mean, log_std = nets.policy.head(feat_pi, b["pos"])
+        noise = torch.randn(mean.shape, generator=state.generator, device=mean.device)
+        a_pi, logp = tanh_gaussian(mean, log_std, noise)
+        q1_pi, q2_pi = nets.critic.heads(feat.detach(), b["pos"], a_pi)
+        loss_pi = L.actor_loss(q1_pi.float(), q2_pi.float(), logp, alpha)
+
+    if state.alpha_opt is not None:
+        loss_alpha = L.temperature_loss(state.log_alpha, logp.detach(), state.target_entropy)
+    else:
+        loss_alpha = torch.zeros((), device=loss_q.device)
+    return Losses(loss_q, loss_pi, loss_alpha, td_abs, logp.detach(), q1.detach().float())
+
+
+def _grads(loss: torch.Tensor, params: list[torch.Tensor]) -> tuple[list[torch.Tensor], torch.Tensor]:
+    # autograd.grad, not backward: each loss reaches only its own parameters (the actor loss
+    # passes through the critic heads, whose gradients from it must not exist)
+    grads = list(torch.autograd.grad(loss, params))
+    return grads, torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+
+
+def update(state: LearnerState, batch: Batch, timer=_no_timer) -> tuple[LearnerState, dict, np.ndarray | None]:
+    """One SAC step. Returns (state, metrics, priorities); priorities (float64 |TD|, aligned with
+    batch["key"]) is None when the step was refused, and then no weight or optimizer moved."""
+    cfg, nets = state.cfg, state.nets
+    with timer("forward"):
+        out = compute_losses(state, batch)
+    groups = [(state.critic_opt, nets.critic_parameters(), out.critic),
+              (state.actor_opt, nets.actor_parameters(), out.actor)]
+    if state.alpha_opt is not None:
+        groups.append((state.alpha_opt, [state.log_alpha], out.alpha))
+
+    # checked before any backward or step: a NaN reward must never reach Adam's moments
+    if not bool(torch.isfinite(torch.stack([out.critic, out.actor, out.alpha])).all()):
+        return _refuse(state, out, "loss")
+    with timer("backward"):
+        grads = [_grads(loss, params) for _, params, loss in groups]
+    norms = torch.stack([n for _, n in grads])
+    if not bool(torch.isfinite(norms).all()):
+        return _refuse(state, out, "grad")
+
+    with timer("step"):
+        for (opt, params, _), (g, norm) in zip(groups, grads):
+            for p, gp in zip(params, g):
+                p.grad = gp
+            if cfg.max_grad_norm > 0:
+                torch.nn.utils.clip_grads_with_norm_(params, cfg.max_grad_norm, norm, foreach=True)
+            opt.step()
+            opt.zero_grad(set_to_none=True)
+        # after the critic step, so the target trails the weights just learned
+        L.polyak_update(list(nets.critic_target.parameters()), nets.critic_parameters(), cfg.tau)
+    state.step += 1
+    return state, _metrics(state, out, norms, refused=False), out.td_abs.double().cpu().numpy()
+
+
+def _refuse(state: LearnerState, out: Losses, why: str) -> tuple[LearnerState, dict, None]:
+    state.skipped += 1
+    m = _metrics(state, out, torch.full((2,), float("nan"), device=out.q.device), refused=True)
+    m["refused_grad" if why == "grad" else "refused_loss"] = 1.0
+    return state, m, None
+
+
+def _metrics(state: LearnerState, out: Losses, norms: torch.Tensor, refused: bool) -> dict[str, float]:
+    vals = torch.stack([out.critic.detach(), out.actor.detach(), out.alpha.detach(), -out.logp.mean(),
+                        out.q.mean(), out.td_abs.mean(), norms[0], norms[1]]).float().tolist()
+    names = ("loss_critic", "loss_actor", "loss_alpha", "entropy", "q_mean", "td_abs_mean",
+             "grad_norm_critic", "grad_norm_actor")
+    m = dict(zip(names, vals))
+    m.update(alpha=state.alpha, step=float(state.step), skipped_total=float(state.skipped),
+             refused=float(refused), refused_loss=0.0, refused_grad=0.0)
+    return m

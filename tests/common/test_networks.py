@@ -1,0 +1,173 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from common import wire
+from common.config import LearnerConfig, SimConfig
+from common.networks import (ChannelAttention, Encoder, VARIANTS, conv_out_size, load_policy_params,
+                             make_networks, make_policy, policy_params, tanh_gaussian)
+from common.spec import make_spec
+
+SPEC64 = make_spec(SimConfig())  # the paper's sizes: 64x64, 4 stacked maps
+SPEC24 = make_spec(SimConfig(image_size=24))
+TINY = dict(conv_channels=8, feature_dim=16, pos_features=16, hidden_1=32, hidden_2=32)
+
+
+def obs(spec, b=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    k, s = spec.frame_stack, spec.image_size
+    return torch.rand(b, k, s, s, generator=g) * 5, torch.randn(b, 4, generator=g)
+
+
+@pytest.mark.parametrize("variant", ["sesa", "sac_norm", "sac"])
+def test_output_shapes_at_paper_sizes(variant):
+    nets = make_networks(SPEC64, LearnerConfig(variant=variant))
+    stack, pos = obs(SPEC64, b=2)
+    mean, log_std = nets.policy(stack, pos)
+    assert mean.shape == log_std.shape == (2, 2)
+    q1, q2 = nets.critic(stack, pos, torch.zeros(2, 2))
+    assert q1.shape == q2.shape == (2,)
+    assert nets.policy.act(stack, pos).shape == (2, 2)
+    enc = nets.critic.encoder
+    assert [c.out_channels for c in enc.convs] == [32] * 4 and [c.stride for c in enc.convs] == [(2, 2)] + [(1, 1)] * 3
+    assert enc.convs[0].in_channels == 4  # the stack depth, not the paper's 3
+    assert enc.fc.in_features == 32 * 25 * 25  # 64 -> 31 -> 29 -> 27 -> 25
+    head = nets.critic.q1.net
+    assert [head[0].out_features, head[2].out_features] == [800, 600]
+
+
+def test_variant_structure():
+    sesa = make_networks(SPEC24, LearnerConfig(variant="sesa", **TINY))
+    assert sesa.shared_encoder and sesa.policy.encoder is sesa.critic.encoder
+    assert sesa.critic_target.encoder is not sesa.critic.encoder
+    assert isinstance(sesa.critic.encoder.input_norm, torch.nn.LayerNorm)
+    assert sesa.critic.encoder.attention is not None
+    assert isinstance(sesa.critic.encoder.output_norm, torch.nn.LayerNorm)
+    assert isinstance(sesa.policy.head.pos, torch.nn.Sequential)  # FC(pos_features, ReLU)
+    enc_ids = {id(p) for p in sesa.critic.encoder.parameters()}
+    assert not enc_ids & {id(p) for p in sesa.actor_parameters()}
+    assert enc_ids <= {id(p) for p in sesa.critic_parameters()}
+
+    for variant, input_norm in (("sac_norm", True), ("sac", False)):
+        nets = make_networks(SPEC24, LearnerConfig(variant=variant, **TINY))
+        assert not nets.shared_encoder and nets.policy.encoder is not nets.critic.encoder
+        enc = nets.policy.encoder
+        assert isinstance(enc.input_norm, torch.nn.LayerNorm) == input_norm
+        assert enc.attention is None and isinstance(enc.output_norm, torch.nn.Identity)
+        assert isinstance(nets.policy.head.pos, torch.nn.Identity)  # P_t concatenated raw
+        assert {id(p) for p in enc.parameters()} <= {id(p) for p in nets.actor_parameters()}
+
+
+def test_conv_out_size_and_too_small_images():
+    assert [conv_out_size(s) for s in (16, 24, 64)] == [1, 5, 25]
+    with pytest.raises(ValueError):
+        conv_out_size(8)
+
+
+def test_channel_attention_is_identity_at_init_and_matches_danet_formula():
+    torch.manual_seed(0)
+    m = ChannelAttention()
+    x = torch.rand(2, 5, 3, 4)
+    torch.testing.assert_close(m(x), x)  # gamma starts at 0
+    with torch.no_grad():
+        m.gamma.fill_(0.7)
+    f = x.reshape(2, 5, 12)                                # A in DANet: (C, N)
+    attn = torch.softmax(f @ f.transpose(1, 2), dim=-1)    # x_ji = exp(A_i . A_j) / sum_i exp(A_i . A_j)
+    want = (0.7 * (attn @ f) + f).reshape(2, 5, 3, 4)      # E_j = beta * sum_i x_ji A_i + A_j
+    torch.testing.assert_close(m(x), want)
+    torch.testing.assert_close(m(x.contiguous(memory_format=torch.channels_last)), want)
+
+
+def test_tanh_gaussian_log_prob_matches_torch_distributions():
+    g = torch.Generator().manual_seed(1)
+    mean, log_std, noise = (torch.randn(64, 2, generator=g) for _ in range(3))
+    a, logp = tanh_gaussian(mean, log_std, noise)
+    u = mean + log_std.exp() * noise
+    torch.testing.assert_close(a, torch.tanh(u))
+    # the textbook formula in float64: log N(u; mean, std) - sum log(1 - tanh(u)^2)
+    u64 = u.double()
+    ref = (torch.distributions.Normal(mean.double(), log_std.double().exp()).log_prob(u64)
+           - torch.log1p(-torch.tanh(u64).pow(2))).sum(-1)
+    fine = (u.abs() < 12).all(-1)  # beyond, even float64 loses 1 - tanh^2 (the saturated case is below)
+    assert fine.sum() > 50
+    torch.testing.assert_close(logp.double()[fine], ref[fine], atol=1e-4, rtol=1e-5)
+    ok = (u.abs() < 3).all(-1)  # where atanh(a) is well conditioned, the library agrees as well
+    dist = torch.distributions.TransformedDistribution(torch.distributions.Normal(mean, log_std.exp()),
+                                                       [torch.distributions.TanhTransform()])
+    torch.testing.assert_close(logp[ok], dist.log_prob(a).sum(-1)[ok], atol=1e-3, rtol=1e-4)
+    # and stays finite where tanh saturates (|u| = 30: 1 - tanh^2 underflows in fp32)
+    _, logp_sat = tanh_gaussian(torch.full((1, 2), 30.0), torch.zeros(1, 2), torch.zeros(1, 2))
+    assert torch.isfinite(logp_sat).all()
+    assert logp_sat.item() == pytest.approx(2 * (-0.5 * math.log(2 * math.pi) - 2 * (math.log(2) - 30)), rel=1e-5)
+
+
+def test_log_std_is_clamped_and_deterministic_action_is_tanh_mean():
+    cfg = LearnerConfig(variant="sac", log_std_min=-3.0, log_std_max=-1.0, **TINY)
+    policy = make_policy(SPEC24, cfg)
+    with torch.no_grad():
+        policy.head.net[-1].bias.copy_(torch.tensor([0.3, -0.2, 50.0, -50.0]))
+        policy.head.net[-1].weight.zero_()
+    stack, pos = obs(SPEC24)
+    mean, log_std = policy(stack, pos)
+    assert (log_std[:, 0] == -1.0).all() and (log_std[:, 1] == -3.0).all()
+    torch.testing.assert_close(policy.act(stack, pos, deterministic=True), torch.tanh(mean))
+    a = policy.act(stack, pos, generator=torch.Generator().manual_seed(0))
+    assert a.shape == (3, 2) and (a.abs() <= 1).all() and not torch.equal(a, torch.tanh(mean))
+
+
+@pytest.mark.parametrize("variant", ["sesa", "sac"])
+def test_policy_weights_round_trip_through_the_wire(variant):
+    cfg = LearnerConfig(variant=variant, **TINY)
+    src = make_networks(SPEC24, cfg).set_memory_format(torch.channels_last)
+    params = policy_params(src.policy)
+    assert all(a.dtype == np.float32 and a.flags.c_contiguous for a in params.values())
+    schema = wire.make_schemas(SPEC24)["weights"]
+    raw = wire.encode(schema, {"version": 3, "variant": variant, "params": params})
+    got = wire.decode(schema, raw)["params"]
+    dst = make_policy(SPEC24, cfg)  # a rollout actor's: contiguous, fresh init
+    stack, pos = obs(SPEC24)
+    assert not torch.allclose(dst(stack, pos)[0], src.policy(stack, pos)[0])
+    load_policy_params(dst, got)
+    torch.testing.assert_close(dst(stack, pos), src.policy(stack, pos), rtol=1e-5, atol=1e-5)
+    params[next(iter(params))] += 1.0  # the export is a copy, not a view of live weights
+    torch.testing.assert_close(dst(stack, pos), src.policy(stack, pos), rtol=1e-5, atol=1e-5)
+
+
+def test_load_policy_params_refuses_another_variant():
+    sesa = make_policy(SPEC24, LearnerConfig(variant="sesa", **TINY))
+    sac = make_policy(SPEC24, LearnerConfig(variant="sac", **TINY))
+    with pytest.raises(ValueError, match="do not match"):
+        load_policy_params(sac, policy_params(sesa))
+    wrong = policy_params(sesa)
+    wrong["head.net.0.bias"] = np.zeros(7, np.float32)
+    with pytest.raises(ValueError, match="shape"):
+        load_policy_params(sesa, wrong)
+
+
+@pytest.mark.parametrize("variant", ["sesa", "sac_norm", "sac"])
+def test_channels_last_and_bf16_autocast_agree_with_fp32(variant):
+    nets = make_networks(SPEC24, LearnerConfig(variant=variant, **TINY))
+    if nets.critic.encoder.attention is not None:
+        with torch.no_grad():
+            nets.critic.encoder.attention.gamma.fill_(0.5)  # exercise the attention path too
+    stack, pos = obs(SPEC24, b=4)
+    act = torch.rand(4, 2) * 2 - 1
+    ref = nets.critic(stack, pos, act)
+    nets.set_memory_format(torch.channels_last)
+    assert nets.critic.encoder.convs[1].weight.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(nets.critic(stack, pos, act), ref, rtol=1e-4, atol=1e-4)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        q1, q2 = nets.critic(stack, pos, act)
+        mean, _ = nets.policy(stack, pos)
+    assert q1.dtype == torch.bfloat16 and torch.isfinite(mean).all()
+    scale = ref[0].abs().max().item() + 1e-3
+    assert (q1.float() - ref[0]).abs().max().item() < 0.05 * scale + 0.02
+
+
+def test_encoder_input_layernorm_spans_the_whole_stack():
+    enc = Encoder(SPEC24, LearnerConfig(**TINY), VARIANTS["sesa"])
+    assert enc.input_norm.normalized_shape == (4, 24, 24)
+    stack, _ = obs(SPEC24)
+    torch.testing.assert_close(enc(stack), enc(stack * 3.0 + 1.0), rtol=1e-4, atol=1e-4)  # scale-free input
