@@ -57,14 +57,15 @@ class SumMinTree:
 
     def find(self, mass: np.ndarray) -> np.ndarray:
         """Leaves whose cumulative-sum interval contains each `mass` in [0, total)."""
-        mass = np.asarray(mass, np.float64).copy()
+        mass = np.array(mass, np.float64)
         node = np.ones(mass.shape, np.int64)
+        tree = self._sum
         for _ in range(self.cap.bit_length() - 1):  # every node descends one level per pass
-            left = 2 * node
-            left_sum = self._sum[left]
+            node <<= 1
+            left_sum = tree[node]
             go_right = mass >= left_sum
             mass -= left_sum * go_right
-            node = left + go_right
+            node += go_right
         leaf = node - self.cap
         # Float round-off can land on an empty leaf at the right edge; step back to a live one.
         bad = self._sum[node] <= 0

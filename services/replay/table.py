@@ -228,13 +228,9 @@ class Table:
         # Stratified: one draw per equal slice of the mass, lower variance than i.i.d. draws.
         mass = (np.arange(batch) + rng.random(batch)) * (total / batch)
         mass = np.minimum(mass, np.nextafter(total, 0))
-        in_e = mass < te.total
-        ids, leaf = np.empty(batch, np.int64), np.empty(batch)
-        ids[in_e] = te.find(mass[in_e])
-        leaf[in_e] = te.get(ids[in_e])
-        agent_leaf = ta.find(mass[~in_e] - te.total)
-        ids[~in_e] = self._agent_leaf_to_id(agent_leaf)
-        leaf[~in_e] = ta.get(agent_leaf)
+        n_e = int(np.searchsorted(mass, te.total))  # mass is sorted: expert draws come first
+        ids = np.concatenate([te.find(mass[:n_e]), self._agent_leaf_to_id(ta.find(mass[n_e:] - te.total))])
+        leaf = np.concatenate([te.get(ids[:n_e]), ta.get(self.slot(ids[n_e:]) - self.E)])
         return ids, leaf / total, min(te.min_positive, ta.min_positive) / total
 
     def _agent_leaf_to_id(self, leaf: np.ndarray) -> np.ndarray:
