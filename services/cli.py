@@ -3,6 +3,7 @@
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
     sesa bench replay   [--repeats R] [--seconds S] [--preset NAME] [section.key=value ...]
+    sesa bench learner  [--updates N] [--repeats R] [--variants ...] [--modes ...] [--profile V:M]
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
 
@@ -50,6 +51,20 @@ def _cmd_bench_replay(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _cmd_bench_learner(args: argparse.Namespace, cfg: Config) -> int:
+    from services.learner.bench import format_bench, profile_update, run_learner_bench
+
+    if args.profile:
+        variant, _, mode = args.profile.partition(":")
+        print(profile_update(cfg, variant, mode or "bf16"))
+        return 0
+    res = run_learner_bench(cfg, args.updates, args.repeats, tuple(args.variants.split(",")),
+                            tuple(args.modes.split(",")), log=print)
+    print(format_bench(res))
+    print(json.dumps(res))
+    return 0
+
+
 def _cmd_config(args: argparse.Namespace, cfg: Config) -> int:
     if args.what == "show":
         sys.stdout.write(dump_yaml(cfg))
@@ -83,6 +98,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=5.0, help="seconds for each Zenoh phase (insert, sample)")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_replay)
+
+    from services.learner.bench import MODES, VARIANTS
+
+    p = bsub.add_parser("learner", help="updates/s per variant, fp32 vs bf16, with the time split by stage")
+    p.add_argument("--updates", type=int, default=6, help="updates per measurement")
+    p.add_argument("--repeats", type=int, default=5, help="measurements, round-robin over modes; medians")
+    p.add_argument("--variants", default=",".join(VARIANTS), help="comma list of variants")
+    p.add_argument("--modes", default="fp32,fp32_cl,bf16", help=f"comma list of {', '.join(MODES)}")
+    p.add_argument("--profile", metavar="VARIANT:MODE", help="print the top ops of one mode instead, e.g. sesa:bf16")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_learner)
 
     p = sub.add_parser("config", help="show the resolved config, or list every option")
     p.add_argument("what", choices=("show", "help"), help="show: resolved YAML; help: every option")

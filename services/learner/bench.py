@@ -9,14 +9,12 @@ frames, batch 128 by default), split into
   backward the gradients of the three losses,
   step     the Adam steps and the Polyak update,
 and `publish`: `export_policy` plus encoding the wire `weights` message, once per repeat.
-Figures are medians over repeats. `python -m services.learner.bench` prints the table.
+Figures are medians over repeats. `sesa bench learner` prints the table, then a JSON line.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import platform
 import statistics
 import time
@@ -155,29 +153,3 @@ def format_bench(res: dict) -> str:
             lines.append(f"{v:8s} {m:9s} {r['runtime']:24s} {r['updates_per_s']:6.2f} {ratio:6.2f} "
                          + " ".join(f"{r['seconds'][s] * 1e3:11.1f}" for s in (*STAGES, "publish")))
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--updates", type=int, default=6)
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--variants", default=",".join(VARIANTS))
-    p.add_argument("--modes", default="fp32,fp32_cl,bf16", help=f"comma list of {', '.join(MODES)}")
-    p.add_argument("--json", help="also write the result here")
-    p.add_argument("--profile", metavar="VARIANT:MODE", help="print the top ops of one mode instead, e.g. sesa:bf16")
-    p.add_argument("overrides", nargs="*", help="config overrides, e.g. learner.batch_size=64")
-    a = p.parse_args(argv)
-    if a.profile:
-        variant, _, mode = a.profile.partition(":")
-        print(profile_update(load_config("default", a.overrides), variant, mode or "bf16"))
-        return
-    res = run_learner_bench(load_config("default", a.overrides), a.updates, a.repeats,
-                            tuple(a.variants.split(",")), tuple(a.modes.split(",")), log=print)
-    print(format_bench(res))
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(res, f, indent=2)
-
-
-if __name__ == "__main__":
-    main()
