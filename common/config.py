@@ -172,6 +172,12 @@ class ReplayConfig:
 
 
 @dataclass
+class DepthConfig:
+    max_batch: int = opt(32, "most frames in one forward pass of the depth server's dynamic batcher",
+                         lo=1, hi=4096)
+
+
+@dataclass
 class TransportConfig:
     mode: str = opt("peer", "Zenoh session mode", choices=("peer", "client", "router"))
     connect: list = opt([], "Zenoh endpoints to connect to, e.g. tcp/127.0.0.1:7447")
@@ -192,6 +198,7 @@ class Config:
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
+    depth: DepthConfig = field(default_factory=DepthConfig)
     transport: TransportConfig = field(default_factory=TransportConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
 
