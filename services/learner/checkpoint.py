@@ -17,7 +17,6 @@ import dataclasses
 import hashlib
 import io
 import logging
-import os
 import random
 import re
 import struct
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.durable import atomic_open
 from services.learner.sac import LearnerState
 
 log = logging.getLogger(__name__)
@@ -96,14 +96,6 @@ def _payload(state: LearnerState, extra: dict | None) -> bytes:
     return buf.getvalue()
 
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def save_checkpoint(directory: str | Path, state: LearnerState, extra: dict | None = None,
                     keep: int | None = None) -> Path:
     """Write `ckpt-<state.step>.sesa` atomically, then delete all but the `keep` newest."""
@@ -111,14 +103,9 @@ def save_checkpoint(directory: str | Path, state: LearnerState, extra: dict | No
     d.mkdir(parents=True, exist_ok=True)
     payload = _payload(state, extra)
     final = checkpoint_path(d, state.step)
-    tmp = d / f".{final.name}.{os.getpid()}.tmp"  # same directory: the rename stays atomic
-    with open(tmp, "wb") as f:
+    with atomic_open(final) as f:
         f.write(HEADER.pack(MAGIC, FORMAT_VERSION, len(payload), hashlib.sha256(payload).digest()))
         f.write(payload)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, final)
-    _fsync_dir(d)
     _prune(d, keep if keep is not None else state.cfg.checkpoint_keep)
     return final
 
@@ -126,7 +113,7 @@ def save_checkpoint(directory: str | Path, state: LearnerState, extra: dict | No
 def _prune(d: Path, keep: int) -> None:
     for old in list_checkpoints(d)[keep:]:
         old.unlink(missing_ok=True)
-    for stale in d.glob(".ckpt-*.tmp"):  # left by a crash mid-save; never a valid checkpoint
+    for stale in d.glob(".ckpt-*.tmp"):  # left by a hard kill mid-save; never a valid checkpoint
         stale.unlink(missing_ok=True)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from common import durable
 from services.learner import checkpoint as C
 from services.learner import sac
 from tests.services.learner.helpers import assert_same, make_batch, make_state, snapshot
@@ -97,14 +98,15 @@ def test_a_crash_mid_save_leaves_the_previous_set_intact(tmp_path, monkeypatch):
 
     def crash(*a, **k):
         raise OSError("disk full")
-    monkeypatch.setattr(C.os, "replace", crash)
+    monkeypatch.setattr(durable.os, "replace", crash)
     with pytest.raises(OSError):
         C.save_checkpoint(tmp_path, state)
     monkeypatch.undo()
     assert [p.name for p in C.list_checkpoints(tmp_path)] == ["ckpt-000000000001.sesa"]
     fresh = make_state()
     assert C.restore_latest(tmp_path, fresh)[0].name == "ckpt-000000000001.sesa"
-    assert list(tmp_path.glob(".*.tmp"))
+    assert not list(tmp_path.glob(".*.tmp"))  # a failed save cleans up after itself
+    (tmp_path / ".ckpt-000000000002.sesa.x.tmp").write_bytes(b"torn")  # what a SIGKILL mid-save leaves
     C.save_checkpoint(tmp_path, train(state, 2, 1))  # the next good save sweeps the torn temp file away
     assert not list(tmp_path.glob(".*.tmp"))
 
