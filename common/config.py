@@ -172,9 +172,67 @@ class ReplayConfig:
 
 
 @dataclass
+class ActorConfig:
+    actors: int = opt(2, "rollout actors (Ray actors, one process each)", lo=1, hi=4096)
+    envs_per_actor: int = opt(2, "environments each actor steps together (one batched policy forward)",
+                              lo=1, hi=256)
+    chunk_rows: int = opt(64, "rows per transitions chunk sent to the replay server", lo=1, hi=4096)
+    ack_window: int = opt(16, "chunks an actor may have sent but not yet acknowledged before it waits",
+                          lo=1, hi=100_000)
+    ack_timeout_s: float = opt(30.0, "how long an actor waits for an acknowledgement before logging and retrying",
+                               lo=0.1, hi=3600.0)
+    max_restarts: int = opt(-1, "times Ray restarts a crashed rollout actor (-1 = always)", lo=-1, hi=10**6)
+    eval_every_steps: int = opt(5000, "env steps (all actors) between evaluations (paper: 5,000)", lo=1, hi=10**12)
+    eval_episodes: int = opt(10, "episodes per evaluation, deterministic policy (paper: 10)", lo=1, hi=10**6)
+
+
+@dataclass
+class TrainConfig:
+    total_env_steps: int = opt(200_000, "stop the run after this many env steps over all actors (0 = no limit)",
+                               lo=0, hi=10**12)
+    max_minutes: float = opt(0.0, "stop the run after this many minutes of wall time (0 = no limit)",
+                             lo=0.0, hi=10**7)
+    ray_address: str = opt("", "Ray cluster to join ('' = start a local node on 127.0.0.1; 'auto' under "
+                           "ray job submit)")
+    router_listen: str = opt("tcp/127.0.0.1:0", "where the run's Zenoh router listens (port 0 = a free port)")
+    poll_s: float = opt(2.0, "seconds between progress/stat polls of the launcher", lo=0.1, hi=600.0)
+
+
+@dataclass
 class DepthConfig:
     max_batch: int = opt(32, "most frames in one forward pass of the depth server's dynamic batcher",
                          lo=1, hi=4096)
+    max_wait_ms: float = opt(2.0, "longest the batcher waits for more frames after the first one arrives "
+                             "(0 = run whatever is queued at once)", lo=0.0, hi=10_000.0)
+    queue_frames: int = opt(256, "frames queued for inference at most; a request that does not fit is "
+                            "answered 'busy' at once", lo=1, hi=1_000_000)
+    max_request_frames: int = opt(256, "most frames one request may carry (larger ones get an error reply)",
+                                  lo=1, hi=1_000_000)
+    model: str = opt("shipped", "what answers depth requests: the shipped weights, a user TorchScript file "
+                     "(depth.model_path), or the renderer's depth sent along with the request (ablation)",
+                     choices=("shipped", "torchscript", "oracle"))
+    model_path: str = opt("", "TorchScript file for depth.model=torchscript, or a state dict replacing "
+                          "the shipped weights for depth.model=shipped ('' = services/depth/weights/)")
+    device: str = opt("auto", "where the depth model runs: auto = CUDA when present, else CPU",
+                      choices=("auto", "cpu", "cuda"))
+    precision: str = opt("auto", "autocast precision: auto = bf16 on CUDA with bf16 or on a CPU with AMX, "
+                         "else fp32", choices=("auto", "fp32", "bf16"))
+    memory_format: str = opt("auto", "conv tensor layout: auto = channels_last on CPU and with bf16, "
+                             "contiguous for CUDA fp32", choices=("auto", "contiguous", "channels_last"))
+    threads: int = opt(0, "torch intra-op threads of the depth server (0 = torch's default)", lo=0, hi=1024)
+    timeout_s: float = opt(2.0, "client: how long one depth request waits for its reply", lo=0.01, hi=3600.0)
+    retries: int = opt(3, "client: extra tries after a timeout or a 'busy' reply, with backoff", lo=0, hi=100)
+    data_dir: str = opt("data/depth", "where `sesa depth make-data` writes and training/eval read the data set")
+    train_scenes: int = opt(4000, "scenes (layouts) rendered for training", lo=1, hi=1_000_000)
+    val_scenes: int = opt(150, "scenes rendered for validation (model selection)", lo=1, hi=1_000_000)
+    test_scenes: int = opt(300, "held-out scenes for the accuracy report (never trained or selected on)",
+                           lo=1, hi=1_000_000)
+    views_per_scene: int = opt(10, "camera poses rendered per scene", lo=1, hi=10_000)
+    epochs: int = opt(25, "training epochs over the training split", lo=1, hi=10_000)
+    batch_size: int = opt(64, "training batch size", lo=1, hi=65_536)
+    lr: float = opt(2e-3, "peak AdamW learning rate (one-cycle schedule)", lo=1e-7, hi=1.0)
+    grad_weight: float = opt(0.5, "weight of the multi-scale log-depth gradient term in the training loss",
+                             lo=0.0, hi=100.0)
 
 
 @dataclass
@@ -199,6 +257,8 @@ class Config:
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
+    actor: ActorConfig = field(default_factory=ActorConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
     transport: TransportConfig = field(default_factory=TransportConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
 
@@ -314,6 +374,11 @@ def load_config(preset: str | Path | None = "default", overrides: list[str] | No
     for text in overrides or []:
         key, value = parse_override(text)
         _set_path(data, key, value)
+    return _build(Config, data, "")
+
+
+def config_from_dict(data: dict) -> Config:
+    """A Config from `to_dict` output (how config crosses into Ray actors), validated again."""
     return _build(Config, data, "")
 
 

@@ -37,6 +37,18 @@ ENV_STEPS = MetricDef("sesa_env_steps_total", "counter", "environment steps take
 EPISODES = MetricDef("sesa_episodes_total", "counter", "episodes finished, by outcome", ("outcome",))
 ENV_STEP_SECONDS = MetricDef("sesa_env_step_seconds", "histogram", "wall time of one env step",
                              buckets=LATENCY_BUCKETS)
+ACTOR_RETURN = MetricDef("sesa_actor_episode_return", "gauge", "return of the actor's last finished episode")
+ACTOR_DEPTH_SECONDS = MetricDef("sesa_actor_depth_roundtrip_seconds", "histogram",
+                                "time to turn one step's RGB frames into depth maps", buckets=LATENCY_BUCKETS)
+ACTOR_WEIGHT_VERSION = MetricDef("sesa_actor_weight_version", "gauge", "version of the weights the actor acts with")
+ACTOR_WEIGHT_AGE = MetricDef("sesa_actor_weight_age_seconds", "gauge",
+                             "policy lag: seconds since the weights the actor acts with arrived")
+ACTOR_ACK_WAIT = MetricDef("sesa_actor_ack_wait_seconds", "histogram",
+                           "time an actor waited for acknowledgements (replay backpressure)", buckets=LATENCY_BUCKETS)
+# The evaluator.
+EVAL_VALUE = MetricDef("sesa_eval_value", "gauge",
+                       "last evaluation, by value (return, success_ratio, collision_ratio, path_length_meters, spl)",
+                       ("value",))
 # The wire (every endpoint).
 WIRE_REJECTS = MetricDef("sesa_wire_rejects_total", "counter", "messages rejected, by endpoint and reason",
                          ("endpoint", "reason"))
@@ -72,11 +84,30 @@ LEARNER_WEIGHT_VERSION = MetricDef("sesa_learner_weight_version", "gauge", "vers
 LEARNER_STAGE_SECONDS = MetricDef("sesa_learner_stage_seconds_total", "counter",
                                   "wall time in each update stage (forward, backward, step)", ("stage",))
 
-ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, WIRE_REJECTS, WIRE_BYTES,
+# The depth server.
+BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512)
+DEPTH_FRAMES = MetricDef("sesa_depth_frames_total", "counter", "frames answered with a depth map (rate = frames/s)")
+DEPTH_REQUESTS = MetricDef("sesa_depth_requests_total", "counter",
+                           "depth requests answered, by outcome (ok, busy, error, internal)", ("outcome",))
+DEPTH_BATCH_FRAMES = MetricDef("sesa_depth_batch_frames", "histogram", "frames in one forward pass",
+                               buckets=BATCH_BUCKETS)
+DEPTH_QUEUE_WAIT = MetricDef("sesa_depth_queue_wait_seconds", "histogram",
+                             "time a request's frames waited in the queue before their forward pass",
+                             buckets=LATENCY_BUCKETS)
+DEPTH_FORWARD_SECONDS = MetricDef("sesa_depth_forward_seconds", "histogram", "wall time of one forward pass",
+                                  buckets=LATENCY_BUCKETS)
+DEPTH_REQUEST_SECONDS = MetricDef("sesa_depth_request_seconds", "histogram",
+                                  "end-to-end server time of a request: arrival to reply", buckets=LATENCY_BUCKETS)
+DEPTH_QUEUE = MetricDef("sesa_depth_queue_frames", "gauge", "frames waiting for a forward pass")
+
+ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR_DEPTH_SECONDS, ACTOR_WEIGHT_VERSION,
+       ACTOR_WEIGHT_AGE, ACTOR_ACK_WAIT, EVAL_VALUE, WIRE_REJECTS, WIRE_BYTES,
        REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_PRIORITY_UPDATES,
        REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS,
        LEARNER_UPDATES, LEARNER_SKIPPED, LEARNER_BATCH_WAIT, LEARNER_LOSS, LEARNER_ALPHA, LEARNER_ENTROPY,
-       LEARNER_WEIGHT_VERSION, LEARNER_STAGE_SECONDS)
+       LEARNER_WEIGHT_VERSION, LEARNER_STAGE_SECONDS,
+       DEPTH_FRAMES, DEPTH_REQUESTS, DEPTH_BATCH_FRAMES, DEPTH_QUEUE_WAIT, DEPTH_FORWARD_SECONDS,
+       DEPTH_REQUEST_SECONDS, DEPTH_QUEUE)
 
 
 class Metrics:

@@ -75,6 +75,10 @@ class Keys:
         return f"{self.prefix}/replay/ack/{actor}"
 
     @property
+    def watermark(self) -> str:
+        return f"{self.prefix}/replay/watermark"
+
+    @property
     def sample(self) -> str:
         return f"{self.prefix}/replay/sample"
 

@@ -107,7 +107,10 @@ def make_schemas(spec: S.Spec) -> dict[str, Schema]:
             "truncated": Arr("|b1", ("N",)),
         }),
         Schema("ack", {"actor": Str(), "seq": Num(int, -1, 2**63 - 1)}),
-        Schema("depth_request", {"id": i64, "rgb": Arr("|u1", ("N", h, w, 3))}),
+        Schema("watermark_request", {"actor": Str()}),
+        # truth_mm: M = 0 frames, or M = N ground-truth maps for the server's oracle mode (ablation)
+        Schema("depth_request", {"id": i64, "rgb": Arr("|u1", ("N", h, w, 3)),
+                                 "truth_mm": Arr("<u2", ("M", h, w))}),
         Schema("depth_reply", {"id": i64, "depth_mm": Arr("<u2", ("N", h, w))}),
         Schema("sample_request", {"batch_size": Num(int, 1, 1 << 16)}),
         Schema("batch", {

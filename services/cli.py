@@ -1,9 +1,15 @@
 """`sesa`: the one command-line entry point.
 
+    sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
+    sesa eval           --checkpoint PATH [--episodes N] [--preset NAME] [section.key=value ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
     sesa bench replay   [--repeats R] [--seconds S] [--preset NAME] [section.key=value ...]
     sesa bench learner  [--updates N] [--repeats R] [--variants ...] [--modes ...] [--profile V:M]
+    sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--preset NAME] [section.key=value ...]
+    sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
+    sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
+    sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
 
@@ -20,6 +26,7 @@ import sys
 from common.config import Config, ConfigError, describe, dump_yaml, load_config
 from common.durable import CorruptFileError
 from common.episodes import EpisodeFormatError
+from services.depth.errors import DepthDataError
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -33,6 +40,21 @@ def _cmd_collect_expert(args: argparse.Namespace, cfg: Config) -> int:
 
     summary = collect_expert(cfg, args.episodes or cfg.expert.episodes, args.out or cfg.expert.out, args.overwrite)
     print(json.dumps(summary))
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace, cfg: Config) -> int:
+    from services.launcher import prepare, train
+
+    cfg = prepare(args.preset, args.overrides, args.resume)
+    print(json.dumps(train(cfg)))
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
+    from services.actor.evaluate_checkpoint import evaluate_checkpoint
+
+    print(json.dumps(evaluate_checkpoint(cfg, args.checkpoint, args.episodes)))
     return 0
 
 
@@ -65,6 +87,37 @@ def _cmd_bench_learner(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _cmd_bench_depth(args: argparse.Namespace, cfg: Config) -> int:
+    from services.depth.bench import format_bench, run_depth_bench
+
+    res = run_depth_bench(cfg, clients=tuple(int(c) for c in args.clients.split(",")), seconds=args.seconds,
+                          inflight=args.inflight, log=print)
+    print(format_bench(res))
+    print(json.dumps(res))
+    return 0
+
+
+def _cmd_depth_make_data(args: argparse.Namespace, cfg: Config) -> int:
+    from services.depth.data import make_data
+
+    print(json.dumps(make_data(cfg.sim, cfg.depth, args.out, args.overwrite)))
+    return 0
+
+
+def _cmd_depth_train(args: argparse.Namespace, cfg: Config) -> int:
+    from services.depth.train import train
+
+    print(json.dumps(train(cfg, args.out, log=print)))
+    return 0
+
+
+def _cmd_depth_eval(args: argparse.Namespace, cfg: Config) -> int:
+    from services.depth.evaluate import evaluate_cli
+
+    print(json.dumps(evaluate_cli(cfg, args.weights, args.grid, args.split)))
+    return 0
+
+
 def _cmd_config(args: argparse.Namespace, cfg: Config) -> int:
     if args.what == "show":
         sys.stdout.write(dump_yaml(cfg))
@@ -77,6 +130,17 @@ def _cmd_config(args: argparse.Namespace, cfg: Config) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sesa", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("train", help="run training: local Ray node + Zenoh router + every service (embedded default)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR (its config, checkpoints, snapshots)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a learner checkpoint's deterministic policy on the evaluation seeds")
+    p.add_argument("--checkpoint", required=True, help="a ckpt-*.sesa file written by the learner")
+    p.add_argument("--episodes", type=int, help="episodes (default: actor.eval_episodes)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("collect-expert", help="roll out the privileged expert and write its episodes to disk")
     p.add_argument("--episodes", type=int, help="episodes to collect (default: expert.episodes)")
@@ -110,6 +174,35 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_bench_learner)
 
+    p = bsub.add_parser("depth", help="depth server frames/s and p50/p99 latency, batching on vs off, "
+                        "against the bare model's batched forward rate")
+    p.add_argument("--clients", default="1,2,4", help="comma list of concurrent client counts")
+    p.add_argument("--seconds", type=float, default=4.0, help="seconds measured per (mode, clients) point")
+    p.add_argument("--inflight", type=int, default=8,
+                   help="requests each client keeps in flight (one per env of an actor with that many envs)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_depth)
+
+    depth = sub.add_parser("depth", help="the monocular depth model: data, training, accuracy report")
+    dsub = depth.add_subparsers(dest="depth", required=True)
+    p = dsub.add_parser("make-data", help="render RGB/depth/material frames from the simulator, split by scene seed")
+    p.add_argument("--out", help="output directory (default: depth.data_dir)")
+    p.add_argument("--overwrite", action="store_true", help="replace a data set already in the output directory")
+    _config_args(p)
+    p.set_defaults(func=_cmd_depth_make_data)
+
+    p = dsub.add_parser("train", help="train the depth network on the train split, selecting on val")
+    p.add_argument("--out", help="weights file to write (default: the shipped services/depth/weights/depth.pt)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_depth_train)
+
+    p = dsub.add_parser("eval", help="AbsRel/RMSE/delta<1.25 overall and on black/mirror obstacles, plus a PNG grid")
+    p.add_argument("--weights", help="weights to evaluate (default: the shipped ones)")
+    p.add_argument("--grid", default="docs/depth_grid.png", help="where the RGB/truth/prediction/error PNG goes")
+    p.add_argument("--split", default="test", choices=("train", "val", "test"), help="data split to evaluate on")
+    _config_args(p)
+    p.set_defaults(func=_cmd_depth_eval)
+
     p = sub.add_parser("config", help="show the resolved config, or list every option")
     p.add_argument("what", choices=("show", "help"), help="show: resolved YAML; help: every option")
     _config_args(p)
@@ -126,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.func(args, cfg)
-    except (ConfigError, FileExistsError, EpisodeFormatError, CorruptFileError) as e:
+    except (ConfigError, FileExistsError, EpisodeFormatError, CorruptFileError, DepthDataError) as e:
         print(f"sesa {args.command}: {e}", file=sys.stderr)
         return 1
 

@@ -25,56 +25,18 @@ import torch
 from common import spec as S
 from common.config import LearnerConfig
 from common.networks import Networks, make_networks, policy_params, tanh_gaussian
+from common.runtime import Runtime, cpu_bf16_is_fast  # noqa: F401  (re-exported for callers)
+from common.runtime import resolve_runtime as _resolve_runtime
 from services.learner import losses as L
 
 Batch = dict[str, torch.Tensor]
 BATCH_FLOAT_FIELDS = ("pos", "action", "reward", "next_pos", "weight")
 
 
-# ---- where and how torch runs ---------------------------------------------------------------
-
-def cpu_bf16_is_fast() -> bool:
-    """AMX tiles make oneDNN's bf16 convs several times faster than fp32. AVX512-BF16 alone
-    measured slower than fp32 here (docs/LEARNER.md), so auto picks bf16 only with AMX."""
-    return bool(torch.backends.mkldnn.is_available() and torch.cpu._is_amx_tile_supported())
-
-
-@dataclass(frozen=True)
-class Runtime:
-    device: torch.device
-    amp_dtype: torch.dtype | None  # None: plain fp32
-    memory_format: torch.memory_format
-
-    def autocast(self) -> contextlib.AbstractContextManager:
-        if self.amp_dtype is None:
-            return contextlib.nullcontext()
-        return torch.autocast(self.device.type, dtype=self.amp_dtype)
-
-    def describe(self) -> str:
-        fmt = "channels_last" if self.memory_format == torch.channels_last else "contiguous"
-        return f"{self.device.type}/{'bf16' if self.amp_dtype else 'fp32'}/{fmt}"
-
+# ---- where and how torch runs (common.runtime, shared with the depth server) -----------------
 
 def resolve_runtime(cfg: LearnerConfig) -> Runtime:
-    if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("learner.device=cuda but torch sees no CUDA device")
-    device = torch.device("cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
-                          else "cpu")
-    if device.type == "cuda":
-        native_bf16 = torch.cuda.is_bf16_supported()
-    else:
-        native_bf16 = torch.backends.mkldnn.is_available() and torch.cpu._is_avx512_bf16_supported()
-    if cfg.precision == "bf16" and not native_bf16:
-        raise RuntimeError(f"learner.precision=bf16 but this {device.type} has no native bf16 support")
-    if cfg.precision == "auto":
-        bf16 = native_bf16 if device.type == "cuda" else cpu_bf16_is_fast()
-    else:
-        bf16 = cfg.precision == "bf16"
-    # channels_last lets oneDNN/cuDNN skip layout reorders around every conv; measured faster in
-    # fp32 on this CPU too, so auto uses it everywhere but on CUDA fp32
-    cl = {"contiguous": False, "channels_last": True}.get(cfg.memory_format, bf16 or device.type == "cpu")
-    return Runtime(device, torch.bfloat16 if bf16 else None,
-                   torch.channels_last if cl else torch.contiguous_format)
+    return _resolve_runtime(cfg.device, cfg.precision, cfg.memory_format, what="learner")
 
 
 # ---- the state the update carries -----------------------------------------------------------

@@ -125,18 +125,33 @@ class Learner:
             self.checkpoint()
 
 
-def serve(cfg: Config, stop: threading.Event) -> None:
-    metrics = M.Metrics("learner", cfg.run.name)
-    http = metrics.serve(cfg.metrics)
-    log.info("metrics at %s", http.url)
-    with open_session(cfg.transport) as session:
-        client = ReplayClient(session, Keys(cfg.run.name), make_spec(cfg.sim))
-        source = BatchSource(client, cfg.learner.batch_size, cfg.learner.prefetch)
-        learner = Learner(cfg, source, WeightPublisher(session, cfg).publish, metrics)
-        log.info("learner %s on %s, step %d", cfg.learner.variant, learner.state.runtime.describe(),
-                 learner.state.step)
+class LearnerService:
+    """The whole service: Zenoh session, replay client with prefetching, learner, /metrics."""
+
+    def __init__(self, cfg: Config):
+        self.metrics = M.Metrics("learner", cfg.run.name)
+        self.http = self.metrics.serve(cfg.metrics)
+        log.info("metrics at %s", self.http.url)
+        self.session = open_session(cfg.transport)
+        client = ReplayClient(self.session, Keys(cfg.run.name), make_spec(cfg.sim))
+        self.source = BatchSource(client, cfg.learner.batch_size, cfg.learner.prefetch)
+        self.learner = Learner(cfg, self.source, WeightPublisher(self.session, cfg).publish, self.metrics)
+        log.info("learner %s on %s, step %d", cfg.learner.variant, self.learner.state.runtime.describe(),
+                 self.learner.state.step)
+
+    def stats(self) -> dict:
+        st = self.learner.state
+        return {"updates": st.step, "skipped": st.skipped, "weight_version": self.learner.version,
+                "alpha": st.alpha}
+
+    def run(self, stop: threading.Event) -> None:
         try:
-            learner.run(stop)
+            self.learner.run(stop)
         finally:
-            source.close()
-            http.close()
+            self.source.close()
+            self.session.close()
+            self.http.close()
+
+
+def serve(cfg: Config, stop: threading.Event) -> None:
+    LearnerService(cfg).run(stop)

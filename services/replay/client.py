@@ -43,6 +43,13 @@ class ReplayClient:
     def stats(self) -> dict:
         return decode(self.schemas["stats"], self._query(self.keys.stats("replay"), b""))["values"]
 
+    def watermark(self, actor: str) -> int:
+        """The highest sequence number of `actor` the server has stored (-1: none)."""
+        raw = self._query(self.keys.watermark, encode(self.schemas["watermark_request"], {"actor": actor}))
+        if peek_kind(raw) == "error":
+            raise WireError("fields", decode(self.schemas["error"], raw)["message"])
+        return decode(self.schemas["ack"], raw)["seq"]
+
 
 class LocalReplayClient:
     """The ReplayClient interface over an in-process server: the same wire bytes, no transport.
@@ -133,7 +140,7 @@ class TransitionWriter:
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, actor: str, next_seq: int = 0):
         self.actor, self.next_seq = actor, next_seq
         self.schemas = make_schemas(spec)
-        self.acked = -1
+        self.acked = next_seq - 1  # a writer resuming after the server's watermark starts fully acked
         self._cond = threading.Condition()
         self._pub = reliable_publisher(session, keys.transitions(actor))
         self._sub = session.declare_subscriber(keys.acks(actor), self._on_ack)

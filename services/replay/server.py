@@ -158,9 +158,15 @@ class ReplayServer:
         self.metrics(M.REPLAY_ITEMS, region="agent").set(values["agent_items"])
         return values
 
-    def watermark(self, actor: str) -> int:
+    def handle_watermark(self, raw: bytes) -> bytes:
+        """An actor (re)starting asks where its stored sequence ends, to continue from there."""
+        try:
+            actor = decode(self.schemas["watermark_request"], raw, 4096)["actor"]
+        except WireError as e:
+            self._reject("watermark", e)
+            return encode(self.schemas["error"], {"reason": e.reason, "message": str(e)[:1000]})
         with self.cond:
-            return self.watermarks.get(actor, -1)
+            return encode(self.schemas["ack"], {"actor": actor, "seq": self.watermarks.get(actor, -1)})
 
     # ---- snapshots -----------------------------------------------------------------------
     def snapshot(self, directory: str | Path) -> Path:
@@ -209,6 +215,7 @@ class ZenohReplay:
             self.query_session.declare_subscriber(keys.priorities, self._on_priorities),
             self.query_session.declare_queryable(keys.sample, self._on_sample),
             self.query_session.declare_queryable(keys.stats("replay"), self._on_stats),
+            self.query_session.declare_queryable(keys.watermark, self._on_watermark),
         ]
         for th in self._threads:
             th.start()
@@ -237,6 +244,10 @@ class ZenohReplay:
     def _on_sample(self, query) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
         query.reply(query.key_expr, self.server.handle_sample(raw))
+
+    def _on_watermark(self, query) -> None:
+        raw = query.payload.to_bytes() if query.payload is not None else b""
+        query.reply(query.key_expr, self.server.handle_watermark(raw))
 
     def _on_stats(self, query) -> None:
         query.reply(query.key_expr, encode(self.server.schemas["stats"],
@@ -274,22 +285,35 @@ def build_server(cfg: Config, metrics: M.Metrics | None = None) -> ReplayServer:
     return server
 
 
+class ReplayService:
+    """The whole service: server, Zenoh endpoints, /metrics, periodic and final snapshots."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self.metrics = M.Metrics("replay", cfg.run.name)
+        self.server = build_server(cfg, self.metrics)
+        self.http = self.metrics.serve(cfg.metrics)
+        log.info("metrics at %s", self.http.url)
+        self.zenoh = ZenohReplay(self.server, Keys(cfg.run.name))
+
+    def stats(self) -> dict:
+        return self.server.stats()
+
+    def run(self, stop: threading.Event) -> None:
+        """Until `stop` is set; snapshots every `replay.snapshot_every_s` and once more on the way out."""
+        every = self.cfg.replay.snapshot_every_s
+        next_snap = time.monotonic() + every if every > 0 else float("inf")
+        try:
+            while not stop.wait(1.0):
+                self.server.stats()
+                if time.monotonic() >= next_snap:
+                    self.server.snapshot(snapshot_dir(self.cfg))
+                    next_snap = time.monotonic() + every
+        finally:
+            self.zenoh.close()
+            self.server.snapshot(snapshot_dir(self.cfg))
+            self.http.close()
+
+
 def serve(cfg: Config, stop: threading.Event) -> None:
-    """Run until `stop` is set; snapshot periodically and once more on the way out."""
-    metrics = M.Metrics("replay", cfg.run.name)
-    server = build_server(cfg, metrics)
-    http = metrics.serve(cfg.metrics)
-    log.info("metrics at %s", http.url)
-    z = ZenohReplay(server, Keys(cfg.run.name))
-    every = cfg.replay.snapshot_every_s
-    next_snap = time.monotonic() + every if every > 0 else float("inf")
-    try:
-        while not stop.wait(1.0):
-            server.stats()
-            if time.monotonic() >= next_snap:
-                server.snapshot(snapshot_dir(cfg))
-                next_snap = time.monotonic() + every
-    finally:
-        z.close()
-        server.snapshot(snapshot_dir(cfg))
-        http.close()
+    ReplayService(cfg).run(stop)

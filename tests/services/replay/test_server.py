@@ -137,6 +137,7 @@ def test_service_snapshots_on_sigterm_and_restores(zenoh_router, tmp_path):
             except TimeoutError:
                 time.sleep(0.5)
         assert st["restored_agent_rows"] == 30 and st["agent_rows_total"] == 30
+        assert client.watermark("a0") == 2 and client.watermark("nobody") == -1
         w.send(0, chunk(30, 10))   # seq 3 continues the restored watermark: no gap
         assert w.wait_acked(3, 20.0)
         assert client.stats()["gaps"] == 0

@@ -1,0 +1,63 @@
+"""The actor side of the weight broadcast: the newest policy weights, checked before use."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from common.networks import Policy, load_policy_params
+from common.spec import Spec
+from common.transport import Keys
+from common.wire import WireError, decode, make_schemas
+
+log = logging.getLogger("sesa.actor")
+
+
+class WeightsListener:
+    """Keeps the newest `weights` message whose variant, names and shapes fit our policy.
+
+    Anything else (wrong variant or shapes, older version, bad bytes) is counted and ignored:
+    an actor keeps acting with the last good weights.
+    """
+
+    def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, policy: Policy, variant: str,
+                 max_bytes: int):
+        self.schema = make_schemas(spec)["weights"]
+        self.variant, self.max_bytes = variant, max_bytes
+        self.shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
+        self.rejected = 0
+        self._lock = threading.Lock()
+        self._latest: tuple[int, dict[str, np.ndarray], float] | None = None
+        self._sub = session.declare_subscriber(keys.weights, self._on_weights)
+
+    def _on_weights(self, sample) -> None:
+        try:
+            msg = decode(self.schema, sample.payload.to_bytes(), self.max_bytes)
+            if msg["variant"] != self.variant:
+                raise WireError("fields", f"variant {msg['variant']!r}, this actor runs {self.variant!r}")
+            shapes = {k: tuple(v.shape) for k, v in msg["params"].items()}
+            if shapes != self.shapes:
+                raise WireError("shape", "weights do not fit this policy")
+        except WireError as e:
+            self.rejected += 1
+            log.warning("ignoring weights: %s", e)
+            return
+        with self._lock:
+            if self._latest is None or msg["version"] > self._latest[0]:
+                self._latest = (msg["version"], msg["params"], time.monotonic())
+
+    def apply_newer(self, policy: Policy, version: int) -> tuple[int, float | None]:
+        """Load weights newer than `version` into `policy`; returns (version now, received at)."""
+        with self._lock:
+            latest = self._latest
+        if latest is None or latest[0] <= version:
+            return version, None
+        load_policy_params(policy, latest[1])
+        return latest[0], latest[2]
+
+    def close(self) -> None:
+        self._sub.undeclare()

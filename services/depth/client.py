@@ -1,0 +1,147 @@
+"""Clients of the depth server, and the `DepthSource` the env wrapper uses.
+
+`DepthClient.predict(rgb[, true_depth])` sends one request (any number of frames) and returns
+float32 metres. Each try has a timeout; a timeout or a "busy" reply is retried up to
+`retries` times with exponential backoff (plus jitter, so clients that were turned away
+together do not come back together). Any other error reply (a bad frame) is not retried:
+it raises `DepthRequestError` with the server's reason. A reply whose id is not the
+request's is refused (the routing check).
+
+`ServedDepth(client)` is the `DepthSource` backed by a client: drop it into
+`common.sim.wrappers.make_env(sim, depth_source=...)`. With the server in oracle mode the
+client sends the renderer's depth along (`send_truth`), so the ablation runs through the
+same client, wire, batcher and latency as the model.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import random
+import time
+
+import numpy as np
+import zenoh
+
+from common.config import Config
+from common.sim.wrappers import DepthSource
+from common.spec import Spec, dequantize_depth, quantize_depth
+from common.transport import Keys
+from common.wire import WireError, decode, encode, make_schemas, peek_kind
+
+BACKOFF_S = 0.005  # first retry pause; doubles per retry
+
+
+class DepthBusy(RuntimeError):
+    """The server stayed busy (queue full) through every retry."""
+
+
+class DepthRequestError(RuntimeError):
+    """The server refused the request (bad frames, missing truth in oracle mode, model failure)."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(f"{reason}: {message}")
+        self.reason = reason
+
+
+class DepthClient:
+    def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, timeout_s: float = 2.0,
+                 retries: int = 3, send_truth: bool = False):
+        self.session, self.keys, self.timeout_s, self.retries = session, keys, timeout_s, retries
+        self.key = keys.depth
+        self.send_truth = send_truth
+        self.schemas = make_schemas(spec)
+        self.size = spec.image_size
+        # ids unique per client (pid and a random base), increasing per request
+        self._ids = itertools.count((os.getpid() << 32 | random.getrandbits(24) << 8) & (2**62 - 1))
+        self.counts = {"requests": 0, "retries": 0, "busy": 0, "timeouts": 0}
+
+    @classmethod
+    def from_config(cls, session: zenoh.Session, cfg: Config) -> "DepthClient":
+        from common.spec import make_spec
+
+        return cls(session, Keys(cfg.run.name), make_spec(cfg.sim), cfg.depth.timeout_s, cfg.depth.retries,
+                   send_truth=cfg.depth.model == "oracle")
+
+    def encode_request(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> tuple[int, bytes]:
+        rid = next(self._ids)
+        if self.send_truth:
+            if true_depth is None:
+                raise ValueError("the depth server runs the oracle: pass the ground-truth depth (true_depth)")
+            truth = quantize_depth(true_depth)
+        else:
+            truth = np.zeros((0, self.size, self.size), np.uint16)
+        return rid, encode(self.schemas["depth_request"], {"id": rid, "rgb": rgb, "truth_mm": truth})
+
+    def predict_mm(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+        """rgb (N, H, W, 3) uint8 -> depth (N, H, W) uint16 mm, as sent on the wire."""
+        rid, payload = self.encode_request(np.ascontiguousarray(rgb, np.uint8), true_depth)
+        self.counts["requests"] += 1
+        last = "timeout"
+        for attempt in range(self.retries + 1):
+            if attempt:
+                self.counts["retries"] += 1
+                time.sleep(BACKOFF_S * 2 ** (attempt - 1) * (0.5 + random.random()))
+            raw = self._query(payload)
+            if raw is None:
+                self.counts["timeouts"] += 1
+                last = "timeout"
+                continue
+            if peek_kind(raw) == "error":
+                err = decode(self.schemas["error"], raw)
+                if err["reason"] == "busy":
+                    self.counts["busy"] += 1
+                    last = "busy"
+                    continue
+                raise DepthRequestError(err["reason"], err["message"])
+            reply = decode(self.schemas["depth_reply"], raw)
+            if reply["id"] != rid or len(reply["depth_mm"]) != len(rgb):
+                raise WireError("fields", f"reply for request {reply['id']} with {len(reply['depth_mm'])} maps, "
+                                          f"expected request {rid} with {len(rgb)}")
+            return reply["depth_mm"]
+        if last == "busy":
+            raise DepthBusy(f"depth server busy through {self.retries + 1} tries")
+        raise TimeoutError(f"no depth reply from {self.key} in {self.retries + 1} tries of {self.timeout_s}s")
+
+    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+        """rgb (N, H, W, 3) uint8 -> depth (N, H, W) float32 metres."""
+        return dequantize_depth(self.predict_mm(rgb, true_depth))
+
+    def _query(self, payload: bytes) -> bytes | None:
+        for reply in self.session.get(self.key, payload=payload, timeout=self.timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
+
+    def stats(self) -> dict:
+        for reply in self.session.get(self.keys.stats("depth"), timeout=self.timeout_s):
+            if reply.ok is not None:
+                return decode(self.schemas["stats"], reply.ok.payload.to_bytes())["values"]
+        raise TimeoutError("no stats reply from the depth server")
+
+
+class LocalDepthClient(DepthClient):
+    """The DepthClient interface over an in-process `DepthServer` (serial mode, tests): same bytes."""
+
+    def __init__(self, server, spec: Spec, timeout_s: float = 2.0, retries: int = 3):
+        self.server = server
+        super().__init__(None, Keys("local"), spec, timeout_s, retries, send_truth=server.needs_truth)
+
+    def _query(self, payload: bytes) -> bytes | None:
+        try:
+            return self.server.handle(payload, self.timeout_s)
+        except TimeoutError:
+            return None
+
+    def stats(self) -> dict:
+        return self.server.stats()
+
+
+class ServedDepth(DepthSource):
+    """A `DepthSource` answered by the depth server (model or oracle mode) through a client."""
+
+    def __init__(self, client: DepthClient):
+        self.client = client
+
+    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+        return self.client.predict(rgb, true_depth if self.client.send_truth else None)

@@ -1,0 +1,176 @@
+"""`sesa train`: compose the services into one run, on one machine or on a Ray cluster.
+
+Embedded default (`train.ray_address=''`): a local Ray node on 127.0.0.1 and a Zenoh router on
+loopback in this process; the same code joins an existing cluster with `train.ray_address=auto`
+(what `ray job submit -- sesa train ...` gives it). The run directory holds the resolved config,
+the expert data reference, learner checkpoints, replay snapshots, CSV logs and PNG curves.
+Ctrl-C stops cleanly (checkpoint and snapshot); `--resume RUN_DIR` goes on from there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import ray
+from tqdm import tqdm
+
+from common.config import Config, ConfigError, TransportConfig, dump_yaml, load_config, to_dict
+from common.transport import free_port, open_session
+
+log = logging.getLogger("sesa.launcher")
+
+
+def run_dir(cfg: Config) -> Path:
+    return Path(cfg.run.dir).resolve() / cfg.run.name
+
+
+def resolve_paths(cfg: Config) -> Config:
+    """Absolute paths: Ray workers need not share our working directory."""
+    rd = run_dir(cfg)
+    replay = dataclasses.replace(cfg.replay, snapshot_dir=str(Path(cfg.replay.snapshot_dir or rd / "replay").resolve()),
+                                 expert_dir=str(Path(cfg.replay.expert_dir).resolve()) if cfg.replay.expert_dir else "")
+    learner = dataclasses.replace(cfg.learner,
+                                  checkpoint_dir=str(Path(cfg.learner.checkpoint_dir or rd / "learner").resolve()))
+    return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, dir=str(Path(cfg.run.dir).resolve())),
+                               replay=replay, learner=learner)
+
+
+def prepare(preset: str, overrides: list[str], resume: str | None) -> Config:
+    """The run's config: fresh from a preset, or the saved one of RUN_DIR with new overrides on top."""
+    if resume:
+        saved = Path(resume) / "config.yaml"
+        if not saved.exists():
+            raise ConfigError(f"--resume {resume}: no config.yaml there (not a run directory)")
+        cfg = load_config(saved, overrides)
+    else:
+        cfg = load_config(preset, overrides)
+        if (run_dir(cfg) / "config.yaml").exists():
+            raise ConfigError(f"{run_dir(cfg)} already holds a run; pass --resume {run_dir(cfg)} to continue "
+                              "it, or choose another run.name")
+    cfg = resolve_paths(cfg)
+    if cfg.replay.expert_dir:  # before the run directory exists: a refusal here leaves nothing behind
+        from services.actor.collect import collect_expert
+
+        print(json.dumps(collect_expert(cfg, cfg.expert.episodes, cfg.replay.expert_dir)))
+    run_dir(cfg).mkdir(parents=True, exist_ok=True)
+    (run_dir(cfg) / "config.yaml").write_text(dump_yaml(cfg))
+    return cfg
+
+
+def start_router(cfg: Config):
+    """The run's Zenoh router; returns (session, the client transport config that reaches it)."""
+    listen = cfg.train.router_listen
+    if listen.endswith(":0"):
+        host = listen.split("/", 1)[1].rsplit(":", 1)[0]
+        listen = f"{listen[:-2]}:{free_port(host)}"
+    router = open_session(TransportConfig(mode="router", listen=[listen]))
+    return router, dataclasses.replace(cfg.transport, mode="client", connect=[listen], listen=[])
+
+
+def init_ray(cfg: Config) -> None:
+    if cfg.train.ray_address:
+        ray.init(address=cfg.train.ray_address, log_to_driver=False)
+    else:  # one local node, everything on loopback
+        ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
+                 num_cpus=max(2, cfg.actor.actors + 3))
+
+
+class Run:
+    """The services of one run as Ray actors, polled for progress."""
+
+    def __init__(self, cfg: Config, steps_before: int = 0):
+        from services.ray_actors import EvaluatorActor, RolloutActor, ServiceActor
+
+        self.cfg, self.dir, self.steps_before = cfg, run_dir(cfg), steps_before
+        d = to_dict(cfg)
+        self.replay = ServiceActor.options(name=f"{cfg.run.name}-replay").remote("replay", d)
+        ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
+        self.learner = ServiceActor.options(name=f"{cfg.run.name}-learner").remote("learner", d)
+        self.evaluator = EvaluatorActor.remote(d, str(self.dir / "eval.csv"))
+        self.actors = [RolloutActor.options(max_restarts=cfg.actor.max_restarts, max_task_retries=-1)
+                       .remote(d, i, str(self.dir / "episodes" / f"actor-{i}.csv")) for i in range(cfg.actor.actors)]
+        self.evals: list[dict] = []
+
+    def poll(self) -> dict:
+        actors = ray.get([a.stats.remote() for a in self.actors])
+        learner, replay = ray.get([self.learner.stats.remote(), self.replay.stats.remote()])
+        for name, st in (("learner", learner), ("replay", replay), *(("actor", a) for a in actors)):
+            if st.get("error"):
+                raise RuntimeError(f"{name} failed: {st['error']}")
+        return {"env_steps": sum(a["env_steps"] for a in actors) + self.steps_before,
+                "updates": learner["updates"], "weight_version": min(a["weight_version"] for a in actors),
+                "replay_size": replay["size"], "gaps": replay["gaps"], "actors": actors, "replay": replay}
+
+    def evaluate(self, env_steps: int, updates: int) -> dict:
+        row = ray.get(self.evaluator.evaluate.remote(env_steps, updates))
+        self.evals.append(row)
+        return row
+
+    def stop_actors(self) -> None:
+        ray.get([a.stop.remote() for a in self.actors])
+
+    def stop(self) -> None:
+        ray.get(self.learner.stop.remote())   # final checkpoint
+        ray.get(self.replay.stop.remote())    # final snapshot
+
+
+def _done(cfg: Config, steps: int, t0: float) -> bool:
+    t = cfg.train
+    return (t.total_env_steps and steps >= t.total_env_steps) or (t.max_minutes and time.monotonic() - t0
+                                                                  >= 60 * t.max_minutes)
+
+
+def train(cfg: Config) -> dict:
+    """Run until `train.total_env_steps` / `train.max_minutes` or Ctrl-C; returns a summary."""
+    from services.plots import plot_run
+
+    router, transport = start_router(cfg)
+    cfg = dataclasses.replace(cfg, transport=transport)
+    init_ray(cfg)
+    t0 = time.monotonic()
+    progress = run_dir(cfg) / "progress.json"
+    before = json.loads(progress.read_text())["env_steps"] if progress.exists() else 0
+    summary: dict = {}
+    try:
+        run = Run(cfg, before)
+        next_eval = (before // cfg.actor.eval_every_steps + 1) * cfg.actor.eval_every_steps
+        bar = tqdm(total=cfg.train.total_env_steps or None, unit="step", desc="env steps")
+        stats = run.poll()
+        try:
+            while not _done(cfg, stats["env_steps"], t0):
+                time.sleep(cfg.train.poll_s)
+                stats = run.poll()
+                bar.n = stats["env_steps"]
+                if stats["env_steps"] >= next_eval:
+                    row = run.evaluate(stats["env_steps"], stats["updates"])
+                    next_eval += cfg.actor.eval_every_steps
+                    bar.write(f"eval @ {row['env_steps']} steps: success {row['success_rate']:.0%}, "
+                              f"return {row['mean_return']:.1f}")
+                last = run.evals[-1]["success_rate"] if run.evals else float("nan")
+                bar.set_postfix(updates=stats["updates"], version=stats["weight_version"], eval_success=last)
+                bar.refresh()
+        except KeyboardInterrupt:
+            bar.write("stopping (Ctrl-C): checkpointing the learner and snapshotting the replay")
+        finally:
+            bar.close()
+        stats = run.poll()
+        run.evaluate(stats["env_steps"], stats["updates"])
+        run.stop_actors()
+        stats = run.poll()  # after the actors stopped: every chunk they sent has been acked or not
+        run.stop()
+        progress.write_text(json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}))
+        summary = {"run_dir": str(run_dir(cfg)), "env_steps": stats["env_steps"], "updates": stats["updates"],
+                   "replay_gaps": stats["gaps"], "evaluations": len(run.evals),
+                   "rows_sent": sum(a["rows_sent"] for a in stats["actors"]),
+                   "rows_stored": stats["replay"]["agent_rows_total"],
+                   "seqs": {a["actor"]: [a["next_seq"] - 1, a["acked"]] for a in stats["actors"]},
+                   "last_eval": run.evals[-1], "wall_s": round(time.monotonic() - t0, 1)}
+    finally:
+        ray.shutdown()
+        router.close()
+    plot_run(run_dir(cfg))
+    return summary

@@ -1,0 +1,26 @@
+"""Every real service together: Ray on 127.0.0.1, Zenoh router, replay, learner, 2 actors, evaluator."""
+
+import csv
+
+from services.launcher import prepare, train
+
+
+def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
+    cfg = prepare("tiny", [f"run.dir={tmp_path}", f"replay.expert_dir={tmp_path / 'expert'}",
+                           "train.total_env_steps=1500"], resume=None)
+    out = train(cfg)
+    assert out["env_steps"] >= 1500
+    assert out["rows_sent"] == out["rows_stored"] > 0 and out["replay_gaps"] == 0
+    assert all(sent == acked for sent, acked in out["seqs"].values()), out["seqs"]
+    assert out["updates"] > 0
+    assert out["last_eval"]["weight_version"] >= 0  # the evaluator acted with broadcast weights
+    run = tmp_path / "tiny"
+    with open(run / "eval.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) >= 2 and {"success_rate", "spl", "mean_return"} <= set(rows[0])
+    assert (run / "train_curve.png").stat().st_size > 1000 and (run / "eval_curve.png").exists()
+    assert list((run / "learner").glob("ckpt-*.sesa")) and list((run / "replay").glob("snapshot-*.json"))
+
+    resumed = train(prepare("tiny", ["train.total_env_steps=3000"], resume=str(run)))
+    assert resumed["env_steps"] >= 3000 and resumed["updates"] > out["updates"]  # the learner went on
+    assert resumed["rows_stored"] == resumed["rows_sent"] + out["rows_sent"]  # replay restored its snapshot

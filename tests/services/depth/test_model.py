@@ -1,0 +1,107 @@
+"""The shipped depth model: accuracy on fresh held-out scenes, the model contract, the loss."""
+
+import numpy as np
+import pytest
+import torch
+
+from common.config import SimConfig
+from common.runtime import resolve_runtime
+from services.depth import data as D
+from services.depth.accuracy import depth_metrics
+from services.depth.errors import DepthModelError
+from services.depth.model import (SHIPPED_WEIGHTS, DepthNet, Predictor, load_net, shipped_predictor,
+                                  torchscript_predictor)
+from services.depth.train import depth_loss
+
+SIM = SimConfig()
+FP32 = resolve_runtime("cpu", "fp32", "channels_last", what="depth")
+HELD_OUT = range(D.TEST_SEED + 100_000, D.TEST_SEED + 100_012)  # test-split seeds beyond the shipped test set
+
+
+@pytest.fixture(scope="module")
+def predictor():
+    torch.set_flush_denormal(True)
+    return shipped_predictor(SIM, FP32)
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    return D.render_scenes(SIM, HELD_OUT, 6)
+
+
+def test_shipped_weights_are_small_and_were_not_trained_on_the_held_out_seeds():
+    assert SHIPPED_WEIGHTS.stat().st_size < 3 * 2**20
+    _, facts = load_net(SHIPPED_WEIGHTS, SIM)
+    lo, hi = facts["train_seeds"]
+    assert hi <= D.VAL_SEED and not any(lo <= s < hi for s in HELD_OUT)
+
+
+def test_shipped_model_accuracy_on_held_out_scenes(predictor, held_out):
+    m = depth_metrics(predictor(held_out.rgb), held_out.depth_mm, held_out.material)
+    print({k: (round(v["abs_rel"], 4), round(v["delta1"], 4), v["pixels"]) for k, v in m.items()})
+    assert m["overall"]["abs_rel"] <= 0.10
+    assert m["overall"]["delta1"] >= 0.90
+    assert m["black"]["pixels"] > 0 and m["mirror"]["pixels"] > 0  # the set does hold both kinds
+
+
+def test_predictions_do_not_depend_on_the_batch(predictor, held_out):
+    rgb = held_out.rgb[:9]
+    together = predictor(rgb)
+    alone = np.concatenate([predictor(rgb[i:i + 1]) for i in range(len(rgb))])
+    assert together.shape == (9, 64, 64) and together.dtype == np.float32
+    np.testing.assert_allclose(together, alone, atol=2e-3)
+
+
+def test_user_torchscript_model_meets_the_same_contract(tmp_path, predictor, held_out):
+    net, _ = load_net(SHIPPED_WEIGHTS, SIM)
+    path = tmp_path / "user.pt"
+    torch.jit.trace(net, torch.rand(2, 3, 64, 64)).save(str(path))
+    user = torchscript_predictor(SIM, FP32, path)
+    np.testing.assert_allclose(user(held_out.rgb[:4]), predictor(held_out.rgb[:4]), atol=2e-3)
+
+    class Wrong(torch.nn.Module):  # returns a half-resolution map: breaks the contract
+        def forward(self, x):
+            return x[:, :1, ::2, ::2]
+
+    torch.jit.script(Wrong()).save(str(tmp_path / "wrong.pt"))
+    with pytest.raises(DepthModelError, match="contract"):
+        torchscript_predictor(SIM, FP32, tmp_path / "wrong.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a model")
+    with pytest.raises(DepthModelError):
+        torchscript_predictor(SIM, FP32, tmp_path / "junk.pt")
+
+
+def test_weights_for_another_camera_are_refused(tmp_path):
+    with pytest.raises(DepthModelError, match="trained for"):
+        load_net(SHIPPED_WEIGHTS, SimConfig(image_size=32))
+    with pytest.raises(DepthModelError, match="no such"):
+        load_net(tmp_path / "missing.pt", SIM)
+
+
+def test_output_is_metric_depth_within_the_camera_range():
+    net = DepthNet(far_m=SIM.depth_max_m).eval()
+    with torch.no_grad():
+        for w in net.head.parameters():
+            w.fill_(100.0)  # saturate the sigmoid: the range ends must be reachable, not passed
+        hi = net(torch.ones(1, 3, 64, 64))
+        net.head.weight.fill_(-100.0)
+        net.head.bias.fill_(-100.0)
+        lo = net(torch.ones(1, 3, 64, 64))
+    assert hi.shape == (1, 1, 64, 64)
+    np.testing.assert_allclose(hi.max().item(), SIM.depth_max_m, rtol=1e-4)
+    np.testing.assert_allclose(lo.min().item(), 0.05, rtol=1e-4)
+
+
+def test_loss_is_relative_and_penalises_blurred_edges():
+    true = torch.full((1, 1, 8, 8), 1.0)
+    true[..., 4:] = 3.0
+    log_t = true.log()
+    assert depth_loss(log_t, log_t, 0.5).item() == 0.0
+    # the same relative miss costs the same near and far
+    near = depth_loss((true * 1.1).log(), log_t, 0.0).item()
+    np.testing.assert_allclose(near, np.log(1.1), rtol=1e-5)
+    blurred = true.clone()
+    blurred[..., 3:5] = 2.0
+    shifted = true * float(np.exp(depth_loss(blurred.log(), log_t, 0.0).item()))
+    # equal L1 in log space, but the blurred edge also pays the gradient term
+    assert depth_loss(blurred.log(), log_t, 0.5) > depth_loss(shifted.log(), log_t, 0.5)

@@ -1,0 +1,263 @@
+"""The depth server over real Zenoh on 127.0.0.1: batching, routing, splitting, bad frames, busy."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from common.config import load_config
+from common.sim.wrappers import make_env
+from common.spec import make_spec, quantize_depth
+from common.transport import Keys, open_session
+from services.depth import data as D
+from services.depth.client import DepthBusy, DepthClient, DepthRequestError, LocalDepthClient, ServedDepth
+from services.depth.server import DepthServer, ZenohDepth, build_server
+
+ROOT = Path(__file__).resolve().parents[3]
+SPEC = make_spec(load_config(None).sim)
+N = SPEC.image_size
+
+
+def config(router, model="oracle", **depth):
+    over = [f"depth.{k}={v}" for k, v in {"model": model, "threads": 1, **depth}.items()]
+    cfg = load_config(None, ["run.name=t"] + over)
+    cfg.transport = router
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return D.render_scenes(load_config(None).sim, range(D.TEST_SEED + 200_000, D.TEST_SEED + 200_004), 4)
+
+
+@pytest.fixture
+def served(zenoh_router, request):
+    """(server, [session per client]) for a server configured by the test's param dict."""
+    params = dict(getattr(request, "param", {}))
+    cfg = config(zenoh_router, **params)
+    server = build_server(cfg).start()
+    z = ZenohDepth(server, Keys("t"))
+    sessions = [open_session(zenoh_router) for _ in range(4)]
+    time.sleep(0.3)
+    yield server, sessions, cfg
+    for s in sessions:
+        s.close()
+    z.close()
+    server.close()
+
+
+def client(session, cfg, **kw):
+    args = {"timeout_s": 5.0, "retries": 0, "send_truth": cfg.depth.model == "oracle", **kw}
+    return DepthClient(session, Keys("t"), SPEC, **args)
+
+
+def truth_for(k, n, seed=0):
+    """n distinct depth maps (metres) that say which client they belong to."""
+    rng = np.random.default_rng(seed + k)
+    return (0.1 + k + rng.uniform(0, 0.9, (n, N, N))).astype(np.float32)
+
+
+def in_parallel(fns):
+    out, errs = [None] * len(fns), []
+
+    def run(i):
+        try:
+            out[i] = fns[i]()
+        except BaseException as e:  # surfaced in the test thread
+            errs.append(e)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(fns))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    if errs:
+        raise errs[0]
+    return out
+
+
+def keeps_answering(sessions, cfg, frames):
+    c = client(sessions[0], cfg)
+    truth = truth_for(7, 2)
+    got = c.predict_mm(frames.rgb[:2], truth)
+    if cfg.depth.model == "oracle":
+        np.testing.assert_array_equal(got, quantize_depth(truth))
+    assert got.shape == (2, N, N)
+
+
+@pytest.mark.parametrize("served", [{"max_wait_ms": 300, "max_batch": 64}], indirect=True)
+def test_replies_go_to_their_requesters_when_clients_share_a_batch(served, frames):
+    server, sessions, cfg = served
+    clients = [client(s, cfg) for s in sessions]
+    sizes = [1, 3, 2, 5]
+    truths = [truth_for(k, n) for k, n in enumerate(sizes)]
+    got = in_parallel([lambda k=k: clients[k].predict_mm(frames.rgb[:sizes[k]], truths[k]) for k in range(4)])
+    for k in range(4):
+        np.testing.assert_array_equal(got[k], quantize_depth(truths[k]), err_msg=f"client {k}")
+    st = server.stats()
+    assert st["multi_request_batches"] >= 1 and st["max_batch_seen"] >= 5
+    assert st["batches"] < 4  # fewer forward passes than requests
+    keeps_answering(sessions, cfg, frames)
+
+
+@pytest.mark.parametrize("served", [{"model": "shipped", "max_wait_ms": 300, "max_batch": 64}], indirect=True)
+def test_model_replies_are_each_requesters_own_frames(served, frames):
+    server, sessions, cfg = served
+    clients = [client(s, cfg) for s in sessions[:3]]
+    parts = [frames.rgb[0:2], frames.rgb[5:9], frames.rgb[12:13]]
+    got = in_parallel([lambda k=k: clients[k].predict(parts[k]) for k in range(3)])
+    for k in range(3):
+        alone = client(sessions[3], cfg).predict(parts[k])  # the same frames, in a batch of their own
+        np.testing.assert_allclose(got[k], alone, atol=0.003, err_msg=f"client {k}")
+    assert server.stats()["multi_request_batches"] >= 1
+    # and they are depth maps of the requester's own frames: closest to its own ground truth
+    first = {0: 0, 1: 5, 2: 12}
+    for k, i in first.items():
+        err = {j: np.abs(got[k][0] - frames.depth_mm[f] * 1e-3).mean() for j, f in first.items()}
+        assert min(err, key=err.get) == k, (k, err)
+
+
+@pytest.mark.parametrize("served", [{"max_batch": 4, "max_wait_ms": 0}], indirect=True)
+def test_a_request_larger_than_the_batch_is_split_and_reassembled(served, frames):
+    server, sessions, cfg = served
+    truth = truth_for(2, 11)
+    got = client(sessions[0], cfg).predict_mm(frames.rgb[:11], truth)
+    np.testing.assert_array_equal(got, quantize_depth(truth))  # every frame, in order
+    st = server.stats()
+    assert st["batches"] == 3 and st["max_batch_seen"] == 4 and st["frames"] == 11
+
+
+@pytest.mark.parametrize("served", [{"model": "shipped", "max_batch": 4, "max_wait_ms": 0}], indirect=True)
+def test_model_split_request_matches_unsplit_prediction(served, frames):
+    server, sessions, cfg = served
+    got = client(sessions[0], cfg).predict(frames.rgb[:10])
+    whole = DepthServer(load_config(None, ["depth.max_batch=64"]), server.predict).start()  # in-process, unsplit
+    try:
+        local = LocalDepthClient(whole, SPEC).predict(frames.rgb[:10])
+    finally:
+        whole.close()
+    assert server.stats()["batches"] == 3 and whole.stats()["batches"] == 1
+    np.testing.assert_allclose(got, local, atol=0.003)
+
+
+def raw_request(rgb, truth=None, **extra):
+    def arr(a):
+        return {"d": a.dtype.str, "s": list(a.shape), "b": a.tobytes()}
+
+    truth = np.zeros((0, N, N), np.uint16) if truth is None else truth
+    return msgpack.packb({"v": 1, "k": "depth_request", "id": 5, "rgb": arr(rgb), "truth_mm": arr(truth), **extra})
+
+
+def ask(session, payload):
+    for reply in session.get(Keys("t").depth, payload=payload, timeout=5.0):
+        if reply.ok is not None:
+            return msgpack.unpackb(reply.ok.payload.to_bytes())
+    raise TimeoutError
+
+
+@pytest.mark.parametrize("served", [{"model": "shipped", "max_wait_ms": 200}], indirect=True)
+def test_bad_frames_get_an_error_reply_and_the_batch_goes_on(served, frames):
+    server, sessions, cfg = served
+    good = client(sessions[0], cfg)
+    bad = {
+        "dtype": raw_request(frames.rgb[:2].astype(np.float32)),
+        "shape": raw_request(np.zeros((2, 32, 32, 3), np.uint8)),      # another image size
+        "rank": raw_request(np.zeros((2, N, N), np.uint8)),
+        "msgpack": b"\xc1\xff not msgpack",
+        "fields": raw_request(frames.rgb[:1], extra_field=1),
+        "empty": raw_request(np.zeros((0, N, N, 3), np.uint8)),
+    }
+    want = {"dtype": "dtype", "shape": "shape", "rank": "shape", "msgpack": "msgpack", "fields": "fields",
+            "empty": "shape"}
+    names = list(bad)
+    out = in_parallel([lambda: good.predict(frames.rgb[:3])]
+                      + [lambda n=n, s=sessions[1 + i % 3]: ask(s, bad[n]) for i, n in enumerate(names)])
+    assert out[0].shape == (3, N, N) and (out[0] > 0.05).all()
+    for name, reply in zip(names, out[1:]):
+        assert reply["k"] == "error" and reply["reason"] == want[name], (name, reply)
+    assert server.stats()["rejected"] == len(bad)
+    with pytest.raises(DepthRequestError, match="shape"):
+        DepthClient(sessions[2], Keys("t"), make_spec(load_config(None, ["sim.image_size=32"]).sim),
+                    timeout_s=5, retries=2).predict(np.zeros((1, 32, 32, 3), np.uint8))
+    keeps_answering(sessions, cfg, frames)
+
+
+@pytest.mark.parametrize("served", [{"queue_frames": 8, "max_request_frames": 8, "max_batch": 64,
+                                     "max_wait_ms": 600}], indirect=True)
+def test_a_full_queue_answers_busy_at_once_and_retries_get_through(served, frames):
+    server, sessions, cfg = served
+    first = threading.Thread(target=lambda: client(sessions[0], cfg).predict_mm(frames.rgb[:6], truth_for(0, 6)))
+    first.start()
+    time.sleep(0.15)  # the 6 frames wait in the queue for company (max_wait 600 ms)
+    t0 = time.perf_counter()
+    with pytest.raises(DepthBusy):
+        client(sessions[1], cfg).predict_mm(frames.rgb[:6], truth_for(1, 6))
+    assert time.perf_counter() - t0 < 0.4  # answered, not left to time out
+    assert server.stats()["busy"] == 1
+    patient = client(sessions[2], cfg, retries=8)  # backoff 5 ms doubling: outlasts the 600 ms wait
+    truth = truth_for(2, 6)
+    np.testing.assert_array_equal(patient.predict_mm(frames.rgb[:6], truth), quantize_depth(truth))
+    assert patient.counts["busy"] >= 1
+    first.join(5)
+    keeps_answering(sessions, cfg, frames)
+
+
+@pytest.mark.parametrize("served", [{}], indirect=True)
+def test_oracle_mode_needs_truth_and_a_failing_model_does_not_stop_the_server(served, frames):
+    server, sessions, cfg = served
+    with pytest.raises(DepthRequestError, match="oracle"):
+        client(sessions[0], cfg, send_truth=False).predict(frames.rgb[:1])
+    real = server.predict
+    server.predict = lambda rgb, truth: (_ for _ in ()).throw(RuntimeError("out of memory"))
+    with pytest.raises(DepthRequestError, match="internal"):
+        client(sessions[0], cfg).predict(frames.rgb[:2], truth_for(0, 2))
+    server.predict = real
+    keeps_answering(sessions, cfg, frames)
+    assert server.stats()["internal"] == 1
+
+
+@pytest.mark.parametrize("served", [{}], indirect=True)
+def test_served_depth_source_drives_the_env_wrapper(served):
+    _, sessions, cfg = served
+    env = make_env(cfg.sim, depth_source=ServedDepth(client(sessions[0], cfg)))
+    try:
+        obs, _ = env.reset(seed=11)
+        truth = env.unwrapped._observe()["depth"]
+        np.testing.assert_array_equal(quantize_depth(obs["stack"][-1]), quantize_depth(truth))
+        obs, *_ = env.step(np.zeros(2, np.float32))
+        assert obs["stack"].shape == (cfg.sim.frame_stack, N, N)
+    finally:
+        env.close()
+
+
+def test_service_entry_point_serves_and_stops_on_sigterm(zenoh_router, frames):
+    ep = zenoh_router.connect[0]
+    proc = subprocess.Popen([sys.executable, "-m", "services.depth", "run.name=t", "depth.threads=1",
+                             "transport.mode=client", f"transport.connect=[{ep}]"],
+                            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        with open_session(zenoh_router) as s:
+            c = DepthClient(s, Keys("t"), SPEC, timeout_s=1.0, retries=0)
+            deadline = time.time() + 60
+            while True:
+                try:
+                    got = c.predict(frames.rgb[:2])
+                    break
+                except TimeoutError:
+                    assert time.time() < deadline and proc.poll() is None, proc.stdout.read().decode()[-2000:]
+            assert got.shape == (2, N, N)
+            assert c.stats()["frames"] >= 2
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
