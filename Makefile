@@ -12,9 +12,10 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# The main job on its embedded default: one local machine, nothing else to start.
+# The main job on its embedded default: one local machine, nothing else to start
+# (a local Ray node and a Zenoh router on 127.0.0.1; the CPU preset trains for 60 minutes).
 run: setup
-	$(VENV)/bin/sesa collect-expert
+	$(VENV)/bin/sesa train
 
 test: setup
 	$(VENV)/bin/python -m pytest

@@ -14,5 +14,7 @@ learner:
   device: auto
 replay:
   capacity: 100000
+  expert_dir: data/expert-paper
 expert:
   episodes: 200
+  out: data/expert-paper
