@@ -182,6 +182,8 @@ class ActorConfig:
     ack_timeout_s: float = opt(30.0, "how long an actor waits for an acknowledgement before logging and retrying",
                                lo=0.1, hi=3600.0)
     max_restarts: int = opt(-1, "times Ray restarts a crashed rollout actor (-1 = always)", lo=-1, hi=10**6)
+    resource: str = opt("", "a custom Ray resource each rollout actor needs, to place actors on the nodes "
+                        "that offer it ('' = anywhere)")
     eval_every_steps: int = opt(5000, "env steps (all actors) between evaluations (paper: 5,000)", lo=1, hi=10**12)
     eval_episodes: int = opt(10, "episodes per evaluation, deterministic policy (paper: 10)", lo=1, hi=10**6)
 
@@ -233,6 +235,11 @@ class DepthConfig:
     lr: float = opt(2e-3, "peak AdamW learning rate (one-cycle schedule)", lo=1e-7, hi=1.0)
     grad_weight: float = opt(0.5, "weight of the multi-scale log-depth gradient term in the training loss",
                              lo=0.0, hi=100.0)
+
+    def check(self) -> None:
+        if self.max_request_frames > self.queue_frames:
+            raise ConfigError(f"depth.max_request_frames={self.max_request_frames} exceeds depth.queue_frames="
+                              f"{self.queue_frames}: such a request could never be queued and would be busy forever")
 
 
 @dataclass

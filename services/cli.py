@@ -4,9 +4,10 @@
     sesa eval           --checkpoint PATH [--episodes N] [--preset NAME] [section.key=value ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
+    sesa bench collect  [--seconds S] [--preset NAME] [section.key=value ...]
     sesa bench replay   [--repeats R] [--seconds S] [--preset NAME] [section.key=value ...]
     sesa bench learner  [--updates N] [--repeats R] [--variants ...] [--modes ...] [--profile V:M]
-    sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--preset NAME] [section.key=value ...]
+    sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--image-size 64] [--preset NAME] [k=v ...]
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
@@ -65,6 +66,13 @@ def _cmd_bench_env(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _cmd_bench_collect(args: argparse.Namespace, cfg: Config) -> int:
+    from services.actor.bench import run_collect_bench
+
+    print(json.dumps(run_collect_bench(cfg, args.seconds)))
+    return 0
+
+
 def _cmd_bench_replay(args: argparse.Namespace, cfg: Config) -> int:
     from services.replay.bench import run_replay_bench
 
@@ -91,7 +99,7 @@ def _cmd_bench_depth(args: argparse.Namespace, cfg: Config) -> int:
     from services.depth.bench import format_bench, run_depth_bench
 
     res = run_depth_bench(cfg, clients=tuple(int(c) for c in args.clients.split(",")), seconds=args.seconds,
-                          inflight=args.inflight, log=print)
+                          inflight=args.inflight, image_size=args.image_size, log=print)
     print(format_bench(res))
     print(json.dumps(res))
     return 0
@@ -157,6 +165,11 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_bench_env)
 
+    p = bsub.add_parser("collect", help="env steps/s: one single-process loop vs the distributed actors")
+    p.add_argument("--seconds", type=float, default=20.0, help="measured seconds for each side")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_collect)
+
     p = bsub.add_parser("replay", help="replay in-process vs cpprb (pip install cpprb), then over Zenoh")
     p.add_argument("--repeats", type=int, default=5, help="in-process measurements; the median is reported")
     p.add_argument("--seconds", type=float, default=5.0, help="seconds for each Zenoh phase (insert, sample)")
@@ -180,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=4.0, help="seconds measured per (mode, clients) point")
     p.add_argument("--inflight", type=int, default=8,
                    help="requests each client keeps in flight (one per env of an actor with that many envs)")
+    p.add_argument("--image-size", type=int, default=64, help="frame side in pixels (the issue's figures: 64)")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_depth)
 
@@ -192,7 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_depth_make_data)
 
     p = dsub.add_parser("train", help="train the depth network on the train split, selecting on val")
-    p.add_argument("--out", help="weights file to write (default: the shipped services/depth/weights/depth.pt)")
+    p.add_argument("--out", help="weights file to write "
+                   "(default: the shipped services/depth/weights/depth_<image_size>.pt)")
     _config_args(p)
     p.set_defaults(func=_cmd_depth_train)
 

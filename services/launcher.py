@@ -9,11 +9,14 @@ Ctrl-C stops cleanly (checkpoint and snapshot); `--resume RUN_DIR` goes on from 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
+import signal
 import time
 from pathlib import Path
+from typing import Iterator
 
 import ray
 from tqdm import tqdm
@@ -91,7 +94,8 @@ class Run:
         ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
         self.learner = ServiceActor.options(name=f"{cfg.run.name}-learner").remote("learner", d)
         self.evaluator = EvaluatorActor.remote(d, str(self.dir / "eval.csv"))
-        self.actors = [RolloutActor.options(max_restarts=cfg.actor.max_restarts, max_task_retries=-1)
+        placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
+        self.actors = [RolloutActor.options(max_restarts=cfg.actor.max_restarts, max_task_retries=-1, **placement)
                        .remote(d, i, str(self.dir / "episodes" / f"actor-{i}.csv")) for i in range(cfg.actor.actors)]
         self.evals: list[dict] = []
 
@@ -124,53 +128,80 @@ def _done(cfg: Config, steps: int, t0: float) -> bool:
                                                                   >= 60 * t.max_minutes)
 
 
+@contextlib.contextmanager
+def running(cfg: Config, steps_before: int = 0) -> Iterator[Run]:
+    """Router, Ray and every service of the run; torn down on exit, whatever happened."""
+    router, transport = start_router(cfg)
+    cfg = dataclasses.replace(cfg, transport=transport)
+    init_ray(cfg)
+    try:
+        yield Run(cfg, steps_before)
+    finally:
+        ray.shutdown()
+        router.close()
+
+
+def _drive(run: Run, cfg: Config, t0: float, before: int) -> None:
+    """The progress loop: poll, evaluate every `actor.eval_every_steps`, stop at the limits or Ctrl-C."""
+    next_eval = (before // cfg.actor.eval_every_steps + 1) * cfg.actor.eval_every_steps
+    bar = tqdm(total=cfg.train.total_env_steps or None, unit="step", desc="env steps")
+    stats = run.poll()
+    try:
+        while not _done(cfg, stats["env_steps"], t0):
+            time.sleep(cfg.train.poll_s)
+            stats = run.poll()
+            bar.n = stats["env_steps"]
+            if stats["env_steps"] >= next_eval:
+                row = run.evaluate(stats["env_steps"], stats["updates"])
+                next_eval += cfg.actor.eval_every_steps
+                bar.write(f"eval @ {row['env_steps']} steps: success {row['success_rate']:.0%}, "
+                          f"return {row['mean_return']:.1f}")
+            last = run.evals[-1]["success_rate"] if run.evals else float("nan")
+            bar.set_postfix(updates=stats["updates"], version=stats["weight_version"], eval_success=last)
+            bar.refresh()
+    except KeyboardInterrupt:
+        bar.write("stopping (Ctrl-C): checkpointing the learner and snapshotting the replay")
+    finally:
+        bar.close()
+
+
+def finish(run: Run, t0: float) -> dict:
+    """Final evaluation, actors drained (everything sent is acked), learner and replay saved."""
+    stats = run.poll()
+    run.evaluate(stats["env_steps"], stats["updates"])
+    run.stop_actors()
+    stats = run.poll()
+    run.stop()
+    (run.dir / "progress.json").write_text(json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}))
+    return {"run_dir": str(run.dir), "env_steps": stats["env_steps"], "updates": stats["updates"],
+            "replay_gaps": stats["gaps"], "replay_duplicates": stats["replay"]["duplicates"],
+            "evaluations": len(run.evals),
+            "rows_sent": sum(a["rows_sent"] for a in stats["actors"]),
+            "rows_stored": stats["replay"]["agent_rows_total"],
+            "seqs": {a["actor"]: [a["next_seq"] - 1, a["acked"]] for a in stats["actors"]},
+            "actor_nodes": [a["node"] for a in stats["actors"]],
+            "driver_node": ray.get_runtime_context().get_node_id(),
+            "last_eval": run.evals[-1], "wall_s": round(time.monotonic() - t0, 1)}
+
+
 def train(cfg: Config) -> dict:
     """Run until `train.total_env_steps` / `train.max_minutes` or Ctrl-C; returns a summary."""
     from services.plots import plot_run
 
-    router, transport = start_router(cfg)
-    cfg = dataclasses.replace(cfg, transport=transport)
-    init_ray(cfg)
-    t0 = time.monotonic()
     progress = run_dir(cfg) / "progress.json"
     before = json.loads(progress.read_text())["env_steps"] if progress.exists() else 0
-    summary: dict = {}
+    t0 = time.monotonic()
+
+    def on_sigterm(signum, frame):  # docker stop / ray job stop / kill: the same clean stop as Ctrl-C
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
-        run = Run(cfg, before)
-        next_eval = (before // cfg.actor.eval_every_steps + 1) * cfg.actor.eval_every_steps
-        bar = tqdm(total=cfg.train.total_env_steps or None, unit="step", desc="env steps")
-        stats = run.poll()
-        try:
-            while not _done(cfg, stats["env_steps"], t0):
-                time.sleep(cfg.train.poll_s)
-                stats = run.poll()
-                bar.n = stats["env_steps"]
-                if stats["env_steps"] >= next_eval:
-                    row = run.evaluate(stats["env_steps"], stats["updates"])
-                    next_eval += cfg.actor.eval_every_steps
-                    bar.write(f"eval @ {row['env_steps']} steps: success {row['success_rate']:.0%}, "
-                              f"return {row['mean_return']:.1f}")
-                last = run.evals[-1]["success_rate"] if run.evals else float("nan")
-                bar.set_postfix(updates=stats["updates"], version=stats["weight_version"], eval_success=last)
-                bar.refresh()
-        except KeyboardInterrupt:
-            bar.write("stopping (Ctrl-C): checkpointing the learner and snapshotting the replay")
-        finally:
-            bar.close()
-        stats = run.poll()
-        run.evaluate(stats["env_steps"], stats["updates"])
-        run.stop_actors()
-        stats = run.poll()  # after the actors stopped: every chunk they sent has been acked or not
-        run.stop()
-        progress.write_text(json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}))
-        summary = {"run_dir": str(run_dir(cfg)), "env_steps": stats["env_steps"], "updates": stats["updates"],
-                   "replay_gaps": stats["gaps"], "evaluations": len(run.evals),
-                   "rows_sent": sum(a["rows_sent"] for a in stats["actors"]),
-                   "rows_stored": stats["replay"]["agent_rows_total"],
-                   "seqs": {a["actor"]: [a["next_seq"] - 1, a["acked"]] for a in stats["actors"]},
-                   "last_eval": run.evals[-1], "wall_s": round(time.monotonic() - t0, 1)}
+        with running(cfg, before) as run:
+            _drive(run, cfg, t0, before)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the shutdown itself is not interrupted
+            summary = finish(run, t0)
     finally:
-        ray.shutdown()
-        router.close()
+        signal.signal(signal.SIGTERM, previous)
     plot_run(run_dir(cfg))
     return summary

@@ -107,7 +107,8 @@ class RolloutActor(_Threaded):
         return stopped and w.wait_acked(w.next_seq - 1, timeout_s)
 
     def stats(self) -> dict:
-        return {**self.worker.stats(), "error": self._error, "pid": os.getpid()}
+        return {**self.worker.stats(), "error": self._error, "pid": os.getpid(),
+                "node": ray.get_runtime_context().get_node_id()}
 
 
 @ray.remote

@@ -74,6 +74,26 @@ class LocalReplayClient:
         return self.server.stats()
 
 
+class LocalTransitionWriter:
+    """TransitionWriter's interface over an in-process server (serial mode, the collect bench)."""
+
+    def __init__(self, server, actor: str, next_seq: int = 0):
+        self.server, self.actor, self.next_seq = server, actor, next_seq
+        self.acked = next_seq - 1
+
+    def send(self, env: int, rows: dict[str, np.ndarray]) -> int:
+        seq = self.next_seq
+        raw = encode(self.server.schemas["transitions"], {"actor": self.actor, "seq": seq, "env": env, **rows})
+        done = self.server.handle_insert(raw)
+        if done is not None:
+            self.acked = decode(self.server.schemas["ack"], done[1])["seq"]
+        self.next_seq += 1
+        return seq
+
+    def wait_acked(self, seq: int, timeout_s: float) -> bool:
+        return self.acked >= seq
+
+
 def _batch_or_raise(schemas: dict, raw: bytes) -> dict[str, np.ndarray]:
     if peek_kind(raw) == "error":
         err = decode(schemas["error"], raw)
