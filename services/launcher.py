@@ -13,6 +13,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import os
 import signal
 import time
 from pathlib import Path
@@ -75,8 +76,10 @@ def start_router(cfg: Config):
 
 
 def init_ray(cfg: Config) -> None:
-    if cfg.train.ray_address:
-        ray.init(address=cfg.train.ray_address, log_to_driver=False)
+    # Under `ray job submit` Ray sets RAY_ADDRESS: join that cluster instead of starting one.
+    address = cfg.train.ray_address or os.environ.get("RAY_ADDRESS", "")
+    if address:
+        ray.init(address=address, log_to_driver=False)
     else:  # one local node, everything on loopback
         ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
                  num_cpus=max(2, cfg.actor.actors + 3))
