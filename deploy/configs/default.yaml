@@ -5,7 +5,10 @@ sim:
   image_size: 32
 expert:
   out: data/expert-default
-learner:
+learner:                     # CPU-sized networks (paper sizes: `--preset paper`)
+  conv_channels: 16
+  hidden_1: 256
+  hidden_2: 256
   batch_size: 64
   publish_every: 50
   checkpoint_every: 500
