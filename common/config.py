@@ -213,15 +213,17 @@ class DepthConfig:
     model: str = opt("shipped", "what answers depth requests: the shipped weights, a user TorchScript file "
                      "(depth.model_path), or the renderer's depth sent along with the request (ablation)",
                      choices=("shipped", "torchscript", "oracle"))
-    model_path: str = opt("", "TorchScript file for depth.model=torchscript, or a state dict replacing "
-                          "the shipped weights for depth.model=shipped ('' = services/depth/weights/)")
+    model_path: str = opt("", "TorchScript file for depth.model=torchscript, or a `sesa depth train` weights "
+                          "file replacing the shipped ones for depth.model=shipped ('' = services/depth/weights/"
+                          "depth_<image_size>.pt, else depth_64.pt resized)")
     device: str = opt("auto", "where the depth model runs: auto = CUDA when present, else CPU",
                       choices=("auto", "cpu", "cuda"))
     precision: str = opt("auto", "autocast precision: auto = bf16 on CUDA with bf16 or on a CPU with AMX, "
                          "else fp32", choices=("auto", "fp32", "bf16"))
     memory_format: str = opt("auto", "conv tensor layout: auto = channels_last on CPU and with bf16, "
                              "contiguous for CUDA fp32", choices=("auto", "contiguous", "channels_last"))
-    threads: int = opt(0, "torch intra-op threads of the depth server (0 = torch's default)", lo=0, hi=1024)
+    threads: int = opt(0, "torch intra-op threads of the depth server, trainer and eval (0 = torch's default)",
+                       lo=0, hi=1024)
     timeout_s: float = opt(2.0, "client: how long one depth request waits for its reply", lo=0.01, hi=3600.0)
     retries: int = opt(3, "client: extra tries after a timeout or a 'busy' reply, with backoff", lo=0, hi=100)
     data_dir: str = opt("data/depth", "where `sesa depth make-data` writes and training/eval read the data set")

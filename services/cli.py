@@ -7,7 +7,7 @@
     sesa bench collect  [--seconds S] [--preset NAME] [section.key=value ...]
     sesa bench replay   [--repeats R] [--seconds S] [--preset NAME] [section.key=value ...]
     sesa bench learner  [--updates N] [--repeats R] [--variants ...] [--modes ...] [--profile V:M]
-    sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--image-size 64] [--preset NAME] [k=v ...]
+    sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--frames F] [--image-size 64] [k=v ...]
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
@@ -99,7 +99,7 @@ def _cmd_bench_depth(args: argparse.Namespace, cfg: Config) -> int:
     from services.depth.bench import format_bench, run_depth_bench
 
     res = run_depth_bench(cfg, clients=tuple(int(c) for c in args.clients.split(",")), seconds=args.seconds,
-                          inflight=args.inflight, image_size=args.image_size, log=print)
+                          inflight=args.inflight, frames=args.frames, image_size=args.image_size, log=print)
     print(format_bench(res))
     print(json.dumps(res))
     return 0
@@ -193,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=4.0, help="seconds measured per (mode, clients) point")
     p.add_argument("--inflight", type=int, default=8,
                    help="requests each client keeps in flight (one per env of an actor with that many envs)")
+    p.add_argument("--frames", type=int, default=1, help="frames per request (an actor sending all its envs at once)")
     p.add_argument("--image-size", type=int, default=64, help="frame side in pixels (the issue's figures: 64)")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_depth)

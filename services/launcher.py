@@ -95,6 +95,10 @@ class Run:
         d = to_dict(cfg)
         self.replay = ServiceActor.options(name=f"{cfg.run.name}-replay").remote("replay", d)
         ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
+        self.depth = None
+        if cfg.sim.depth_source == "model":  # the paper's setting: the policy sees predicted depth
+            self.depth = ServiceActor.options(name=f"{cfg.run.name}-depth").remote("depth", d)
+            ray.get(self.depth.stats.remote())
         self.learner = ServiceActor.options(name=f"{cfg.run.name}-learner").remote("learner", d)
         self.evaluator = EvaluatorActor.remote(d, str(self.dir / "eval.csv"))
         placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
@@ -121,6 +125,8 @@ class Run:
         ray.get([a.stop.remote() for a in self.actors])
 
     def stop(self) -> None:
+        if self.depth is not None:
+            ray.get(self.depth.stop.remote())
         ray.get(self.learner.stop.remote())   # final checkpoint
         ray.get(self.replay.stop.remote())    # final snapshot
 

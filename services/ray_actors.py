@@ -49,7 +49,7 @@ class _Threaded:
 
 @ray.remote
 class ServiceActor(_Threaded):
-    """Hosts `replay` or `learner` (their `*Service` classes: `run(stop)` and `stats()`)."""
+    """Hosts `replay`, `learner` or `depth` (their `*Service` classes: `run(stop)` and `stats()`)."""
 
     def __init__(self, name: str, cfg: dict):
         logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s")
@@ -59,6 +59,8 @@ class ServiceActor(_Threaded):
             from services.replay.server import ReplayService as Service
         elif name == "learner":
             from services.learner.service import LearnerService as Service
+        elif name == "depth":
+            from services.depth.server import DepthService as Service
         else:
             raise ValueError(f"unknown service {name!r}")
         self.service = Service(cfg)

@@ -2,20 +2,23 @@
 
 Setup: a Zenoh router in this process, the server as its own process (`python -m services.depth`,
 so clients and server do not share an interpreter lock), and C clients, each with its own
-Zenoh session and `inflight` one-frame requests kept in flight (an actor stepping that many
-envs, each env's frame sent as soon as it is rendered). Each client is a closed loop: a reply
-immediately sends that slot's next request. Latency is measured at the client, from sending
-a request to holding its decoded reply.
+Zenoh session and `inflight` requests of `frames` frames kept in flight. `frames=1,
+inflight=8` is an actor whose 8 envs each send their frame as soon as it is rendered;
+`frames=8, inflight=1` one that sends all 8 at once, as `RolloutWorker` does. Each client is a
+closed loop: a reply immediately sends that slot's next request. Latency is measured at the
+client, from sending a request to holding its decoded reply.
 
 Modes: "on" is the configured batcher (depth.max_batch, depth.max_wait_ms); "off" is
-depth.max_batch=1, depth.max_wait_ms=0: one forward pass per frame, i.e. per request, the
-server without a batcher. "bare" is the model alone in this process on the same frames
-(upload, forward, mm conversion), at batch 1 and at depth.max_batch: the ceiling the server
-is held to.
+depth.max_batch=frames, depth.max_wait_ms=0: one forward pass per request, of that request's
+frames - the server without a batcher. "bare" is the server's predict function alone (upload,
+forward, mm conversion) at batch 1, `frames` and depth.max_batch, in a process set up like the
+server's: the ceiling the server is held to.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -29,7 +32,6 @@ import numpy as np
 from common.config import Config, TransportConfig
 from common.spec import make_spec
 from common.transport import Keys, free_port, open_session
-from common.wire import decode, make_schemas, peek_kind
 
 ROOT = Path(__file__).resolve().parents[2]
 WARMUP_S = 1.0
@@ -42,25 +44,41 @@ def _frames(cfg: Config, n: int) -> np.ndarray:
 
 
 def bare_rate(cfg: Config, rgb: np.ndarray, batch: int, seconds: float) -> float:
-    """Frames/s of the server's own predict function called directly, `batch` frames a call."""
+    """Frames/s of the server's own predict function called directly, `batch` frames a call.
+
+    Run it in a process set up like the server's (`_bare_rates` does): OpenMP's wait policy is
+    fixed when torch loads.
+    """
     from services.depth.server import make_predict
 
-    predict = make_predict(cfg)[0]
+    predict, needs_truth, _ = make_predict(cfg)
     x = np.ascontiguousarray(np.resize(rgb, (batch,) + rgb.shape[1:]))
+    truth = np.full(x.shape[:3], 1000, np.uint16) if needs_truth else None
     for _ in range(5):
-        predict(x, None)
+        predict(x, truth)
     calls, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        predict(x, None)
+        predict(x, truth)
         calls += 1
     return calls * batch / (time.perf_counter() - t0)
+
+
+def _bare_rates(cfg: Config, batches: list[int], seconds: float) -> dict[str, float]:
+    """`bare_rate` at each batch size, in a fresh process with the server's environment."""
+    args = [sys.executable, "-m", "services.depth.bench", ",".join(map(str, batches)), str(seconds),
+            f"sim.image_size={cfg.sim.image_size}", *_depth_overrides(cfg)]
+    out = subprocess.run(args, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), "OMP_WAIT_POLICY": "PASSIVE"},
+                         capture_output=True, text=True, timeout=600)
+    if out.returncode:
+        raise RuntimeError(f"bare model measurement failed: {out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 class _Loop:
     """One client: `inflight` slots, each re-sending its request as soon as the reply is in."""
 
-    def __init__(self, session, key: str, schemas: dict, payload: bytes, inflight: int, timeout_s: float):
-        self.session, self.key, self.schemas, self.payload, self.timeout_s = session, key, schemas, payload, timeout_s
+    def __init__(self, client, payload: bytes, inflight: int):
+        self.client, self.payload = client, payload
         self.lat: list[float] = []
         self.errors = 0
         self.lock = threading.Lock()
@@ -70,16 +88,11 @@ class _Loop:
 
     def _send(self) -> None:
         t0 = time.perf_counter()
-        self.session.get(self.key, payload=self.payload, timeout=self.timeout_s,
-                         handler=lambda reply: self._on_reply(reply, t0))
+        self.client.session.get(self.client.key, payload=self.payload, timeout=self.client.timeout_s,
+                                handler=lambda reply: self._on_reply(reply, t0))
 
     def _on_reply(self, reply, t0: float) -> None:
-        ok = reply.ok is not None
-        if ok:
-            raw = reply.ok.payload.to_bytes()
-            ok = peek_kind(raw) == "depth_reply"
-            if ok:
-                decode(self.schemas["depth_reply"], raw)  # what an actor pays per reply
+        ok = reply.ok is not None and self.client.decode_reply(reply.ok.payload.to_bytes())[0] is not None
         with self.lock:
             if ok:
                 self.lat.append(time.perf_counter() - t0)
@@ -94,10 +107,8 @@ class _Loop:
         return lat, err
 
 
-def _closed_loop(sessions: list, cfg: Config, payload: bytes, inflight: int, seconds: float) -> dict:
-    schemas = make_schemas(make_spec(cfg.sim))
-    key = Keys(cfg.run.name).depth
-    loops = [_Loop(s, key, schemas, payload, inflight, cfg.depth.timeout_s) for s in sessions]
+def _closed_loop(clients: list, payload: bytes, frames: int, inflight: int, seconds: float) -> dict:
+    loops = [_Loop(c, payload, inflight) for c in clients]
     time.sleep(WARMUP_S)
     for lp in loops:
         lp.take()
@@ -109,13 +120,14 @@ def _closed_loop(sessions: list, cfg: Config, payload: bytes, inflight: int, sec
         lp.running = False
     time.sleep(0.2)  # let the last replies drain
     lat = np.array([x for ls, _ in took for x in ls]) * 1e3
-    return {"frames_per_s": len(lat) / dt, "p50_ms": float(np.percentile(lat, 50)) if len(lat) else None,
+    return {"frames_per_s": len(lat) * frames / dt, "p50_ms": float(np.percentile(lat, 50)) if len(lat) else None,
             "p99_ms": float(np.percentile(lat, 99)) if len(lat) else None, "requests": int(len(lat)),
             "errors": int(sum(e for _, e in took))}
 
 
 def _start_server(cfg: Config, endpoint: str, overrides: list[str]) -> subprocess.Popen:
-    args = [sys.executable, "-m", "services.depth", f"run.name={cfg.run.name}", "transport.mode=client",
+    args = [sys.executable, "-m", "services.depth", f"run.name={cfg.run.name}", f"sim.image_size={cfg.sim.image_size}",
+            "transport.mode=client",
             f"transport.connect=[{endpoint}]", *_depth_overrides(cfg), *overrides]
     return subprocess.Popen(args, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -140,40 +152,35 @@ def _wait_ready(session, cfg: Config, payload: bytes, proc: subprocess.Popen, ti
 
 
 def run_depth_bench(cfg: Config, clients: tuple[int, ...] = (1, 2, 4), seconds: float = 4.0, inflight: int = 8,
-                    log: Callable[[str], None] = print) -> dict:
+                    frames: int = 1, image_size: int = 64, log: Callable[[str], None] = print) -> dict:
+    from common.runtime import resolve_runtime
     from services.depth.client import DepthClient
 
-    rgb = _frames(cfg, 64)
-    res: dict = {"image_size": cfg.sim.image_size, "inflight_per_client": inflight, "max_batch": cfg.depth.max_batch,
-                 "max_wait_ms": cfg.depth.max_wait_ms, "model": cfg.depth.model, "threads": cfg.depth.threads,
-                 "bare": {}, "on": {}, "off": {}}
-    import torch
-
-    from common.runtime import resolve_runtime
-
-    if cfg.depth.threads:
-        torch.set_num_threads(cfg.depth.threads)
-    res["runtime"] = resolve_runtime(cfg.depth.device, cfg.depth.precision, cfg.depth.memory_format).describe()
-    for b in sorted({1, cfg.depth.max_batch}):
-        res["bare"][f"batch_{b}"] = bare_rate(cfg, rgb, b, min(seconds, 3.0))
-        log(f"bare model, batch {b}: {res['bare'][f'batch_{b}']:.0f} frames/s")
+    cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, image_size=image_size))
+    spec, keys = make_spec(cfg.sim), Keys(cfg.run.name)
+    res: dict = {"image_size": image_size, "frames_per_request": frames, "inflight_per_client": inflight,
+                 "max_batch": cfg.depth.max_batch, "max_wait_ms": cfg.depth.max_wait_ms, "model": cfg.depth.model,
+                 "threads": cfg.depth.threads, "on": {}, "off": {},
+                 "runtime": resolve_runtime(cfg.depth.device, cfg.depth.precision, cfg.depth.memory_format).describe()}
+    res["bare"] = _bare_rates(cfg, sorted({1, frames, cfg.depth.max_batch}), min(seconds, 3.0))
+    log("bare model: " + ", ".join(f"{k} {v:.0f} frames/s" for k, v in res["bare"].items()))
+    rgb = _frames(cfg, frames)
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(TransportConfig(mode="router", listen=[ep]))
-    client_cfg = TransportConfig(mode="client", connect=[ep])
-    sessions = [open_session(client_cfg) for _ in range(max(clients))]
+    sessions = [open_session(TransportConfig(mode="client", connect=[ep])) for _ in range(max(clients))]
     try:
-        probe = DepthClient(sessions[0], Keys(cfg.run.name), make_spec(cfg.sim), send_truth=cfg.depth.model == "oracle")
-        truth = np.full((1, cfg.sim.image_size, cfg.sim.image_size), 1.0, np.float32)
-        payload = probe.encode_request(rgb[:1], truth)[1]
-        for mode, over in (("on", []), ("off", ["depth.max_batch=1", "depth.max_wait_ms=0"])):
+        loops = [DepthClient(s, keys, spec, cfg.depth.timeout_s, 0, send_truth=cfg.depth.model == "oracle")
+                 for s in sessions]
+        payload = loops[0].encode_request(rgb, np.ones(rgb.shape[:3], np.float32))[1]
+        # off: every request is one forward pass of its own frames, nothing batched across requests
+        for mode, over in (("on", []), ("off", [f"depth.max_batch={frames}", "depth.max_wait_ms=0"])):
             proc = _start_server(cfg, ep, over)
             try:
                 _wait_ready(sessions[0], cfg, payload, proc)
-                stats = DepthClient(sessions[0], Keys(cfg.run.name), make_spec(cfg.sim)).stats
                 for c in clients:
-                    s0 = stats()
-                    r = _closed_loop(sessions[:c], cfg, payload, inflight, seconds)
-                    s1 = stats()
+                    s0 = loops[0].stats()
+                    r = _closed_loop(loops[:c], payload, frames, inflight, seconds)
+                    s1 = loops[0].stats()
                     r["mean_batch"] = (s1["frames"] - s0["frames"]) / max(1, s1["batches"] - s0["batches"])
                     res[mode][str(c)] = r
                     log(f"batching {mode}, {c} client(s): {r['frames_per_s']:.0f} frames/s, p50 {r['p50_ms']:.1f} ms, "
@@ -194,7 +201,8 @@ def run_depth_bench(cfg: Config, clients: tuple[int, ...] = (1, 2, 4), seconds: 
 
 def format_bench(res: dict) -> str:
     lines = [f"depth server, {res['image_size']}x{res['image_size']}, {res['runtime']}, {res['inflight_per_client']} "
-             f"one-frame requests in flight per client, max_batch {res['max_batch']}, max_wait {res['max_wait_ms']} ms",
+             f"requests of {res['frames_per_request']} frame(s) in flight per client, max_batch {res['max_batch']}, "
+             f"max_wait {res['max_wait_ms']} ms",
              f"{'clients':>8} {'on f/s':>9} {'p50':>7} {'p99':>7} | {'off f/s':>9} {'p50':>7} {'p99':>7} | on/off"]
     for c in (k for k in res["on"] if k.isdigit()):
         on, off = res["on"][c], res["off"][c]
@@ -206,3 +214,15 @@ def format_bench(res: dict) -> str:
     lines.append(f"goals at {max(int(k) for k in res['on'] if k.isdigit())} clients: on/off {g['on_over_off']:.2f}x "
                  f"(>= 4), on/bare {g['on_over_bare']:.0%} (>= 80%), p99 {g['p99_ms']:.1f} ms (<= 50)")
     return "\n".join(lines)
+
+
+if __name__ == "__main__":  # the bare-model measurement: BATCHES SECONDS [section.key=value ...]
+    from common.config import load_config
+
+    _cfg = load_config("default", sys.argv[3:])
+    if _cfg.depth.threads:
+        import torch
+
+        torch.set_num_threads(_cfg.depth.threads)
+    _rgb = _frames(_cfg, 64)  # real frames: the cost of a conv does not depend on them, denormals might
+    print(json.dumps({f"batch_{b}": bare_rate(_cfg, _rgb, int(b), float(sys.argv[2])) for b in sys.argv[1].split(",")}))

@@ -27,7 +27,7 @@ from common.config import Config
 from common.sim.wrappers import DepthSource
 from common.spec import Spec, dequantize_depth, quantize_depth
 from common.transport import Keys
-from common.wire import WireError, decode, encode, make_schemas, peek_kind
+from common.wire import WireError, decode, encode, make_schemas
 
 BACKOFF_S = 0.005  # first retry pause; doubles per retry
 
@@ -87,14 +87,13 @@ class DepthClient:
                 self.counts["timeouts"] += 1
                 last = "timeout"
                 continue
-            if peek_kind(raw) == "error":
-                err = decode(self.schemas["error"], raw)
+            reply, err = self.decode_reply(raw)
+            if err is not None:
                 if err["reason"] == "busy":
                     self.counts["busy"] += 1
                     last = "busy"
                     continue
                 raise DepthRequestError(err["reason"], err["message"])
-            reply = decode(self.schemas["depth_reply"], raw)
             if reply["id"] != rid or len(reply["depth_mm"]) != len(rgb):
                 raise WireError("fields", f"reply for request {reply['id']} with {len(reply['depth_mm'])} maps, "
                                           f"expected request {rid} with {len(rgb)}")
@@ -102,6 +101,15 @@ class DepthClient:
         if last == "busy":
             raise DepthBusy(f"depth server busy through {self.retries + 1} tries")
         raise TimeoutError(f"no depth reply from {self.key} in {self.retries + 1} tries of {self.timeout_s}s")
+
+    def decode_reply(self, raw: bytes) -> tuple[dict | None, dict | None]:
+        """(depth_reply, None) or (None, error); one msgpack pass for a depth reply, 8 KB a frame."""
+        try:
+            return decode(self.schemas["depth_reply"], raw), None
+        except WireError as e:
+            if e.reason != "kind":
+                raise
+            return None, decode(self.schemas["error"], raw)
 
     def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
         """rgb (N, H, W, 3) uint8 -> depth (N, H, W) float32 metres."""
@@ -145,3 +153,8 @@ class ServedDepth(DepthSource):
 
     def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
         return self.client.predict(rgb, true_depth if self.client.send_truth else None)
+
+
+def make_model_depth_source(cfg: Config, session: zenoh.Session) -> ServedDepth:
+    """The actors' `DepthSource` for sim.depth_source=model: the depth server, through a client."""
+    return ServedDepth(DepthClient.from_config(session, cfg))

@@ -15,7 +15,7 @@ from common.config import Config
 from common.runtime import resolve_runtime
 from services.depth.accuracy import depth_metrics
 from services.depth.data import BLACK_OBSTACLE, MIRROR_OBSTACLE, Frames, load_split
-from services.depth.model import SHIPPED_WEIGHTS, Predictor, load_net
+from services.depth.model import Predictor, load_net, shipped_weights
 
 GRID_ROWS = 6
 MAX_REL_ERROR_SHOWN = 0.5
@@ -45,8 +45,8 @@ def save_grid(path: str | Path, frames: Frames, pred: np.ndarray, far_m: float) 
     for r, i in enumerate(rows):
         true = frames.depth_mm[i] * 1e-3
         err = np.abs(pred[i] - true) / true
-        panels = [(frames.rgb[i], None, "RGB"), (true, (0, far_m), "truth (m)"), (pred[i], (0, far_m), "prediction (m)"),
-                  (err, (0, MAX_REL_ERROR_SHOWN), "|error| / truth")]
+        panels = [(frames.rgb[i], None, "RGB"), (true, (0, far_m), "truth (m)"),
+                  (pred[i], (0, far_m), "prediction (m)"), (err, (0, MAX_REL_ERROR_SHOWN), "|error| / truth")]
         for c, (img, rng, title) in enumerate(panels):
             ax = axes[r, c]
             im = ax.imshow(img, cmap=None if rng is None else ("magma" if c == 3 else "viridis"),
@@ -74,7 +74,7 @@ def evaluate_cli(cfg: Config, weights: str | None, grid: str | None, split: str 
     torch.set_flush_denormal(True)
     if cfg.depth.threads:
         torch.set_num_threads(cfg.depth.threads)
-    path = Path(weights or cfg.depth.model_path or SHIPPED_WEIGHTS)
+    path = Path(weights or cfg.depth.model_path or shipped_weights(cfg.sim))
     net, facts = load_net(path, cfg.sim)
     runtime = resolve_runtime(cfg.depth.device, cfg.depth.precision, cfg.depth.memory_format, what="depth")
     predictor = Predictor(net, runtime, cfg.sim, f"DepthNet({path})")

@@ -37,7 +37,7 @@ from common.spec import CAMERA_NEAR_M
 from services.depth.errors import DepthModelError
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-SHIPPED_WEIGHTS = WEIGHTS_DIR / "depth.pt"
+SHIPPED_WEIGHTS = WEIGHTS_DIR / "depth_64.pt"   # trained on 64x64 frames; other sizes are resized to it
 WEIGHTS_FORMAT, WEIGHTS_VERSION = "sesa-depth-weights", 1
 ENC_WIDTHS = (8, 16, 32, 64, 128)     # 32, 16, 8, 4, 2 px at 64x64 input
 DEC_WIDTHS = (8, 16, 32, 64)          # decoder at 32, 16, 8, 4 px
@@ -92,14 +92,26 @@ def save_weights(path: str | Path, net: DepthNet, sim: SimConfig, facts: dict) -
     """A plain dict of tensors and JSON-able facts, loadable with torch.load(weights_only=True)."""
     from common.durable import atomic_open
 
-    state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
-    blob = {"format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION, "image_size": sim.image_size,
-            "far_m": sim.depth_max_m, "state_dict": state, "facts": facts}
+    state = {k: v.detach().cpu().contiguous().clone() for k, v in net.state_dict().items()}
+    blob = {"format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION, "camera": _camera(sim),
+            "image_size": sim.image_size, "state_dict": state, "facts": facts}
     with atomic_open(path) as f:
         torch.save(blob, f)
 
 
-def load_net(path: str | Path, sim: SimConfig) -> tuple[DepthNet, dict]:
+def _camera(sim: SimConfig) -> dict:
+    """What the weights are only valid for: the camera's optics and pose and its depth range."""
+    return {"fov_deg": sim.fov_deg, "camera_height_m": sim.camera_height_m, "depth_max_m": sim.depth_max_m}
+
+
+def shipped_weights(sim: SimConfig) -> Path:
+    """The shipped weights for this image size if there are some, else the 64x64 ones."""
+    exact = WEIGHTS_DIR / f"depth_{sim.image_size}.pt"
+    return exact if exact.exists() else SHIPPED_WEIGHTS
+
+
+def load_net(path: str | Path, sim: SimConfig) -> tuple[nn.Module, dict]:
+    """The net the weights describe, wrapped to resize when trained at another image size."""
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
@@ -108,15 +120,38 @@ def load_net(path: str | Path, sim: SimConfig) -> tuple[DepthNet, dict]:
         raise DepthModelError(f"{path}: not a weights file ({type(e).__name__}: {e})") from None
     if not isinstance(blob, dict) or blob.get("format") != WEIGHTS_FORMAT or blob.get("version") != WEIGHTS_VERSION:
         raise DepthModelError(f"{path}: not {WEIGHTS_FORMAT} v{WEIGHTS_VERSION}")
-    if blob["image_size"] != sim.image_size or blob["far_m"] != sim.depth_max_m:
-        raise DepthModelError(f"{path}: trained for {blob['image_size']}px / far {blob['far_m']} m, configured "
-                              f"{sim.image_size}px / far {sim.depth_max_m} m")
+    if blob["camera"] != _camera(sim):
+        raise DepthModelError(f"{path}: trained for camera {blob['camera']}, configured {_camera(sim)}")
     net = DepthNet(far_m=sim.depth_max_m)
     try:
         net.load_state_dict(blob["state_dict"])
     except RuntimeError as e:
         raise DepthModelError(f"{path}: weights do not fit DepthNet ({e})") from None
-    return net.eval(), blob["facts"]
+    facts = {**blob["facts"], "image_size": blob["image_size"]}
+    if blob["image_size"] != sim.image_size:
+        return Resized(net, blob["image_size"], sim.image_size).eval(), facts
+    return net.eval(), facts
+
+
+class Resized(nn.Module):
+    """A net trained at `trained` px run on `size` px frames: the same camera, another pixel count.
+
+    The frame is resampled to the training size (bilinear; antialiased when shrinking) and the
+    depth map back (area average when shrinking). Accuracy is the trained size's at best; ship
+    weights trained at the size you run (`sesa depth train sim.image_size=...`) to do better.
+    """
+
+    def __init__(self, net: nn.Module, trained: int, size: int):
+        super().__init__()
+        self.net, self.trained, self.size = net, trained, size
+
+    def forward(self, rgb: torch.Tensor) -> torch.Tensor:
+        x = F.interpolate(rgb, size=(self.trained, self.trained), mode="bilinear", align_corners=False,
+                          antialias=self.trained < self.size)
+        d = self.net(x)
+        if self.size < self.trained:
+            return F.adaptive_avg_pool2d(d, (self.size, self.size))
+        return F.interpolate(d, size=(self.size, self.size), mode="bilinear", align_corners=False)
 
 
 # ---- the predictor --------------------------------------------------------------------------
@@ -163,8 +198,9 @@ class Predictor:
 
 
 def shipped_predictor(sim: SimConfig, runtime: Runtime, path: str | Path | None = None) -> Predictor:
-    net, _ = load_net(path or SHIPPED_WEIGHTS, sim)
-    return Predictor(net, runtime, sim, f"DepthNet({path or SHIPPED_WEIGHTS})")
+    path = Path(path or shipped_weights(sim))
+    net, _ = load_net(path, sim)
+    return Predictor(net, runtime, sim, f"DepthNet({path.name})")
 
 
 def torchscript_predictor(sim: SimConfig, runtime: Runtime, path: str | Path) -> Predictor:

@@ -32,7 +32,7 @@ from typing import Callable
 import numpy as np
 
 from common import metrics as M
-from common.config import Config, ConfigError
+from common.config import Config, ConfigError, validate
 from common.spec import make_spec, quantize_depth
 from common.transport import Keys, open_session
 from common.wire import WireError, decode, encode, make_schemas
@@ -57,22 +57,21 @@ class _Request:
     failed: bool = False
 
 
-def check_depth_config(cfg: Config) -> None:
-    d = cfg.depth
-    if d.max_request_frames > d.queue_frames:
-        raise ConfigError(f"depth.max_request_frames={d.max_request_frames} exceeds depth.queue_frames="
-                          f"{d.queue_frames}: such a request could never be queued and would be busy forever")
-
-
 class DepthServer:
     """Transport-free core: `submit(raw, reply)` queues a request; the batcher answers through `reply`."""
 
     def __init__(self, cfg: Config, predict: PredictFn, needs_truth: bool = False,
                  metrics: M.Metrics | None = None):
-        check_depth_config(cfg)
+        validate(cfg.depth, "depth")  # refuses a queue that could never take the largest request
         self.cfg, self.d, self.predict, self.needs_truth = cfg, cfg.depth, predict, needs_truth
         self.schemas = make_schemas(make_spec(cfg.sim))
         self.metrics = metrics or M.Metrics("depth", "0")
+        m = self.metrics  # the hot path's children, looked up once (a lookup costs more than the update)
+        self._m = {"bytes": m(M.WIRE_BYTES, endpoint="depth"), "queue": m(M.DEPTH_QUEUE),
+                   "frames": m(M.DEPTH_FRAMES), "batch": m(M.DEPTH_BATCH_FRAMES),
+                   "forward": m(M.DEPTH_FORWARD_SECONDS), "wait": m(M.DEPTH_QUEUE_WAIT),
+                   "latency": m(M.DEPTH_REQUEST_SECONDS),
+                   **{o: m(M.DEPTH_REQUESTS, outcome=o) for o in ("ok", "busy", "error", "internal")}}
         self.cond = threading.Condition()
         self.queue: deque[_Request] = deque()
         self.queued = 0
@@ -88,25 +87,27 @@ class DepthServer:
     def submit(self, raw: bytes, reply: ReplyFn) -> None:
         """Decode and queue one request; bad or unqueueable ones are answered here and now."""
         t0 = time.perf_counter()
-        self.metrics(M.WIRE_BYTES, endpoint="depth").inc(len(raw))
+        self._m["bytes"].inc(len(raw))
         try:
             req = decode(self.schemas["depth_request"], raw, self.cfg.transport.max_message_bytes)
             n, m = len(req["rgb"]), len(req["truth_mm"])
             if not 1 <= n <= self.d.max_request_frames:
-                raise WireError("shape", f"{n} frames outside [1, depth.max_request_frames={self.d.max_request_frames}]")
+                raise WireError("shape", f"{n} frames outside [1, depth.max_request_frames="
+                                         f"{self.d.max_request_frames}]")
             if self.needs_truth and m != n:
                 raise WireError("fields", f"oracle mode needs truth_mm for every frame ({m} of {n} sent)")
             if m not in (0, n):
                 raise WireError("shape", f"truth_mm has {m} maps for {n} frames (0 or N)")
         except WireError as e:
-            self.counts["rejected"] += 1
+            with self.cond:  # callbacks run on several Zenoh threads
+                self.counts["rejected"] += 1
             self.metrics(M.WIRE_REJECTS, endpoint="depth", reason=e.reason).inc()
-            self.metrics(M.DEPTH_REQUESTS, outcome="error").inc()
+            self._m["error"].inc()
             log.warning("rejected depth request: %s", e)
             reply(self._error(e.reason, str(e)))
             return
         with self.cond:
-            if self.queued + n > self.d.queue_frames:
+            if self.queued + n > self.d.queue_frames or self.stopping.is_set():
                 self.counts["busy"] += 1
                 busy = True
             else:
@@ -116,13 +117,15 @@ class DepthServer:
                 self.queue.append(_Request(req["id"], req["rgb"], truth, reply, t0, out))
                 self.queued += n
                 self.counts["requests"] += 1
-                self.cond.notify_all()
+                if self.queued == n or self.queued >= self.d.max_batch:
+                    self.cond.notify()  # wake the batcher only when that changes what it waits for
             queued = self.queued
-        self.metrics(M.DEPTH_QUEUE).set(queued)
+        self._m["queue"].set(queued)
         if busy:
-            self.metrics(M.DEPTH_REQUESTS, outcome="busy").inc()
-            reply(self._error("busy", f"{queued} frames queued, {n} more exceed depth.queue_frames="
-                                      f"{self.d.queue_frames}; retry after a short backoff"))
+            self._m["busy"].inc()
+            why = ("the depth server is shutting down" if self.stopping.is_set() else
+                   f"{queued} frames queued, {n} more exceed depth.queue_frames={self.d.queue_frames}")
+            reply(self._error("busy", f"{why}; retry after a short backoff"))
 
     def handle(self, raw: bytes, timeout_s: float = 10.0) -> bytes:
         """Submit and wait for the answer (in-process callers, tests). Needs the batcher running."""
@@ -163,7 +166,7 @@ class DepthServer:
                     self.queue.popleft()
             self.queued -= self.d.max_batch - room
             queued = self.queued
-        self.metrics(M.DEPTH_QUEUE).set(queued)
+        self._m["queue"].set(queued)
         return batch
 
     def step(self) -> bool:
@@ -201,27 +204,27 @@ class DepthServer:
         c["batches"] += 1
         c["max_batch_seen"] = max(c["max_batch_seen"], frames)
         c["multi_request_batches"] += len(batch) > 1
-        self.metrics(M.DEPTH_BATCH_FRAMES).observe(frames)
-        self.metrics(M.DEPTH_FORWARD_SECONDS).observe(t1 - t0)
-        wait = self.metrics(M.DEPTH_QUEUE_WAIT)
+        self._m["batch"].observe(frames)
+        self._m["forward"].observe(t1 - t0)
+        wait = self._m["wait"]
         for r, _, _ in batch:
             wait.observe(t0 - r.arrived)
 
     def _answer(self, r: _Request, error: str | None) -> None:
         if r.failed:
             self.counts["internal"] += 1
-            self.metrics(M.DEPTH_REQUESTS, outcome="internal").inc()
+            self._m["internal"].inc()
             raw = self._error("internal", f"the forward pass failed: {error or 'an earlier batch failed'}")
         else:
             self.counts["frames"] += len(r.rgb)
-            self.metrics(M.DEPTH_FRAMES).inc(len(r.rgb))
-            self.metrics(M.DEPTH_REQUESTS, outcome="ok").inc()
+            self._m["frames"].inc(len(r.rgb))
+            self._m["ok"].inc()
             raw = encode(self.schemas["depth_reply"], {"id": r.id, "depth_mm": r.out})
         try:
             r.reply(raw)
         except Exception:  # the requester went away; nothing to answer
             log.warning("could not deliver the reply to request %d", r.id, exc_info=True)
-        self.metrics(M.DEPTH_REQUEST_SECONDS).observe(time.perf_counter() - r.arrived)
+        self._m["latency"].observe(time.perf_counter() - r.arrived)
 
     def _run(self) -> None:
         while self.step():
@@ -243,7 +246,10 @@ class DepthServer:
             left, self.queue = list(self.queue), deque()
             self.queued = 0
         for r in left:
-            r.reply(self._error("busy", "the depth server is shutting down"))
+            try:
+                r.reply(self._error("busy", "the depth server is shutting down"))
+            except Exception:  # the transport is going away too
+                log.warning("could not tell request %d that the server is stopping", r.id)
 
     def stats(self) -> dict:
         with self.cond:
@@ -314,15 +320,27 @@ class ZenohDepth:
         self.session.close()
 
 
+class DepthService:
+    """The whole service: model, batcher, Zenoh queryables, /metrics (`run(stop)`, `stats()`)."""
+
+    def __init__(self, cfg: Config):
+        self.metrics = M.Metrics("depth", cfg.run.name)
+        self.server = build_server(cfg, self.metrics).start()
+        self.http = self.metrics.serve(cfg.metrics)
+        log.info("metrics at %s; serving %s", self.http.url, Keys(cfg.run.name).depth)
+        self.zenoh = ZenohDepth(self.server, Keys(cfg.run.name))
+
+    def stats(self) -> dict:
+        return self.server.stats()
+
+    def run(self, stop: threading.Event) -> None:
+        try:
+            stop.wait()
+        finally:
+            self.zenoh.close()
+            self.server.close()
+            self.http.close()
+
+
 def serve(cfg: Config, stop: threading.Event) -> None:
-    metrics = M.Metrics("depth", cfg.run.name)
-    server = build_server(cfg, metrics).start()
-    http = metrics.serve(cfg.metrics)
-    log.info("metrics at %s; serving %s", http.url, Keys(cfg.run.name).depth)
-    z = ZenohDepth(server, Keys(cfg.run.name))
-    try:
-        stop.wait()
-    finally:
-        z.close()
-        server.close()
-        http.close()
+    DepthService(cfg).run(stop)

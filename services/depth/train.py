@@ -30,7 +30,7 @@ from common.config import Config
 from common.spec import CAMERA_NEAR_M
 from services.depth.data import Frames, load_split, split_seeds
 from services.depth.accuracy import depth_metrics
-from services.depth.model import SHIPPED_WEIGHTS, DepthNet, save_weights
+from services.depth.model import WEIGHTS_DIR, DepthNet, save_weights
 
 GRAD_SCALES = 3
 
@@ -93,7 +93,7 @@ def train(cfg: Config, out: str | Path | None = None, log: Callable[[str], None]
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=d.lr, total_steps=d.epochs * steps_per_epoch,
                                                 pct_start=0.15)
     best, history = None, []
-    out = Path(out or SHIPPED_WEIGHTS)
+    out = Path(out or WEIGHTS_DIR / f"depth_{cfg.sim.image_size}.pt")
     for epoch in range(d.epochs):
         net.train()
         t0, total = time.perf_counter(), 0.0

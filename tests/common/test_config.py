@@ -3,8 +3,9 @@ import pytest
 from common.config import Config, ConfigError, describe, dump_yaml, load_config, preset_path
 
 
-def test_defaults_match_table_one():
-    cfg = load_config()
+@pytest.mark.parametrize("preset", [None, "paper"])  # the dataclass defaults and the paper preset
+def test_defaults_match_table_one(preset):
+    cfg = load_config(preset)
     assert (cfg.learner.lr, cfg.learner.gamma, cfg.learner.tau) == (3e-4, 0.99, 5e-3)
     assert (cfg.learner.log_std_min, cfg.learner.log_std_max, cfg.learner.batch_size) == (-20.0, 2.0, 128)
     assert cfg.sim.frame_stack == 4 and cfg.sim.max_episode_steps == 500 and cfg.expert.episodes == 200

@@ -9,8 +9,8 @@ from common.runtime import resolve_runtime
 from services.depth import data as D
 from services.depth.accuracy import depth_metrics
 from services.depth.errors import DepthModelError
-from services.depth.model import (SHIPPED_WEIGHTS, DepthNet, Predictor, load_net, shipped_predictor,
-                                  torchscript_predictor)
+from services.depth.model import (SHIPPED_WEIGHTS, WEIGHTS_DIR, DepthNet, load_net, shipped_predictor,
+                                  shipped_weights, torchscript_predictor)
 from services.depth.train import depth_loss
 
 SIM = SimConfig()
@@ -29,18 +29,31 @@ def held_out():
     return D.render_scenes(SIM, HELD_OUT, 6)
 
 
-def test_shipped_weights_are_small_and_were_not_trained_on_the_held_out_seeds():
-    assert SHIPPED_WEIGHTS.stat().st_size < 3 * 2**20
-    _, facts = load_net(SHIPPED_WEIGHTS, SIM)
+SIZES = (64, 32)  # shipped: the 64x64, and the default preset's 32x32
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_shipped_weights_are_small_and_were_not_trained_on_the_held_out_seeds(size):
+    sim = SimConfig(image_size=size)
+    path = shipped_weights(sim)
+    assert path == WEIGHTS_DIR / f"depth_{size}.pt" and path.stat().st_size < 3 * 2**20
+    _, facts = load_net(path, sim)
     lo, hi = facts["train_seeds"]
+    assert facts["image_size"] == size
     assert hi <= D.VAL_SEED and not any(lo <= s < hi for s in HELD_OUT)
 
 
-def test_shipped_model_accuracy_on_held_out_scenes(predictor, held_out):
+@pytest.mark.parametrize("size", SIZES)
+def test_shipped_model_accuracy_on_held_out_scenes(size, predictor, held_out):
+    if size != SIM.image_size:
+        sim = SimConfig(image_size=size)
+        predictor, held_out = shipped_predictor(sim, FP32), D.render_scenes(sim, HELD_OUT, 6)
     m = depth_metrics(predictor(held_out.rgb), held_out.depth_mm, held_out.material)
     print({k: (round(v["abs_rel"], 4), round(v["delta1"], 4), v["pixels"]) for k, v in m.items()})
     assert m["overall"]["abs_rel"] <= 0.10
     assert m["overall"]["delta1"] >= 0.90
+    # and without the far-clip background, which is easy: the surfaces alone meet the bar too
+    assert m["surfaces"]["abs_rel"] <= 0.10 and m["surfaces"]["delta1"] >= 0.90
     assert m["black"]["pixels"] > 0 and m["mirror"]["pixels"] > 0  # the set does hold both kinds
 
 
@@ -52,6 +65,7 @@ def test_predictions_do_not_depend_on_the_batch(predictor, held_out):
     np.testing.assert_allclose(together, alone, atol=2e-3)
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the test plays the user: torch.jit is the contract
 def test_user_torchscript_model_meets_the_same_contract(tmp_path, predictor, held_out):
     net, _ = load_net(SHIPPED_WEIGHTS, SIM)
     path = tmp_path / "user.pt"
@@ -72,10 +86,25 @@ def test_user_torchscript_model_meets_the_same_contract(tmp_path, predictor, hel
 
 
 def test_weights_for_another_camera_are_refused(tmp_path):
-    with pytest.raises(DepthModelError, match="trained for"):
-        load_net(SHIPPED_WEIGHTS, SimConfig(image_size=32))
+    for other in (SimConfig(fov_deg=60.0), SimConfig(camera_height_m=0.3), SimConfig(depth_max_m=8.0)):
+        with pytest.raises(DepthModelError, match="trained for camera"):
+            load_net(SHIPPED_WEIGHTS, other)
     with pytest.raises(DepthModelError, match="no such"):
         load_net(tmp_path / "missing.pt", SIM)
+    (tmp_path / "junk.pt").write_bytes(b"\x80\x02 truncated")
+    with pytest.raises(DepthModelError, match="not a weights file"):
+        load_net(tmp_path / "junk.pt", SIM)
+
+
+def test_another_image_size_runs_the_64px_weights_resized():
+    sim = SimConfig(image_size=32)
+    frames = D.render_scenes(sim, range(D.TEST_SEED + 300_000, D.TEST_SEED + 300_004), 6)
+    pred = shipped_predictor(sim, FP32, SHIPPED_WEIGHTS)(frames.rgb)  # the 64x64 weights, not depth_32.pt
+    assert pred.shape == (24, 32, 32)
+    assert shipped_weights(SimConfig(image_size=48)) == SHIPPED_WEIGHTS  # no 48x48 weights: resized
+    m = depth_metrics(pred, frames.depth_mm, frames.material)["overall"]
+    print(m)
+    assert m["abs_rel"] <= 0.10 and m["delta1"] >= 0.90
 
 
 def test_output_is_metric_depth_within_the_camera_range():

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from common.config import load_config
+from common.sim.env import NavEnv
 from common.sim.wrappers import make_env
 from common.spec import make_spec, quantize_depth
 from common.transport import Keys, open_session
@@ -49,8 +50,8 @@ def served(zenoh_router, request):
     yield server, sessions, cfg
     for s in sessions:
         s.close()
-    z.close()
     server.close()
+    z.close()
 
 
 def client(session, cfg, **kw):
@@ -227,20 +228,25 @@ def test_oracle_mode_needs_truth_and_a_failing_model_does_not_stop_the_server(se
 def test_served_depth_source_drives_the_env_wrapper(served):
     _, sessions, cfg = served
     env = make_env(cfg.sim, depth_source=ServedDepth(client(sessions[0], cfg)))
+    twin = NavEnv(cfg.sim)  # same seed, same frames: the renderer's depth to compare with
     try:
         obs, _ = env.reset(seed=11)
-        truth = env.unwrapped._observe()["depth"]
-        np.testing.assert_array_equal(quantize_depth(obs["stack"][-1]), quantize_depth(truth))
-        obs, *_ = env.step(np.zeros(2, np.float32))
-        assert obs["stack"].shape == (cfg.sim.frame_stack, N, N)
+        truth, _ = twin.reset(seed=11)
+        np.testing.assert_array_equal(quantize_depth(obs["stack"]), quantize_depth(np.stack([truth["depth"]] * 4)))
+        action = np.array([1.0, 0.3], np.float32)
+        obs, *_ = env.step(action)
+        truth, *_ = twin.step(action)
+        np.testing.assert_array_equal(quantize_depth(obs["stack"][-1]), quantize_depth(truth["depth"]))
+        assert not np.array_equal(obs["stack"][-1], obs["stack"][0])
     finally:
         env.close()
+        twin.close()
 
 
 def test_service_entry_point_serves_and_stops_on_sigterm(zenoh_router, frames):
     ep = zenoh_router.connect[0]
     proc = subprocess.Popen([sys.executable, "-m", "services.depth", "run.name=t", "depth.threads=1",
-                             "transport.mode=client", f"transport.connect=[{ep}]"],
+                             f"sim.image_size={N}", "transport.mode=client", f"transport.connect=[{ep}]"],
                             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
@@ -261,3 +267,35 @@ def test_service_entry_point_serves_and_stops_on_sigterm(zenoh_router, frames):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_config_refuses_a_queue_that_cannot_hold_the_largest_request():
+    from common.config import ConfigError
+
+    with pytest.raises(ConfigError, match="busy forever"):
+        load_config(None, ["depth.queue_frames=16", "depth.max_request_frames=32"])
+
+
+@pytest.mark.parametrize("served", [{"max_batch": 4, "max_wait_ms": 0}], indirect=True)
+def test_metrics_count_frames_batches_and_latency(served, frames):
+    server, sessions, cfg = served
+    c = client(sessions[0], cfg)
+    c.predict_mm(frames.rgb[:6], truth_for(0, 6))
+    c.predict_mm(frames.rgb[:1], truth_for(0, 1))
+    text = server.metrics.expose().decode()
+    assert 'sesa_depth_frames_total{instance="0",service="depth"} 7.0' in text
+    assert 'sesa_depth_requests_total{instance="0",outcome="ok",service="depth"} 2.0' in text
+    assert 'sesa_depth_batch_frames_count{instance="0",service="depth"} 3.0' in text  # 4 + 2, then 1
+    assert 'sesa_depth_batch_frames_sum{instance="0",service="depth"} 7.0' in text
+    assert 'sesa_depth_request_seconds_count{instance="0",service="depth"} 2.0' in text
+    assert 'sesa_depth_queue_wait_seconds_count{instance="0",service="depth"} 3.0' in text  # one per slice
+
+
+def test_client_times_out_and_retries_when_no_server_answers(zenoh_router, frames):
+    with open_session(zenoh_router) as s:
+        c = DepthClient(s, Keys("nobody"), SPEC, timeout_s=0.2, retries=2)
+        t0 = time.perf_counter()
+        with pytest.raises(TimeoutError, match="3 tries"):
+            c.predict(frames.rgb[:1])
+        assert c.counts["timeouts"] == 3 and c.counts["retries"] == 2
+        assert time.perf_counter() - t0 < 3.0
