@@ -337,8 +337,8 @@ class DepthService:
         try:
             stop.wait()
         finally:
+            self.server.close()  # answers what is still queued while the session can still reply
             self.zenoh.close()
-            self.server.close()
             self.http.close()
 
 
