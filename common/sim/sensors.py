@@ -38,26 +38,31 @@ class Camera:
         self._f = np.float32(self.far)
         self._fn = np.float32(self.far - self.near)
 
-    def capture(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
-        """The raw render: RGBA (H, W, 4) uint8 and the z-buffer (H, W) float32."""
+    def capture(self, x: float, y: float, yaw: float, segmentation: bool = False) -> tuple:
+        """The raw render: RGBA (H, W, 4) uint8, the z-buffer (H, W) float32, and PyBullet's
+        per-link segmentation mask when `segmentation` (else None)."""
         c, s = math.cos(yaw), math.sin(yaw)
         eye = [x + CAMERA_X_M * c, y + CAMERA_X_M * s, self.height]
         view = p.computeViewMatrix(eye, [eye[0] + c, eye[1] + s, self.height], [0, 0, 1],
                                    physicsClientId=self.client)
-        _, _, rgba, zbuf, _ = p.getCameraImage(self.size, self.size, view, self.proj,
-                                               renderer=p.ER_TINY_RENDERER,
-                                               flags=p.ER_NO_SEGMENTATION_MASK,
-                                               physicsClientId=self.client)
-        return rgba, zbuf
+        flags = p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX if segmentation else p.ER_NO_SEGMENTATION_MASK
+        _, _, rgba, zbuf, seg = p.getCameraImage(self.size, self.size, view, self.proj,
+                                                 renderer=p.ER_TINY_RENDERER, flags=flags,
+                                                 physicsClientId=self.client)
+        return rgba, zbuf, (seg if segmentation else None)
 
-    def observe(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
-        """RGB (H, W, 3) uint8 and metric depth (H, W) float32 in [near, far]."""
-        rgba, zbuf = self.capture(x, y, yaw)
+    def to_arrays(self, rgba, zbuf) -> tuple[np.ndarray, np.ndarray]:
+        """A raw render -> RGB (H, W, 3) uint8 and metric depth (H, W) float32 in [near, far]."""
         rgb = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(self.size, self.size, 4)[..., :3])
         z = np.asarray(zbuf, dtype=np.float32).reshape(self.size, self.size)
         depth = self._nf / (self._f - self._fn * z)
         np.clip(depth, self.near, self.far, out=depth)
         return rgb, depth
+
+    def observe(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        """RGB (H, W, 3) uint8 and metric depth (H, W) float32 in [near, far]."""
+        rgba, zbuf, _ = self.capture(x, y, yaw)
+        return self.to_arrays(rgba, zbuf)
 
 
 class Lidar:

@@ -47,7 +47,6 @@ from common.config import DepthConfig, SimConfig, to_dict
 from common.durable import atomic_write_bytes
 from common.sim.arena import draw_layout
 from common.sim.layout import BLACK, MIRROR, Layout, clearance_at
-from common.sim.robot import CAMERA_X_M
 from common.sim.scene import build_scene, place_robot
 from common.sim.sensors import Camera
 from common.spec import ROBOT_RADIUS_M, quantize_depth
@@ -116,23 +115,12 @@ class SceneRenderer:
     def render(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """RGB (H, W, 3) uint8, depth (H, W) float32 m and material (H, W) uint8 at this pose.
 
-        The same view and projection as `Camera.capture` (tested pixel for pixel against
-        `Camera.observe`), with PyBullet's per-link segmentation mask switched on.
+        The env's own camera (`Camera.capture`) with PyBullet's per-link segmentation mask on.
         """
         place_robot(self.client, self._robot, x, y, yaw)
-        cam, c, s = self.camera, math.cos(yaw), math.sin(yaw)
-        eye = [x + CAMERA_X_M * c, y + CAMERA_X_M * s, cam.height]
-        view = p.computeViewMatrix(eye, [eye[0] + c, eye[1] + s, cam.height], [0, 0, 1],
-                                   physicsClientId=self.client)
-        _, _, rgba, zbuf, seg = p.getCameraImage(cam.size, cam.size, view, cam.proj,
-                                                 renderer=p.ER_TINY_RENDERER,
-                                                 flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-                                                 physicsClientId=self.client)
-        n = cam.size
-        rgb = np.ascontiguousarray(np.asarray(rgba, np.uint8).reshape(n, n, 4)[..., :3])
-        z = np.asarray(zbuf, np.float32).reshape(n, n)
-        depth = np.float32(cam.near * cam.far) / (np.float32(cam.far) - np.float32(cam.far - cam.near) * z)
-        np.clip(depth, cam.near, cam.far, out=depth)
+        rgba, zbuf, seg = self.camera.capture(x, y, yaw, segmentation=True)
+        rgb, depth = self.camera.to_arrays(rgba, zbuf)
+        n = self.camera.size
         return rgb, depth, self._materials(np.asarray(seg, np.int64).reshape(n, n))
 
     def _materials(self, seg: np.ndarray) -> np.ndarray:
