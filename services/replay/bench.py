@@ -68,7 +68,7 @@ def bench_in_process(cfg: Config, batch: int, repeats: int, samples: int) -> dic
     ours_insert = (cap // 500 + 1) * 500 / (time.perf_counter() - t0)
     rss_table = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0
     table_bytes = sum(a.nbytes for a in vars(table).values() if isinstance(a, np.ndarray))
-    table_bytes += sum(t._sum.nbytes + t._min.nbytes for t in (table.expert_tree, table.agent_tree))
+    table_bytes += table.tree._sum.nbytes + table.tree._min.nbytes
     raw = cap * size * size * 2  # one uint16 frame per transition
 
     rb = cpprb.PrioritizedReplayBuffer(cap, {"obs": {"shape": (k, size, size), "dtype": np.uint16},

@@ -20,7 +20,7 @@ import numpy as np
 from common.durable import CorruptFileError, atomic_open, atomic_write_bytes, sha256_file
 
 log = logging.getLogger("sesa.replay")
-FORMAT = "sesa-replay-snapshot/1"
+FORMAT = "sesa-replay-snapshot/2"  # 2: one priority tree over both regions
 
 
 def save_snapshot(directory: str | Path, state: dict, server_meta: dict, keep: int = 2) -> Path:

@@ -30,6 +30,11 @@ class SumMinTree:
         """Smallest positive leaf (inf when none): what max-weight normalisation needs."""
         return float(self._min[1])
 
+    def count_positive(self, lo: int = 0, hi: int | None = None) -> int:
+        """Positive leaves in [lo, hi)."""
+        hi = self.size if hi is None else hi
+        return int(np.count_nonzero(self._sum[self.cap + lo:self.cap + hi]))
+
     def get(self, idx: np.ndarray) -> np.ndarray:
         return self._sum[self.cap + np.asarray(idx, np.int64)]
 

@@ -9,6 +9,7 @@ Rows live in one id space: ids [0, E) are the expert region (loaded once, never 
 agent rows get ids E, E+1, ... in arrival order and live in a FIFO ring of `capacity` slots.
 A row id is also the item's key: a priority update for a key whose slot has since been
 overwritten names an id older than the ring and is ignored (the generation check).
+One sum/min tree has a leaf per slot (expert slots first), so a batch is one tree descent.
 
 An item is a row with a successor in the same episode (the successor holds `s'`). Rows of
 one (actor, env) stream are linked as they arrive, so streams may interleave freely.
@@ -44,9 +45,11 @@ class Table:
         self.step_type = np.zeros(n, np.uint8)
         self.prev = np.full(n, -1, np.int64)
         self.next = np.full(n, -1, np.int64)
+        # The same links as slots: sampling walks these, with no id -> slot arithmetic per level.
+        self.prev_slot = np.full(n, -1, np.int64)
+        self.next_slot = np.full(n, -1, np.int64)
         self.priority = np.zeros(n, np.float64)
-        self.expert_tree = SumMinTree(max(1, self.E))
-        self.agent_tree = SumMinTree(self.C)
+        self.tree = SumMinTree(n)  # leaf = slot
         self.expert_filled = 0
         self.agent_total = 0          # agent rows ever inserted
         self.sample_calls = 0
@@ -72,10 +75,11 @@ class Table:
     @property
     def size(self) -> int:
         """Sampleable items (expert and agent)."""
-        return self.num_items(expert=True) + self.num_items(expert=False)
+        return self.tree.count
 
     def num_items(self, expert: bool) -> int:
-        return (self.expert_tree if expert else self.agent_tree).count
+        n_ex = self.tree.count_positive(0, self.expert_filled)
+        return n_ex if expert else self.size - n_ex
 
     # ---- priorities ----------------------------------------------------------------------
     def _leaf(self, ids: np.ndarray, priority: np.ndarray) -> np.ndarray:
@@ -95,9 +99,7 @@ class Table:
             priority = np.broadcast_to(np.asarray(priority, np.float64), ids.shape)
             self.priority[self.slot(ids)] = priority
             leaf = self._leaf(ids, priority)
-        ex = ids < self.E
-        self.expert_tree.set(ids[ex], leaf[ex])
-        self.agent_tree.set(self.slot(ids[~ex]) - self.E, leaf[~ex])
+        self.tree.set(self.slot(ids), leaf)
 
     def _history(self, ids: np.ndarray) -> list[np.ndarray]:
         """[h_0 = ids, h_1 = parents, ...] K deep; a missing parent repeats the row (padding)."""
@@ -122,11 +124,7 @@ class Table:
         return int(ok.sum())
 
     def _is_item(self, ids: np.ndarray) -> np.ndarray:
-        ex = ids < self.E
-        out = np.zeros(len(ids), bool)
-        out[ex] = self.expert_tree.get(ids[ex]) > 0
-        out[~ex] = self.agent_tree.get(self.slot(ids[~ex]) - self.E) > 0
-        return out
+        return self.tree.get(self.slot(ids)) > 0
 
     # ---- inserting -----------------------------------------------------------------------
     def load_expert(self, episodes: list[dict]) -> int:
@@ -146,8 +144,7 @@ class Table:
                 raise ValueError(f"expert region holds {self.E} rows; episodes need more")
             ids = np.arange(start, start + t + 1)
             self._write(ids, rows)
-            self.prev[ids[1:]] = ids[:-1]
-            self.next[ids[:-1]] = ids[1:]
+            self._link(ids[1:], ids[:-1])
             self.expert_filled += t + 1
             self._set_items(ids[:-1], self.max_priority)
         return self.expert_filled
@@ -156,8 +153,13 @@ class Table:
         s = self.slot(ids)
         for name in ROW_FIELDS:
             getattr(self, name)[s] = rows[name]
-        self.prev[s] = -1
-        self.next[s] = -1
+        for links in (self.prev, self.next, self.prev_slot, self.next_slot):
+            links[s] = -1
+
+    def _link(self, children: np.ndarray, parents: np.ndarray) -> None:
+        cs, ps = self.slot(children), self.slot(parents)
+        self.prev[cs], self.next[ps] = parents, children
+        self.prev_slot[cs], self.next_slot[ps] = ps, cs
 
     def insert(self, stream: tuple[str, int], rows: dict) -> int:
         """Append one chunk of consecutive rows of one env (wire `transitions` layout)."""
@@ -180,8 +182,7 @@ class Table:
         self.counters["broken_links"] += int(broken.sum())
         prev[broken] = -1
         linked = prev >= 0
-        self.prev[self.slot(ids)] = prev
-        self.next[self.slot(prev[linked])] = ids[linked]
+        self._link(ids[linked], prev[linked])
         self.streams[stream] = int(ids[-1])
         # A linked predecessor now has its s'; it becomes an item if its history is all present.
         parents = prev[linked]
@@ -212,60 +213,58 @@ class Table:
         frac = min(1.0, self.sample_calls / self.cfg.beta_steps)
         return self.cfg.beta_start + frac * (self.cfg.beta_end - self.cfg.beta_start)
 
-    def _draw(self, rng: np.random.Generator, batch: int) -> tuple[np.ndarray, np.ndarray, float]:
-        """(ids, P(i), P_min) for the configured sampler."""
-        te, ta = self.expert_tree, self.agent_tree
+    def _draw(self, rng: np.random.Generator, batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(slots, ids, P(i), P_min) for the configured sampler."""
+        tree, total = self.tree, self.tree.total
         if self.cfg.sampler == "mix":
+            # Leaves are all 1 here, so the expert slots (first in the tree) hold mass n_ex.
             n_ex, n_ag = self.num_items(True), self.num_items(False)
             f = self.cfg.expert_fraction if n_ex and n_ag else float(n_ex > 0)
             b_ex = int(round(f * batch))
-            ids = np.concatenate([te.find(rng.uniform(0, te.total, b_ex)),
-                                  self._agent_leaf_to_id(ta.find(rng.uniform(0, ta.total, batch - b_ex)))])
+            slots = tree.find(np.concatenate([rng.uniform(0, n_ex, b_ex), rng.uniform(n_ex, total, batch - b_ex)]))
             p_ex, p_ag = f / max(1, n_ex), (1 - f) / max(1, n_ag)
             prob = np.concatenate([np.full(b_ex, p_ex), np.full(batch - b_ex, p_ag)])
-            return ids, prob, min(p for p, live in ((p_ex, n_ex and f), (p_ag, n_ag and 1 - f)) if live)
-        total = te.total + ta.total
-        # Stratified: one draw per equal slice of the mass, lower variance than i.i.d. draws.
-        mass = (np.arange(batch) + rng.random(batch)) * (total / batch)
-        mass = np.minimum(mass, np.nextafter(total, 0))
-        n_e = int(np.searchsorted(mass, te.total))  # mass is sorted: expert draws come first
-        ids = np.concatenate([te.find(mass[:n_e]), self._agent_leaf_to_id(ta.find(mass[n_e:] - te.total))])
-        leaf = np.concatenate([te.get(ids[:n_e]), ta.get(self.slot(ids[n_e:]) - self.E)])
-        return ids, leaf / total, min(te.min_positive, ta.min_positive) / total
+            pmin = min(p for p, live in ((p_ex, n_ex and f), (p_ag, n_ag and 1 - f)) if live)
+        else:
+            # Stratified: one draw per equal slice of the mass, lower variance than i.i.d. draws.
+            mass = (np.arange(batch) + rng.random(batch)) * (total / batch)
+            slots = tree.find(np.minimum(mass, np.nextafter(total, 0)))
+            prob, pmin = tree.get(slots) / total, tree.min_positive / total
+        return slots, self._slot_to_id(slots), prob, pmin
 
-    def _agent_leaf_to_id(self, leaf: np.ndarray) -> np.ndarray:
-        """Agent ring slot -> the live row id stored there (the newest id with that slot)."""
-        last = self.agent_total - 1
-        return self.E + leaf + self.C * ((last - leaf) // self.C)
+    def _slot_to_id(self, slots: np.ndarray) -> np.ndarray:
+        """Slot -> the live row id stored there (an agent slot holds the newest id mapping to it)."""
+        ring = slots - self.E
+        return np.where(ring < 0, slots, self.E + ring + self.C * ((self.agent_total - 1 - ring) // self.C))
 
     def sample(self, rng: np.random.Generator, batch: int) -> dict:
         n_items = self.size
         if n_items == 0:
             raise ValueError("cannot sample: the table has no items")
-        ids, prob, pmin = self._draw(rng, batch)
+        si, ids, prob, pmin = self._draw(rng, batch)
         beta = self.beta
         # Importance weights (N P(i))^-beta, normalised by the largest possible weight (Schaul et al.).
         weight = (n_items * prob) ** -beta / (n_items * pmin) ** -beta
         self.sample_calls += 1
-        si = self.slot(ids)
-        nxt = self.next[si]
+        nxt = self.next_slot[si]
+        hist = [si]  # slots of h_0, h_1, ...; a missing parent repeats the row (padding)
+        for _ in range(self.K - 1):
+            p = self.prev_slot[hist[-1]]
+            hist.append(np.where(p >= 0, p, hist[-1]))
         # s and s' share K-1 frames: gather K+1 frames once; s = frames[:, :K], s' = frames[:, 1:].
-        frame_ids = np.stack(self._history(ids)[::-1] + [nxt], axis=1)  # oldest first
-        frames = np.take(self.depth_mm, self.slot(frame_ids).ravel(), axis=0)
+        frames = np.take(self.depth_mm, np.stack(hist[::-1] + [nxt], axis=1).ravel(), axis=0)
         return {
             "key": ids, "prob": prob, "weight": weight.astype(np.float32),
             "frames": frames.reshape(len(ids), self.K + 1, *self.depth_mm.shape[1:]),
             "pos": self.pos[si], "action": self.action[si], "reward": self.reward[si],
-            "done": self.terminated[si], "next_pos": self.pos[self.slot(nxt)],
+            "done": self.terminated[si], "next_pos": self.pos[nxt],
         }
 
     # ---- snapshots -----------------------------------------------------------------------
     def state_dict(self) -> dict:
         """Everything needed to continue exactly: arrays, tree leaves, counters, stream links."""
         state = {name: getattr(self, name) for name in STATE_ARRAYS}
-        for name in ("expert_tree", "agent_tree"):
-            tree = getattr(self, name)
-            state[f"{name}_sum"], state[f"{name}_min"] = tree._sum, tree._min
+        state["tree_sum"], state["tree_min"] = self.tree._sum, self.tree._min
         state["meta"] = {
             "E": self.E, "C": self.C, "K": self.K, "image_size": self.spec.image_size,
             **{k: getattr(self, k) for k in STATE_SCALARS},
@@ -282,10 +281,11 @@ class Table:
             raise ValueError(f"snapshot layout {theirs} does not match this table {mine}")
         for name in STATE_ARRAYS:
             getattr(self, name)[...] = state[name]
-        for name in ("expert_tree", "agent_tree"):
-            tree = getattr(self, name)
-            tree._sum[...], tree._min[...] = state[f"{name}_sum"], state[f"{name}_min"]
-            tree.count = int(np.count_nonzero(tree._sum[tree.cap:tree.cap + tree.size]))
+        for ids, slots in ((self.prev, self.prev_slot), (self.next, self.next_slot)):
+            slots[...] = np.where(ids >= 0, self.slot(np.maximum(ids, 0)), -1)
+        tree = self.tree
+        tree._sum[...], tree._min[...] = state["tree_sum"], state["tree_min"]
+        tree.count = tree.count_positive()
         for k in STATE_SCALARS:
             setattr(self, k, type(getattr(self, k))(meta[k]))
         self.counters = {k: int(v) for k, v in meta["counters"].items()}

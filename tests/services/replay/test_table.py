@@ -70,10 +70,10 @@ def test_stale_priority_update_is_ignored():
     key = int(t.sample(np.random.default_rng(0), 1)["key"][0])
     for v in range(5, 40, 5):
         t.insert(("a", 0), rows(np.arange(v, v + 5), [STEP_MID] * 5))
-    before = t.agent_tree._sum.copy()
+    before = t.tree._sum.copy()
     assert t.update_priorities(np.array([key]), np.array([123.0])) == 0
     assert t.counters["stale_priority_updates"] == 1
-    np.testing.assert_array_equal(before, t.agent_tree._sum)
+    np.testing.assert_array_equal(before, t.tree._sum)
 
 
 def test_sampling_frequency_is_proportional_to_priority_alpha():
