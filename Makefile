@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test
+.PHONY: setup run test prometheus
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -17,5 +17,12 @@ setup: $(STAMP)
 run: setup
 	$(VENV)/bin/sesa train
 
-test: setup
+# The deploy tests run a real Prometheus and promtool: Debian's package, installed when missing.
+SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
+prometheus:
+	@if ! command -v promtool >/dev/null || ! command -v prometheus >/dev/null; then \
+		$(SUDO) apt-get update && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends prometheus; \
+	fi
+
+test: setup prometheus
 	$(VENV)/bin/python -m pytest

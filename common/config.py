@@ -256,6 +256,9 @@ class TransportConfig:
 class MetricsConfig:
     host: str = opt("127.0.0.1", "address the /metrics endpoint binds to")
     port: int = opt(0, "port of the /metrics endpoint (0 = pick a free one)", lo=0, hi=65535)
+    sd_dir: str = opt("", "directory where each process writes its Prometheus file_sd target file "
+                      "<service>-<instance>.json, removed on a clean stop ('' = none; `sesa train`: "
+                      "<run.dir>/prometheus, what deploy/prometheus/ray.yml reads)")
 
 
 @dataclass
@@ -371,15 +374,28 @@ def preset_path(preset: str | Path) -> Path:
     raise ConfigError(f"unknown preset {str(preset)!r}; presets: {', '.join(known)} (or a path to a .yaml file)")
 
 
+def _merge(base: dict, top: dict) -> dict:
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _read_preset(preset: str | Path, seen: tuple[Path, ...]) -> dict:
+    """A preset's mapping; `extends: NAME` at its top puts it over another preset (key by key)."""
+    path = preset_path(preset).resolve()
+    if path in seen:
+        raise ConfigError(f"{path}: presets extend each other in a cycle")
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping")
+    base = data.pop("extends", None)
+    return _merge(_read_preset(base, (*seen, path)), data) if base else data
+
+
 def load_config(preset: str | Path | None = "default", overrides: list[str] | None = None) -> Config:
     """Preset YAML (name under deploy/configs/ or a path), then `key=value` overrides, then validation."""
-    data: dict = {}
-    if preset is not None:
-        path = preset_path(preset)
-        loaded = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(loaded, dict):
-            raise ConfigError(f"{path}: top level must be a mapping")
-        data = loaded
+    data = _read_preset(preset, ()) if preset is not None else {}
     for text in overrides or []:
         key, value = parse_override(text)
         _set_path(data, key, value)

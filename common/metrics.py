@@ -7,11 +7,15 @@ Prometheus configuration tells the processes apart.
 
 from __future__ import annotations
 
+import json
+import socket
 from dataclasses import dataclass
+from pathlib import Path
 
 import prometheus_client as pc
 
 from common.config import MetricsConfig
+from common.durable import atomic_write_bytes
 
 BASE_LABELS = ("service", "instance")
 LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0, 2.5)
@@ -142,11 +146,21 @@ class Metrics:
 
 
 class MetricsServer:
-    """Serves one registry's /metrics on cfg.host:cfg.port (127.0.0.1 unless configured)."""
+    """Serves one registry's /metrics on cfg.host:cfg.port (127.0.0.1 unless configured).
+
+    With `cfg.sd_dir` it also writes a Prometheus file_sd target file there, named by service
+    and instance: Prometheus (deploy/prometheus/ray.yml) finds the process on its own, a
+    restarted process overwrites its file with its new port, and a clean stop removes it.
+    """
 
     def __init__(self, metrics: Metrics, cfg: MetricsConfig):
         self._server, self._thread = pc.start_http_server(cfg.port, addr=cfg.host, registry=metrics.registry)
         self.host, self.port = self._server.server_address[:2]
+        self.sd_file: Path | None = None
+        if cfg.sd_dir:
+            self.sd_file = Path(cfg.sd_dir) / f"{metrics.base['service']}-{metrics.base['instance']}.json"
+            target = [{"targets": [f"{advertised_host(self.host)}:{self.port}"], "labels": metrics.base}]
+            atomic_write_bytes(self.sd_file, json.dumps(target).encode())  # Prometheus never reads half a file
 
     @property
     def url(self) -> str:
@@ -155,3 +169,10 @@ class MetricsServer:
     def close(self) -> None:
         self._server.shutdown()
         self._server.server_close()
+        if self.sd_file is not None:
+            self.sd_file.unlink(missing_ok=True)
+
+
+def advertised_host(host: str) -> str:
+    """The address Prometheus scrapes: the bound one, or this host's name for a wildcard bind."""
+    return socket.getfqdn() if host in ("", "0.0.0.0", "::") else host

@@ -12,17 +12,25 @@ import threading
 from common.config import Config, ConfigError, load_config
 
 
-def parse_service_args(name: str, argv: list[str] | None = None) -> Config:
+def service_parser(name: str) -> argparse.ArgumentParser:
+    """`--preset` and `section.key=value` overrides; an entry point may add its own flags."""
     p = argparse.ArgumentParser(prog=f"python -m services.{name}",
                                 description=f"the {name} service (see `sesa config help` for options)")
     p.add_argument("--preset", default="default", help="preset name under deploy/configs/ or a .yaml path")
     p.add_argument("overrides", nargs="*", metavar="section.key=value", help="config overrides")
-    args = p.parse_args(argv)
+    return p
+
+
+def service_config(name: str, args: argparse.Namespace) -> Config:
     try:
         return load_config(args.preset, args.overrides)
     except ConfigError as e:
         print(f"{name}: config error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def parse_service_args(name: str, argv: list[str] | None = None) -> Config:
+    return service_config(name, service_parser(name).parse_args(argv))
 
 
 def stop_on_signals() -> threading.Event:

@@ -39,8 +39,11 @@ def resolve_paths(cfg: Config) -> Config:
                                  expert_dir=str(Path(cfg.replay.expert_dir).resolve()) if cfg.replay.expert_dir else "")
     learner = dataclasses.replace(cfg.learner,
                                   checkpoint_dir=str(Path(cfg.learner.checkpoint_dir or rd / "learner").resolve()))
+    # Every process of the run writes its /metrics target here (deploy/prometheus/ray.yml reads it).
+    sd_dir = Path(cfg.metrics.sd_dir or rd.parent / "prometheus").resolve()
+    metrics = dataclasses.replace(cfg.metrics, sd_dir=str(sd_dir))
     return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, dir=str(Path(cfg.run.dir).resolve())),
-                               replay=replay, learner=learner)
+                               replay=replay, learner=learner, metrics=metrics)
 
 
 def prepare(preset: str, overrides: list[str], resume: str | None) -> Config:
@@ -125,6 +128,7 @@ class Run:
         ray.get([a.stop.remote() for a in self.actors])
 
     def stop(self) -> None:
+        ray.get(self.evaluator.close.remote())
         if self.depth is not None:
             ray.get(self.depth.stop.remote())
         ray.get(self.learner.stop.remote())   # final checkpoint

@@ -11,12 +11,10 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from pathlib import Path
 
 import ray
 
 from common.config import config_from_dict
-from common.metrics import Metrics
 from common.service import tune_allocator
 
 log = logging.getLogger("sesa.ray")
@@ -73,40 +71,20 @@ class ServiceActor(_Threaded):
 @ray.remote
 class RolloutActor(_Threaded):
     def __init__(self, cfg: dict, index: int, episode_log: str | None = None):
-        from common.transport import Keys, open_session
-        from common.spec import make_spec
-        from services.actor.depth_source import make_depth_source
-        from services.actor.rollout import RolloutWorker
-        from services.actor.weights import WeightsListener
-        from services.replay.client import ReplayClient, TransitionWriter
+        from services.actor.process import Rollout, actor_id
 
-        cfg = config_from_dict(cfg)
-        self.actor_id = f"actor-{index}"
-        logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {self.actor_id} %(levelname)s %(message)s")
-        keys, spec = Keys(cfg.run.name), make_spec(cfg.sim)
-        self.session = open_session(cfg.transport)
-        # Continue after what the replay server already stored: no duplicate, no skipped seq.
-        next_seq = ReplayClient(self.session, keys, spec).watermark(self.actor_id) + 1
-        writer = TransitionWriter(self.session, keys, spec, self.actor_id, next_seq=next_seq)
-        metrics = Metrics("actor", self.actor_id)
-        self.http = metrics.serve(cfg.metrics)
-        if episode_log:
-            Path(episode_log).parent.mkdir(parents=True, exist_ok=True)
-        self.worker = RolloutWorker(cfg, self.actor_id, index, make_depth_source(cfg, self.session), writer,
-                                    None, metrics, episode_log)
-        self.worker.weights = WeightsListener(self.session, keys, spec, self.worker.policy, cfg.learner.variant,
-                                              cfg.transport.max_message_bytes)
-        self._start(self._loop)
-
-    def _loop(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            self.worker.step()
+        logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {actor_id(index)} %(levelname)s %(message)s")
+        self.rollout = Rollout(config_from_dict(cfg), index, episode_log)
+        self.worker = self.rollout.worker
+        self._start(self.rollout.run)
 
     def stop(self, timeout_s: float = 120.0) -> bool:
-        """Stop stepping, then wait until everything sent has been acknowledged."""
-        stopped = super().stop(timeout_s)
-        w = self.worker.writer
-        return stopped and w.wait_acked(w.next_seq - 1, timeout_s)
+        """Stop stepping, wait until everything sent has been acknowledged, then close (its /metrics
+        target file goes with it)."""
+        stopped = super().stop(timeout_s) and self.rollout.drain(timeout_s)
+        if stopped:
+            self.rollout.close()
+        return stopped
 
     def stats(self) -> dict:
         return {**self.worker.stats(), "error": self._error, "pid": os.getpid(),
@@ -116,20 +94,12 @@ class RolloutActor(_Threaded):
 @ray.remote
 class EvaluatorActor:
     def __init__(self, cfg: dict, csv_path: str | None):
-        from common.spec import make_spec
-        from common.transport import Keys, open_session
-        from services.actor.depth_source import make_depth_source
-        from services.actor.evaluator import Evaluator
-        from services.actor.weights import WeightsListener
+        from services.actor.process import EvaluatorProcess
 
-        cfg = config_from_dict(cfg)
-        self.session = open_session(cfg.transport)
-        metrics = Metrics("evaluator", cfg.run.name)
-        self.http = metrics.serve(cfg.metrics)
-        self.evaluator = Evaluator(cfg, make_depth_source(cfg, self.session), None, csv_path, metrics)
-        self.evaluator.weights = WeightsListener(self.session, Keys(cfg.run.name), make_spec(cfg.sim),
-                                                 self.evaluator.policy, cfg.learner.variant,
-                                                 cfg.transport.max_message_bytes)
+        self.process = EvaluatorProcess(config_from_dict(cfg), csv_path)
 
     def evaluate(self, env_steps: int, updates: int) -> dict:
-        return self.evaluator.evaluate(env_steps, updates)
+        return self.process.evaluate(env_steps, updates)
+
+    def close(self) -> None:
+        self.process.close()

@@ -1,0 +1,45 @@
+"""`python -m services.actor [--role rollout|eval] [--index N] [--preset NAME] [section.key=value ...]`
+
+One rollout actor, or the evaluator, as a plain process with its own Zenoh session (what docker
+compose runs; `sesa train` hosts the same wiring in Ray actors). SIGTERM or Ctrl-C stops it
+cleanly: a rollout actor stops stepping and waits until everything it sent is acknowledged.
+"""
+
+from pathlib import Path
+
+from common.service import service_config, service_parser, setup_logging, stop_on_signals
+from services.actor.process import EvaluatorProcess, Rollout, actor_id
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = service_parser("actor")
+    p.add_argument("--role", choices=("rollout", "eval"), default="rollout",
+                   help="a rollout actor, or the evaluator (evaluates every actor.eval_every_steps stored rows)")
+    p.add_argument("--index", type=int, default=0, help="the rollout actor's index: its id actor-<index>, its seeds")
+    args = p.parse_args(argv)
+    if args.index < 0:
+        p.error(f"--index {args.index} must be >= 0")
+    cfg = service_config("actor", args)
+    run_dir = Path(cfg.run.dir) / cfg.run.name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    stop = stop_on_signals()
+    if args.role == "eval":
+        setup_logging("evaluator")
+        evaluator = EvaluatorProcess(cfg, run_dir / "eval.csv")
+        try:
+            evaluator.run(cfg, stop)
+        finally:
+            evaluator.close()
+        return
+    log = setup_logging(actor_id(args.index))
+    rollout = Rollout(cfg, args.index, run_dir / "episodes" / f"{actor_id(args.index)}.csv")
+    try:
+        rollout.run(stop)
+    finally:
+        if not rollout.drain(cfg.actor.ack_timeout_s):
+            log.warning("stopping with chunks not acknowledged after %.0fs", cfg.actor.ack_timeout_s)
+        rollout.close()
+
+
+if __name__ == "__main__":
+    main()

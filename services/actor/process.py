@@ -1,0 +1,102 @@
+"""What one rollout or evaluator process holds: its Zenoh session, its /metrics, the wired worker.
+
+The same startup serves the Ray actors (services/ray_actors.py) and the plain processes of
+`python -m services.actor` (docker compose), so both run the very same wiring.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from pathlib import Path
+
+from common.config import Config
+from common.metrics import Metrics
+from common.spec import make_spec
+from common.transport import Keys, open_session
+from services.actor.depth_source import make_depth_source
+from services.actor.evaluator import Evaluator
+from services.actor.rollout import RolloutWorker
+from services.actor.weights import WeightsListener
+from services.replay.client import ReplayClient, TransitionWriter
+
+log = logging.getLogger("sesa.actor")
+
+
+def actor_id(index: int) -> str:
+    return f"actor-{index}"
+
+
+class Rollout:
+    """A `RolloutWorker` that sends to the replay server and acts with the broadcast weights."""
+
+    def __init__(self, cfg: Config, index: int, episode_log: str | Path | None = None):
+        self.actor_id = actor_id(index)
+        keys, spec = Keys(cfg.run.name), make_spec(cfg.sim)
+        self.session = open_session(cfg.transport)
+        # Continue after what the replay server already stored: no duplicate, no skipped seq.
+        next_seq = ReplayClient(self.session, keys, spec).watermark(self.actor_id) + 1
+        writer = TransitionWriter(self.session, keys, spec, self.actor_id, next_seq=next_seq)
+        metrics = Metrics("actor", self.actor_id)
+        self.http = metrics.serve(cfg.metrics)
+        if episode_log:
+            Path(episode_log).parent.mkdir(parents=True, exist_ok=True)
+        self.worker = RolloutWorker(cfg, self.actor_id, index, make_depth_source(cfg, self.session), writer,
+                                    None, metrics, episode_log)
+        self.worker.weights = WeightsListener(self.session, keys, spec, self.worker.policy, cfg.learner.variant,
+                                              cfg.transport.max_message_bytes)
+        log.info("%s: metrics at %s, continuing at seq %d", self.actor_id, self.http.url, next_seq)
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self.worker.step()
+
+    def drain(self, timeout_s: float) -> bool:
+        """Wait until everything sent has been acknowledged (call after `run` returned)."""
+        w = self.worker.writer
+        return w.wait_acked(w.next_seq - 1, timeout_s)
+
+    def close(self) -> None:
+        self.worker.weights.close()
+        self.worker.close()
+        self.http.close()
+        self.session.close()
+
+
+class EvaluatorProcess:
+    """An `Evaluator` acting with the broadcast weights, its values on /metrics."""
+
+    def __init__(self, cfg: Config, csv_path: str | Path | None):
+        self.session = open_session(cfg.transport)
+        metrics = Metrics("evaluator", cfg.run.name)
+        self.http = metrics.serve(cfg.metrics)
+        self.evaluator = Evaluator(cfg, make_depth_source(cfg, self.session), None, csv_path, metrics)
+        self.evaluator.weights = WeightsListener(self.session, Keys(cfg.run.name), make_spec(cfg.sim),
+                                                 self.evaluator.policy, cfg.learner.variant,
+                                                 cfg.transport.max_message_bytes)
+
+    def evaluate(self, env_steps: int, updates: int) -> dict:
+        return self.evaluator.evaluate(env_steps, updates)
+
+    def run(self, cfg: Config, stop: threading.Event, poll_s: float = 5.0) -> None:
+        """Standalone (no launcher to ask it): evaluate whenever the replay server has stored another
+        `actor.eval_every_steps` agent rows (env steps plus one final row per episode)."""
+        client = ReplayClient(self.session, Keys(cfg.run.name), make_spec(cfg.sim))
+        every, done = cfg.actor.eval_every_steps, 0
+        while not stop.wait(poll_s):
+            try:
+                rows = client.stats()["agent_rows_total"]
+            except TimeoutError as e:
+                log.warning("evaluator: %s", e)
+                continue
+            if rows // every > done:
+                done = rows // every
+                row = self.evaluate(rows, -1)
+                log.info("eval @ %d rows: success %.0f%%, return %.1f", rows, 100 * row["success_rate"],
+                         row["mean_return"])
+
+    def close(self) -> None:
+        self.evaluator.weights.close()
+        self.evaluator.close()
+        self.http.close()
+        self.session.close()

@@ -1,0 +1,68 @@
+"""A real Prometheus with the project's Ray/embedded config, against a short embedded run on 127.0.0.1.
+
+The config file is copied unchanged into a temporary tree with the layout of the repository
+(deploy/prometheus/ray.yml beside runs/), so its relative file_sd path finds the run's targets.
+"""
+
+import json
+import math
+import shutil
+import time
+
+from services.launcher import finish, prepare, running
+from tests.deploy.helpers import ROOT, dashboard_exprs, get_text, prometheus, promtool
+
+# Grafana's $__rate_interval, for a 5 s scrape interval: room for several samples in a short run.
+RATE_INTERVAL = "20s"
+EXPECTED = {("replay", "tiny"), ("learner", "tiny"), ("depth", "tiny"), ("evaluator", "tiny"),
+            ("actor", "actor-0"), ("actor", "actor-1")}
+
+
+def test_every_shipped_prometheus_config_passes_promtool():
+    configs = sorted((ROOT / "deploy" / "prometheus").glob("*.yml"))
+    assert {c.name for c in configs} == {"compose.yml", "ray.yml"}
+    for config in configs:
+        out = promtool("check", "config", str(config))
+        assert out.returncode == 0, out.stdout + out.stderr
+
+
+def _has_data(result: list[dict]) -> bool:
+    return any(math.isfinite(float(r["value"][1])) for r in result)
+
+
+def test_prometheus_finds_every_process_and_the_dashboard_has_data(tmp_path):
+    (tmp_path / "deploy" / "prometheus").mkdir(parents=True)
+    config = shutil.copy(ROOT / "deploy" / "prometheus" / "ray.yml", tmp_path / "deploy" / "prometheus")
+    cfg = prepare("tiny", [f"run.dir={tmp_path / 'runs'}", f"replay.expert_dir={tmp_path / 'expert'}",
+                           "sim.image_size=32", "sim.depth_source=model", "train.total_env_steps=0"], resume=None)
+    sd_dir = tmp_path / "runs" / "prometheus"
+    assert cfg.metrics.sd_dir == str(sd_dir)
+    exprs = [e.replace("$__rate_interval", RATE_INTERVAL) for e in dashboard_exprs()]
+    t0 = time.monotonic()
+    with prometheus(config, tmp_path / "tsdb") as prom, running(cfg) as run:
+        deadline, evaluated, missing = time.monotonic() + 150, False, exprs
+        while missing:
+            assert time.monotonic() < deadline, f"no data for: {missing}"
+            time.sleep(2)
+            stats = run.poll()
+            if stats["updates"] > 0 and not evaluated:  # the evaluator's gauges, as the launcher would
+                run.evaluate(stats["env_steps"], stats["updates"])
+                evaluated = True
+            missing = [e for e in exprs if not _has_data(prom.query(e))]
+
+        targets = prom.targets()
+        assert {(t["labels"]["service"], t["labels"]["instance"]) for t in targets} == EXPECTED
+        assert all(t["health"] == "up" for t in targets), [(t["scrapeUrl"], t["lastError"]) for t in targets]
+        # The metric series carry the processes' own service/instance labels (honor_labels), not renamed ones.
+        assert {r["metric"]["instance"] for r in prom.query('sesa_env_steps_total{service="actor"}')} == \
+            {"actor-0", "actor-1"}
+        assert not prom.query('{exported_instance!=""}')
+
+        files = sorted(sd_dir.glob("*.json"))
+        assert {f.name for f in files} == {f"{s}-{i}.json" for s, i in EXPECTED}
+        for f in files:
+            url = f"http://{json.loads(f.read_text())[0]['targets'][0]}/metrics"
+            out = promtool("check", "metrics", stdin=get_text(url))
+            assert out.returncode == 0, (f.name, out.stdout + out.stderr)
+        finish(run, t0)
+    assert not list(sd_dir.glob("*.json"))  # a clean stop removes every target file
