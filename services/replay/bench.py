@@ -102,7 +102,9 @@ def bench_zenoh(cfg: Config, batch: int, seconds: float) -> dict:
         proc = subprocess.Popen([sys.executable, "-m", "services.replay", f"run.name={cfg.run.name}",
                                  f"sim.image_size={spec.image_size}", f"replay.capacity={cfg.replay.capacity}",
                                  "replay.expert_dir=''", f"replay.snapshot_dir={tmp}", "replay.snapshot_every_s=0",
-                                 "replay.min_size=1", "transport.mode=client", f"transport.connect=[{ep}]"],
+                                 # No rate limit: this measures the server, not a learner's pace.
+                                 "replay.min_size=1", "replay.samples_per_insert=0",
+                                 "transport.mode=client", f"transport.connect=[{ep}]"],
                                 cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             return _drive(cfg, spec, client_t, batch, seconds)
