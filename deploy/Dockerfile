@@ -1,4 +1,4 @@
-# The one project image every service runs from (`python -m services.<name>` / `sesa ...`).
+# The one project image every service of docker-compose.yml runs from (`python -m services.<name>` / `sesa ...`).
 FROM python:3.11.7-slim-bookworm
 
 RUN apt-get update \
@@ -12,7 +12,9 @@ COPY common ./common
 COPY services ./services
 COPY deploy/configs ./deploy/configs
 # Editable, as in development: presets are read from /app/deploy/configs.
+# The mount points of docker-compose.yml's volumes, owned by the user (a new named volume
+# takes the ownership of the folder it is mounted on).
 RUN pip install --no-cache-dir -e . \
-    && mkdir -p /data /runs && chown sesa:sesa /data /runs
+    && mkdir -p /data /runs /checkpoints /snapshots && chown sesa:sesa /data /runs /checkpoints /snapshots
 USER sesa
 ENV PYTHONUNBUFFERED=1

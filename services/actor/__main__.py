@@ -5,17 +5,23 @@ compose runs; `sesa train` hosts the same wiring in Ray actors). SIGTERM or Ctrl
 cleanly: a rollout actor stops stepping and waits until everything it sent is acknowledged.
 """
 
+import argparse
 from pathlib import Path
 
 from common.service import service_config, service_parser, setup_logging, stop_on_signals
 from services.actor.process import EvaluatorProcess, Rollout, actor_id
 
 
-def main(argv: list[str] | None = None) -> None:
+def build_parser() -> argparse.ArgumentParser:
     p = service_parser("actor")
     p.add_argument("--role", choices=("rollout", "eval"), default="rollout",
                    help="a rollout actor, or the evaluator (evaluates every actor.eval_every_steps stored rows)")
     p.add_argument("--index", type=int, default=0, help="the rollout actor's index: its id actor-<index>, its seeds")
+    return p
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = build_parser()
     args = p.parse_args(argv)
     if args.index < 0:
         p.error(f"--index {args.index} must be >= 0")

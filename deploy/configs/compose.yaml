@@ -1,0 +1,20 @@
+# docker compose preset: the default run, its services in containers of their own
+# (docker-compose.yml). Paths are the compose volumes; Zenoh goes through the `zenoh` router.
+extends: default
+sim:
+  depth_source: model    # the paper's setting: the policy sees the depth service's maps
+transport:
+  mode: client
+  connect: ["tcp/zenoh:7447"]
+metrics:
+  host: 0.0.0.0          # inside the container: Prometheus scrapes it over the compose network
+  port: 9400             # deploy/prometheus/compose.yml scrapes <service>:9400
+run:
+  dir: /runs             # eval.csv, the actors' episode logs
+expert:
+  out: /data/expert
+replay:
+  expert_dir: /data/expert
+  snapshot_dir: /snapshots
+learner:
+  checkpoint_dir: /checkpoints
