@@ -171,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_bench_collect)
 
     p = bsub.add_parser("replay", help="replay in-process vs cpprb (pip install cpprb), then over Zenoh")
-    p.add_argument("--repeats", type=int, default=5, help="in-process measurements; the median is reported")
+    p.add_argument("--repeats", type=int, default=15,
+                   help="in-process rounds of 100 samples, ours and cpprb alternating; the median is reported")
     p.add_argument("--seconds", type=float, default=5.0, help="seconds for each Zenoh phase (insert, sample)")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_replay)

@@ -53,7 +53,11 @@ def _rate(fn, n: int) -> float:
 
 
 def bench_in_process(cfg: Config, batch: int, repeats: int, samples: int) -> dict:
-    """Both buffers filled side by side, then sample(batch) timed alternately (same noise for both)."""
+    """Both buffers filled side by side, then sample(batch) timed alternately (same noise for both).
+
+    Short rounds, many of them: the machine's load drifts, and a round only compares well with
+    its neighbour if both saw the same load.
+    """
     import cpprb  # benchmark-only dependency
 
     spec = make_spec(cfg.sim)
@@ -146,7 +150,7 @@ def _drive(cfg, spec, client_t, batch, seconds) -> dict:
     return {"zenoh_inserted_transitions_per_s": insert_rate, "zenoh_sampled_batches_per_s": sample_rate}
 
 
-def run_replay_bench(cfg: Config, batch: int = 128, repeats: int = 5, samples: int = 300,
+def run_replay_bench(cfg: Config, batch: int = 128, repeats: int = 15, samples: int = 100,
                      seconds: float = 5.0) -> dict:
     tune_allocator()  # the same allocator settings for ours and cpprb, as the services run with
     out = {"capacity": cfg.replay.capacity, "image_size": cfg.sim.image_size, "frame_stack": cfg.sim.frame_stack,
