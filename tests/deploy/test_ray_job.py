@@ -1,0 +1,115 @@
+"""`ray job submit` exactly as the README says, against a local Ray head on 127.0.0.1.
+
+The head runs in a session of its own and is stopped by signalling that session (only the
+processes this test started): `ray stop` would stop every Ray process on the machine.
+"""
+
+import json
+import os
+import re
+import secrets
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from common.transport import free_port
+from tests.deploy.helpers import ROOT
+
+BIN = Path(sys.executable).parent
+
+
+def readme_submit_command() -> list[str]:
+    """The `ray job submit ...` command of the README's Ray section, continuation lines joined."""
+    text = (ROOT / "README.md").read_text().replace("\\\n", " ")
+    lines = [ln for ln in text.splitlines() if ln.strip().startswith("ray job submit")]
+    assert len(lines) == 1, lines
+    return shlex.split(lines[0].split("#")[0])
+
+
+def _session_pids(sid: int) -> list[int]:
+    pids = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                if os.getsid(int(p.name)) == sid:
+                    pids.append(int(p.name))
+            except (ProcessLookupError, PermissionError):
+                pass
+    return pids
+
+
+def _stop_session(sid: int) -> None:
+    for sig, wait_s in ((signal.SIGTERM, 4), (signal.SIGKILL, 5)):
+        for pid in _session_pids(sid):
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + wait_s
+        while _session_pids(sid) and time.monotonic() < deadline:
+            time.sleep(0.2)
+
+
+@pytest.fixture
+def ray_head():
+    temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # short: Ray's socket paths live under it
+    # Loopback for every Ray process: without this Ray trades 127.0.0.1 for the host's address.
+    # Token authentication stays on (Ray's default), with a token of this test's own.
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "PATH": f"{BIN}:{os.environ['PATH']}",
+           "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    dashboard = free_port()
+    ports = {"--port": free_port(), "--dashboard-port": dashboard, "--ray-client-server-port": free_port(),
+             "--dashboard-agent-listen-port": free_port(), "--metrics-export-port": free_port()}
+    head = subprocess.Popen([str(BIN / "ray"), "start", "--head", "--node-ip-address=127.0.0.1",
+                             "--dashboard-host=127.0.0.1", *(f"{k}={v}" for k, v in ports.items()),
+                             f"--temp-dir={temp}", "--num-cpus=5", "--disable-usage-stats",
+                             "--log-style=record", "--log-color=false"],
+                            env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        out, _ = head.communicate(timeout=120)
+        assert head.returncode == 0, out[-3000:]
+        assert "Local node IP: 127.0.0.1" in out, out[-3000:]  # the head is on loopback
+        yield f"http://127.0.0.1:{dashboard}", env
+    finally:
+        _stop_session(head.pid)
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def test_ray_job_submit_as_the_readme_says_trains(ray_head, tmp_path):
+    address, env = ray_head
+    cmd = readme_submit_command()
+    sep = cmd.index("--")
+    assert cmd[sep + 1:sep + 5] == ["python", "-m", "services.cli", "train"]
+    submit = cmd[:sep + 1]
+    submit[submit.index("--address") + 1] = address
+    job = ["python", "-m", "services.cli", "train", "--preset", "tiny", f"run.dir={tmp_path}",
+           f"replay.expert_dir={tmp_path / 'expert'}", "train.total_env_steps=300"]
+    done = subprocess.run([str(BIN / "ray"), *submit[1:], *job], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=400)
+    out = done.stdout + done.stderr
+    assert done.returncode == 0 and re.search(r"Job '\S+' succeeded", out), out[-5000:]
+    summary = [json.loads(ln) for ln in done.stdout.splitlines() if ln.startswith("{") and '"updates"' in ln]
+    assert summary, out[-5000:]
+    s = summary[-1]
+    assert s["updates"] > 0 and s["rows_stored"] == s["rows_sent"] > 0 and s["replay_gaps"] == 0
+    run = tmp_path / "tiny"
+    assert list((run / "learner").glob("ckpt-*.sesa")) and list((run / "replay").glob("snapshot-*.json"))
+
+
+def test_cluster_example_is_a_valid_ray_cluster_config():
+    import yaml
+    from ray.autoscaler._private.util import prepare_config, validate_config
+
+    cfg = yaml.safe_load((ROOT / "deploy" / "ray" / "cluster.yaml").read_text())
+    validate_config(prepare_config(cfg))  # the schema `ray up` checks, after its defaults are filled in
+    assert any("rollout" in c for c in cfg["worker_start_ray_commands"])  # what actor.resource=rollout needs
+    env = yaml.safe_load((ROOT / "deploy" / "ray" / "runtime_env.yaml").read_text())
+    assert {".venv", "runs", "data"} <= set(env["excludes"])
