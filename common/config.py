@@ -159,6 +159,10 @@ class ReplayConfig:
     expert_dir: str = opt("data/expert", "expert episodes (from `sesa collect-expert`) loaded at start; '' = none")
     snapshot_dir: str = opt("", "where snapshots go and are restored from ('' = <run.dir>/<run.name>/replay)")
     snapshot_every_s: float = opt(300.0, "seconds between periodic snapshots (0 = only on SIGTERM)", lo=0.0, hi=1e6)
+    wal: bool = opt(True, "log every accepted insert chunk to disk (<snapshot_dir>/wal) before acknowledging it, "
+                    "so a killed server restarts with everything it acknowledged (snapshot + log)")
+    wal_fsync: bool = opt(False, "fsync the log after every chunk: survives a lost machine, not only a killed "
+                          "process, at the disk's sync latency per chunk")
     insert_queue: int = opt(64, "decoded-insert queue length; when full, inserts block upstream (backpressure)",
                             lo=1, hi=100_000)
     max_chunk_rows: int = opt(4096, "largest transitions chunk accepted, in rows", lo=1, hi=1_000_000)

@@ -7,6 +7,10 @@ Endpoints (keys from `common.transport.Keys`):
 - `replay/priorities`      subscriber, wire `priorities`.
 - `stats/replay`           queryable -> wire `stats`.
 
+Durability: an accepted chunk goes to the write-ahead log (services/replay/wal.py) before it
+is stored and acknowledged; a snapshot rotates the log. On start the newest good snapshot is
+restored and the log written after it replayed, so a killed server loses nothing it acked.
+
 Inserts and queries use two Zenoh sessions: an insert that waits for the rate limiter blocks
 its session's receive path (that is how backpressure reaches the actors: their reliable,
 blocking publishers stall), and sample queries must still get through on the other one.
@@ -31,6 +35,7 @@ from common.wire import STEP_LAST, WireError, decode, encode, make_schemas
 from services.replay.rate_limiter import RateLimiter
 from services.replay.snapshot import latest_good_snapshot, save_snapshot
 from services.replay.table import Table
+from services.replay.wal import ReplayReport, WriteAheadLog, read_segments
 
 log = logging.getLogger("sesa.replay")
 
@@ -38,8 +43,9 @@ log = logging.getLogger("sesa.replay")
 class ReplayServer:
     """Transport-free core: `handle_*` take wire bytes and return wire bytes (tests call them directly)."""
 
-    def __init__(self, cfg: Config, table: Table, metrics: M.Metrics | None = None):
-        self.cfg, self.table = cfg, table
+    def __init__(self, cfg: Config, table: Table, metrics: M.Metrics | None = None,
+                 wal: WriteAheadLog | None = None):
+        self.cfg, self.table, self.wal = cfg, table, wal
         self.schemas = make_schemas(table.spec)
         self.metrics = metrics or M.Metrics("replay", "0")
         r = cfg.replay
@@ -50,6 +56,7 @@ class ReplayServer:
         self.counts = {"gaps": 0, "duplicates": 0, "rejected": 0, "inserted_chunks": 0, "sampled_batches": 0,
                        "not_ready": 0}
         self.restored: dict = {}
+        self.wal_from = 0  # the first log segment the restored snapshot does not cover
         self.stopping = threading.Event()
 
     # ---- endpoints -----------------------------------------------------------------------
@@ -79,14 +86,20 @@ class ReplayServer:
                     self.metrics(M.REPLAY_GAPS).inc(seq - last - 1)
                     log.warning("actor %s: sequence gap %d..%d", actor, last + 1, seq - 1)
                 self._wait_insert_slot()
-                n = self.table.insert((actor, msg["env"]), msg)
-                self.limiter.inserted(n)
-                self.watermarks[actor] = seq
-                self.counts["inserted_chunks"] += 1
-                self.metrics(M.REPLAY_ROWS).inc(n)
-                self.cond.notify_all()
+                if self.wal is not None:
+                    self.wal.append(raw)  # before the ack: an acknowledged chunk is on disk
+                self._store(msg)
             ack = {"actor": actor, "seq": self.watermarks.get(actor, -1)}
         return actor, encode(self.schemas["ack"], ack)
+
+    def _store(self, msg: dict) -> None:
+        """Insert a new chunk (caller holds the lock and has checked its sequence number)."""
+        n = self.table.insert((msg["actor"], msg["env"]), msg)
+        self.limiter.inserted(n)
+        self.watermarks[msg["actor"]] = msg["seq"]
+        self.counts["inserted_chunks"] += 1
+        self.metrics(M.REPLAY_ROWS).inc(n)
+        self.cond.notify_all()
 
     def _check_chunk(self, msg: dict) -> None:
         if not KEY_SEGMENT.match(msg["actor"]):
@@ -172,9 +185,13 @@ class ReplayServer:
     def snapshot(self, directory: str | Path) -> Path:
         t0 = time.perf_counter()
         with self.cond:  # consistent: nothing moves while the arrays are written
+            # Chunks from here on go to a new log segment; the older ones are in this snapshot.
+            wal_from = self.wal.rotate() if self.wal is not None else 0
             path = save_snapshot(directory, self.table.state_dict(),
                                  {"watermarks": self.watermarks, "limiter": self.limiter.state(),
-                                  "counts": self.counts})
+                                  "counts": self.counts, "wal_from": wal_from})
+            if self.wal is not None:
+                self.wal.drop_before(wal_from)
         self.metrics(M.REPLAY_SNAPSHOT_SECONDS).observe(time.perf_counter() - t0)
         log.info("snapshot %s (%.2fs)", path, time.perf_counter() - t0)
         return path
@@ -190,6 +207,7 @@ class ReplayServer:
         except (ValueError, KeyError) as e:
             raise CorruptFileError(f"{found.path}: {e}") from None
         self.watermarks = {str(a): int(s) for a, s in found.server["watermarks"].items()}
+        self.wal_from = int(found.server.get("wal_from", 0))
         self.limiter.restore(found.server["limiter"])
         self.counts.update(found.server["counts"])
         self.restored.update({"restored_agent_rows": self.table.agent_total,
@@ -197,6 +215,30 @@ class ReplayServer:
         log.info("restored %s: %d expert rows, %d agent rows, watermarks %s", found.path,
                  self.table.expert_filled, self.table.agent_total, self.watermarks)
         return True
+
+    def replay_log(self, directory: str | Path) -> ReplayReport:
+        """Store the logged chunks the restored snapshot does not hold (newer than its watermarks)."""
+        report = ReplayReport()
+        replayed = 0
+        for raw in read_segments(directory, self.wal_from, report):
+            try:
+                msg = decode(self.schemas["transitions"], raw, self.cfg.transport.max_message_bytes)
+            except WireError as e:  # it passed these checks once: the log is not what we wrote
+                report.bad_tails.append(f"undecodable record: {e}")
+                continue
+            with self.cond:
+                last = self.watermarks.get(msg["actor"], -1)
+                if msg["seq"] <= last:
+                    continue
+                if msg["seq"] > last + 1:
+                    self.counts["gaps"] += msg["seq"] - last - 1
+                self._store(msg)
+                replayed += 1
+        for problem in report.bad_tails:
+            log.warning("write-ahead log: %s (its chunk was never acknowledged; the sender resends it)", problem)
+        self.restored.update({"wal_replayed_chunks": replayed, "wal_bad_records": len(report.bad_tails)})
+        log.info("write-ahead log: %d segments, %d chunks replayed", report.segments, replayed)
+        return report
 
 
 class ZenohReplay:
@@ -282,6 +324,10 @@ def build_server(cfg: Config, metrics: M.Metrics | None = None) -> ReplayServer:
     if not server.restore(snapshot_dir(cfg)):
         server.table.load_expert(episodes)
         log.info("seeded with %d expert episodes (%d rows)", len(episodes), expert_rows)
+    if cfg.replay.wal:
+        wal_dir = snapshot_dir(cfg) / "wal"
+        server.replay_log(wal_dir)
+        server.wal = WriteAheadLog(wal_dir, fsync=cfg.replay.wal_fsync)
     return server
 
 
@@ -312,6 +358,8 @@ class ReplayService:
         finally:
             self.zenoh.close()
             self.server.snapshot(snapshot_dir(self.cfg))
+            if self.server.wal is not None:
+                self.server.wal.close()
             self.http.close()
 
 

@@ -145,3 +145,46 @@ def test_service_snapshots_on_sigterm_and_restores(zenoh_router, tmp_path):
         proc.send_signal(signal.SIGTERM)
         proc.wait(30)
         session.close()
+
+
+def test_service_killed_with_sigkill_restarts_with_every_acked_chunk(zenoh_router, tmp_path):
+    ep = zenoh_router.connect[0]
+    args = [sys.executable, "-m", "services.replay", "sim.image_size=16", "run.name=t", "replay.expert_dir=''",
+            f"replay.snapshot_dir={tmp_path}", "replay.snapshot_every_s=1", "transport.mode=client",
+            f"transport.connect=[{ep}]", "replay.min_size=1"]
+    proc = subprocess.Popen(args, cwd=ROOT)
+    session = open_session(zenoh_router)
+    client = ReplayClient(session, Keys("t"), SPEC, timeout_s=2)
+
+    def stats():
+        deadline = time.time() + 30
+        while time.time() < deadline:
+            try:
+                return client.stats()
+            except TimeoutError:
+                time.sleep(0.5)
+        raise TimeoutError("the replay service did not come up")
+
+    try:
+        stats()
+        w = TransitionWriter(session, Keys("t"), SPEC, "a0")
+        for c in range(3):
+            w.send(0, chunk(10 * c, 10, first=c == 0))
+        assert w.wait_acked(2, 20.0)
+        deadline = time.time() + 20
+        while not list(tmp_path.glob("snapshot-*.json")):  # a periodic snapshot covers the first three
+            assert time.time() < deadline
+            time.sleep(0.2)
+        for c in range(3, 6):
+            w.send(0, chunk(10 * c, 10))
+        assert w.wait_acked(5, 20.0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(30)
+        proc = subprocess.Popen(args, cwd=ROOT)
+        st = stats()
+        assert st["agent_rows_total"] == 60 and st["gaps"] == 0 and client.watermark("a0") == 5
+        assert st["restored_agent_rows"] + 10 * st["wal_replayed_chunks"] == 60
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+        session.close()
