@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> None:
         setup_logging("evaluator")
         evaluator = EvaluatorProcess(cfg, run_dir / "eval.csv")
         try:
-            evaluator.run(cfg, stop)
+            evaluator.run(stop)
         finally:
             evaluator.close()
         return

@@ -67,6 +67,7 @@ class EvaluatorProcess:
     """An `Evaluator` acting with the broadcast weights, its values on /metrics."""
 
     def __init__(self, cfg: Config, csv_path: str | Path | None):
+        self.cfg = cfg
         self.session = open_session(cfg.transport)
         metrics = Metrics("evaluator", cfg.run.name)
         self.http = metrics.serve(cfg.metrics)
@@ -78,9 +79,10 @@ class EvaluatorProcess:
     def evaluate(self, env_steps: int, updates: int) -> dict:
         return self.evaluator.evaluate(env_steps, updates)
 
-    def run(self, cfg: Config, stop: threading.Event, poll_s: float = 5.0) -> None:
+    def run(self, stop: threading.Event, poll_s: float = 5.0) -> None:
         """Standalone (no launcher to ask it): evaluate whenever the replay server has stored another
         `actor.eval_every_steps` agent rows (env steps plus one final row per episode)."""
+        cfg = self.cfg
         client = ReplayClient(self.session, Keys(cfg.run.name), make_spec(cfg.sim))
         every, done = cfg.actor.eval_every_steps, 0
         while not stop.wait(poll_s):

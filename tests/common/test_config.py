@@ -62,3 +62,14 @@ def test_every_option_has_help():
     rows = describe(Config)
     assert len(rows) > 30
     assert all(help_text.strip() for _, _, _, help_text in rows), [r[0] for r in rows if not r[3].strip()]
+
+
+def test_preset_extends_another_key_by_key(tmp_path):
+    base, top = load_config("default"), load_config("compose")
+    assert top.learner.hidden_1 == base.learner.hidden_1 and top.sim.image_size == base.sim.image_size  # from default
+    assert top.transport.connect == ["tcp/zenoh:7447"] and top.replay.min_size == base.replay.min_size
+    a, b = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    a.write_text(f"extends: {b}\n")
+    b.write_text(f"extends: {a}\n")
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(a)

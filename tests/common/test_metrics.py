@@ -25,3 +25,21 @@ def test_metrics_served_on_loopback_with_base_labels():
 def test_naming_rules_are_enforced(name, kind):
     with pytest.raises(ValueError):
         MetricDef(name, kind, "help")
+
+
+def test_target_file_written_atomically_and_removed_on_close(tmp_path):
+    import json
+
+    m = Metrics("actor", "actor-3")
+    server = m.serve(MetricsConfig(port=0, sd_dir=str(tmp_path)))
+    try:
+        (f,) = tmp_path.iterdir()  # no temp file left beside it
+        assert f.name == "actor-actor-3.json"
+        assert json.loads(f.read_text()) == [{"targets": [f"127.0.0.1:{server.port}"],
+                                              "labels": {"service": "actor", "instance": "actor-3"}}]
+        again = m.serve(MetricsConfig(port=0, sd_dir=str(tmp_path)))  # a restarted process: same file, new port
+        assert json.loads(f.read_text())[0]["targets"] == [f"127.0.0.1:{again.port}"]
+        again.close()
+    finally:
+        server.close()
+    assert not list(tmp_path.iterdir())

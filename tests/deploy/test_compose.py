@@ -193,7 +193,8 @@ def start_order() -> list[str]:
 def local_overrides(svc: dict, cfg: Config, router: str, tmp: Path) -> list[str]:
     """Compose hostnames and volumes mapped to loopback and temporary folders; one host, so free ports."""
     out = [f"transport.connect=[{router}]", "metrics.host=127.0.0.1", "metrics.port=0",
-           f"metrics.sd_dir={tmp / 'sd'}", "expert.episodes=2"]  # short: 2 expert episodes, not 200
+           f"metrics.sd_dir={tmp / 'sd'}", "expert.episodes=2",  # short: 2 expert episodes, not 200,
+           "actor.eval_every_steps=64", "actor.eval_episodes=1", "sim.max_episode_steps=60"]  # an evaluation soon
     there = mounts(svc)
     for section, values in to_dict(cfg).items():
         for key, value in values.items():
@@ -258,6 +259,7 @@ def test_every_service_command_starts_locally(tmp_path):
         for name in ("actor-0", "actor-1"):
             assert metric_value(get_text(url(name)), "sesa_env_steps_total") > 0, name
         assert metric_value(get_text(url("depth")), "sesa_depth_frames_total") > 0
+        wait("an evaluation", (tmp_path / "volumes" / "runs" / "default" / "eval.csv").exists)
     finally:
         for name in reversed(list(procs)):  # docker compose down: SIGTERM, dependents first
             if procs[name].poll() is None:
@@ -275,3 +277,4 @@ def test_every_service_command_starts_locally(tmp_path):
     assert list((volumes / "snapshots").glob("snapshot-*.json"))   # the replay's final snapshot
     assert list((volumes / "checkpoints").glob("ckpt-*.sesa"))     # the learner's final checkpoint
     assert list((volumes / "expert-data" / "expert").iterdir())    # collect-expert's episodes
+    assert (volumes / "runs" / "default" / "eval.csv").exists()    # the evaluator's, on the runs volume
