@@ -183,7 +183,8 @@ class ActorConfig:
     chunk_rows: int = opt(64, "rows per transitions chunk sent to the replay server", lo=1, hi=4096)
     ack_window: int = opt(16, "chunks an actor may have sent but not yet acknowledged before it waits",
                           lo=1, hi=100_000)
-    ack_timeout_s: float = opt(30.0, "how long an actor waits for an acknowledgement before logging and retrying",
+    ack_timeout_s: float = opt(5.0, "how long an actor waits for an acknowledgement before asking the replay "
+                               "server where its sequence stands and resending what it lacks",
                                lo=0.1, hi=3600.0)
     max_restarts: int = opt(-1, "times Ray restarts a crashed rollout actor (-1 = always)", lo=-1, hi=10**6)
     resource: str = opt("", "a custom Ray resource each rollout actor needs, to place actors on the nodes "

@@ -47,6 +47,8 @@ ACTOR_DEPTH_SECONDS = MetricDef("sesa_actor_depth_roundtrip_seconds", "histogram
 ACTOR_WEIGHT_VERSION = MetricDef("sesa_actor_weight_version", "gauge", "version of the weights the actor acts with")
 ACTOR_WEIGHT_AGE = MetricDef("sesa_actor_weight_age_seconds", "gauge",
                              "policy lag: seconds since the weights the actor acts with arrived")
+ACTOR_RESENT = MetricDef("sesa_actor_resent_chunks_total", "counter",
+                         "chunks sent again because the replay server had not stored them (restart, loss)")
 ACTOR_ACK_WAIT = MetricDef("sesa_actor_ack_wait_seconds", "histogram",
                            "time an actor waited for acknowledgements (replay backpressure)", buckets=LATENCY_BUCKETS)
 # The evaluator.
@@ -65,6 +67,8 @@ REPLAY_ROWS = MetricDef("sesa_replay_inserted_rows_total", "counter", "agent row
 REPLAY_SAMPLED = MetricDef("sesa_replay_sampled_items_total", "counter", "items handed out in batches")
 REPLAY_GAPS = MetricDef("sesa_replay_sequence_gaps_total", "counter", "chunks missing between a sender's sequence numbers")
 REPLAY_DUPLICATES = MetricDef("sesa_replay_duplicates_total", "counter", "chunks received twice and dropped")
+REPLAY_OUT_OF_ORDER = MetricDef("sesa_replay_out_of_order_total", "counter",
+                                "chunks that arrived ahead of a missing one; not stored, their sender resends")
 REPLAY_PRIORITY_UPDATES = MetricDef("sesa_replay_priority_updates_total", "counter",
                                     "priority updates, by outcome (applied, stale)", ("outcome",))
 REPLAY_QUEUE = MetricDef("sesa_replay_insert_queue_depth", "gauge", "insert chunks waiting to be stored")
@@ -105,9 +109,9 @@ DEPTH_REQUEST_SECONDS = MetricDef("sesa_depth_request_seconds", "histogram",
 DEPTH_QUEUE = MetricDef("sesa_depth_queue_frames", "gauge", "frames waiting for a forward pass")
 
 ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR_DEPTH_SECONDS, ACTOR_WEIGHT_VERSION,
-       ACTOR_WEIGHT_AGE, ACTOR_ACK_WAIT, EVAL_VALUE, WIRE_REJECTS, WIRE_BYTES,
-       REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_PRIORITY_UPDATES,
-       REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS,
+       ACTOR_WEIGHT_AGE, ACTOR_RESENT, ACTOR_ACK_WAIT, EVAL_VALUE, WIRE_REJECTS, WIRE_BYTES,
+       REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_OUT_OF_ORDER,
+       REPLAY_PRIORITY_UPDATES, REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS,
        LEARNER_UPDATES, LEARNER_SKIPPED, LEARNER_BATCH_WAIT, LEARNER_LOSS, LEARNER_ALPHA, LEARNER_ENTROPY,
        LEARNER_WEIGHT_VERSION, LEARNER_STAGE_SECONDS,
        DEPTH_FRAMES, DEPTH_REQUESTS, DEPTH_BATCH_FRAMES, DEPTH_QUEUE_WAIT, DEPTH_FORWARD_SECONDS,

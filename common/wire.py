@@ -15,7 +15,11 @@ Transitions (`transitions`): rows of consecutive steps of one environment, in th
 actor saw them. Row i holds the observation at i (its new depth frame and P_i), and the action
 taken there with its reward and flags: `terminated`/`truncated` on row i mean the step i -> i+1
 ended the episode, so row i+1 is the episode's final observation, sent with `step_type` LAST
-and zero action/reward. A new episode starts with `step_type` FIRST.
+and zero action/reward. A new episode starts with `step_type` FIRST. `held_from` is the oldest sequence number the
+sender can still resend (its outbox): the replay server stores chunks strictly in sequence,
+asks (`ack.resend`) for what it is missing while the sender holds it, and counts as lost only
+what the sender says it no longer has. `ack.epoch` names the server's incarnation, so a
+sender sees a restart and resends what the new one has not stored.
 
 Batches (`batch`): `frames` holds K+1 depth frames per item, oldest first, because s and s'
 share K-1 of them: s = frames[:, :K], s' = frames[:, 1:] (uint16 mm, `spec.dequantize_depth`).
@@ -32,7 +36,7 @@ import numpy as np
 
 from common import spec as S
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: transitions carry held_from; acks carry the server's epoch and a resend flag
 DEFAULT_MAX_BYTES = 64 * 2**20
 
 STEP_FIRST, STEP_MID, STEP_LAST = 0, 1, 2
@@ -97,7 +101,7 @@ def make_schemas(spec: S.Spec) -> dict[str, Schema]:
     i64 = Num(int, 0, 2**63 - 1)
     schemas = [
         Schema("transitions", {
-            "actor": Str(), "seq": i64, "env": Num(int, 0, 2**31 - 1),
+            "actor": Str(), "seq": i64, "held_from": i64, "env": Num(int, 0, 2**31 - 1),
             "step_type": Arr("|u1", ("N",)),
             "depth_mm": Arr("<u2", ("N", h, w)),
             "pos": Arr("<f4", ("N", 4)),
@@ -106,7 +110,7 @@ def make_schemas(spec: S.Spec) -> dict[str, Schema]:
             "terminated": Arr("|b1", ("N",)),
             "truncated": Arr("|b1", ("N",)),
         }),
-        Schema("ack", {"actor": Str(), "seq": Num(int, -1, 2**63 - 1)}),
+        Schema("ack", {"actor": Str(), "seq": Num(int, -1, 2**63 - 1), "epoch": i64, "resend": Num(int, 0, 1)}),
         Schema("watermark_request", {"actor": Str()}),
         # truth_mm: M = 0 frames, or M = N ground-truth maps for the server's oracle mode (ablation)
         Schema("depth_request", {"id": i64, "rgb": Arr("|u1", ("N", h, w, 3)),

@@ -53,8 +53,7 @@ class Rollout:
 
     def drain(self, timeout_s: float) -> bool:
         """Wait until everything sent has been acknowledged (call after `run` returned)."""
-        w = self.worker.writer
-        return w.wait_acked(w.next_seq - 1, timeout_s)
+        return self.worker.wait_acked(self.worker.writer.next_seq - 1, timeout_s)
 
     def close(self) -> None:
         self.worker.weights.close()

@@ -6,7 +6,8 @@ the same class runs inside a Ray actor, in the single-process benchmark loop and
 Rows follow the wire `transitions` layout (common/wire.py): row t holds the depth map the
 policy saw at t, P_t, the action taken and its reward and flags; an episode ends with a LAST
 row holding the final observation. Chunks go out per env, at most `actor.chunk_rows` rows,
-and at the end of every episode; no more than `actor.ack_window` chunks are ever unacknowledged.
+and at the end of every episode; no more than `actor.ack_window` chunks are ever unacknowledged,
+and those stay in the writer's outbox until stored (resent after a replay server restart).
 """
 
 from __future__ import annotations
@@ -147,10 +148,23 @@ class RolloutWorker:
         """Honour acknowledgements: at most `ack_window` chunks in flight (backpressure)."""
         t0 = time.perf_counter()
         need = self.writer.next_seq - self.cfg.actor.ack_window
-        while not self.writer.wait_acked(need, self.cfg.actor.ack_timeout_s):
-            log.warning("%s: chunk %d not acknowledged after %.0fs; still waiting", self.actor_id, need,
-                        self.cfg.actor.ack_timeout_s)
+        self.wait_acked(need, float("inf"))
         self.metrics(M.ACTOR_ACK_WAIT).observe(time.perf_counter() - t0)
+
+    def wait_acked(self, seq: int, timeout_s: float) -> bool:
+        """Until chunk `seq` is stored; every `actor.ack_timeout_s` without it, ask the server where
+        it stands and resend what it lacks (a restarted or briefly unreachable server)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            resent = self.writer.resent
+            ok = self.writer.wait_acked(seq, min(self.cfg.actor.ack_timeout_s, max(0.0, deadline - time.monotonic())))
+            if not ok and time.monotonic() < deadline:
+                state = self.writer.recover(self.cfg.actor.ack_timeout_s)
+                log.warning("%s: chunk %d not acknowledged after %.0fs; replay server %s, %d chunks resent",
+                            self.actor_id, seq, self.cfg.actor.ack_timeout_s, state, self.writer.resent - resent)
+            self.metrics(M.ACTOR_RESENT).inc(self.writer.resent - resent)
+            if ok or time.monotonic() >= deadline:
+                return ok
 
     def _episode_done(self, env_index: int, slot: EnvSlot, info: dict, truncated: bool) -> None:
         outcome = "success" if info["success"] else "collision" if info["collision"] else "timeout"

@@ -80,10 +80,12 @@ class LocalTransitionWriter:
     def __init__(self, server, actor: str, next_seq: int = 0):
         self.server, self.actor, self.next_seq = server, actor, next_seq
         self.acked = next_seq - 1
+        self.resent = 0  # a synchronous insert is never lost in between
 
     def send(self, env: int, rows: dict[str, np.ndarray]) -> int:
-        seq = self.next_seq
-        raw = encode(self.server.schemas["transitions"], {"actor": self.actor, "seq": seq, "env": env, **rows})
+        seq = self.next_seq  # a synchronous call stores or refuses at once: nothing to hold
+        raw = encode(self.server.schemas["transitions"], {"actor": self.actor, "seq": seq, "held_from": seq,
+                                                          "env": env, **rows})
         done = self.server.handle_insert(raw)
         if done is not None:
             self.acked = decode(self.server.schemas["ack"], done[1])["seq"]
@@ -92,6 +94,9 @@ class LocalTransitionWriter:
 
     def wait_acked(self, seq: int, timeout_s: float) -> bool:
         return self.acked >= seq
+
+    def recover(self, timeout_s: float) -> str:
+        return "alive"
 
 
 def _batch_or_raise(schemas: dict, raw: bytes) -> dict[str, np.ndarray]:
@@ -155,12 +160,23 @@ class Prefetcher:
 
 
 class TransitionWriter:
-    """Publishes seq-numbered `transitions` chunks for one actor and tracks the acked watermark."""
+    """Publishes seq-numbered `transitions` chunks for one actor; nothing is lost while it lives.
+
+    Every chunk stays in the outbox until acknowledged (the caller bounds how many are
+    unacknowledged: `actor.ack_window`). Resends, in sequence order, happen on the caller's
+    thread: when an ack asks for them (the server got a chunk ahead of a missing one), when an
+    ack shows a new server epoch (a restarted server), and when `recover()` finds either after
+    an ack timeout. The Zenoh callback only records what it heard.
+    """
 
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, actor: str, next_seq: int = 0):
-        self.actor, self.next_seq = actor, next_seq
+        self.actor, self.next_seq, self.session, self.keys = actor, next_seq, session, keys
         self.schemas = make_schemas(spec)
         self.acked = next_seq - 1  # a writer resuming after the server's watermark starts fully acked
+        self.outbox: dict[int, bytes] = {}  # seq -> payload, sent and not yet acknowledged, oldest first
+        self.epoch: int | None = None       # the server incarnation that sent the last ack
+        self.resent = 0
+        self._resend_after: int | None = None  # set when the server wants chunks after this seq again
         self._cond = threading.Condition()
         self._pub = reliable_publisher(session, keys.transitions(actor))
         self._sub = session.declare_subscriber(keys.acks(actor), self._on_ack)
@@ -171,25 +187,83 @@ class TransitionWriter:
         except WireError:
             return
         with self._cond:
-            self.acked = max(self.acked, ack["seq"])
-            self._cond.notify_all()
+            self._heard(ack)
+
+    def _heard(self, ack: dict) -> None:
+        """Take in an ack or watermark reply (caller holds the lock)."""
+        restarted = self.epoch is not None and ack["epoch"] != self.epoch
+        self.epoch = ack["epoch"]
+        self.acked = max(self.acked, ack["seq"])
+        for seq in [s for s in self.outbox if s <= ack["seq"]]:
+            del self.outbox[seq]
+        if ack["resend"] or restarted:
+            self._resend_after = ack["seq"]
+        self._cond.notify_all()
+
+    def _resend_if_asked(self) -> None:
+        with self._cond:
+            after, self._resend_after = self._resend_after, None
+            todo = [p for s, p in self.outbox.items() if after is not None and s > after]
+        for payload in todo:
+            self._pub.put(payload)
+        self.resent += len(todo)
 
     def send(self, env: int, rows: dict[str, np.ndarray]) -> int:
         """Publish one chunk (blocks under backpressure); returns its sequence number."""
+        self._resend_if_asked()  # what the server is missing goes first: it stores in sequence
         seq = self.next_seq
-        self._pub.put(encode(self.schemas["transitions"], {"actor": self.actor, "seq": seq, "env": env, **rows}))
+        with self._cond:
+            held = min(self.outbox, default=seq)
+        payload = encode(self.schemas["transitions"], {"actor": self.actor, "seq": seq, "held_from": held,
+                                                       "env": env, **rows})
+        with self._cond:
+            self.outbox[seq] = payload
+        self._pub.put(payload)
         self.next_seq += 1
         return seq
 
     def wait_acked(self, seq: int, timeout_s: float) -> bool:
+        """Until `seq` is acknowledged (resending whatever the server asks for meanwhile), or timeout."""
         deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self.acked < seq:
+        while True:
+            self._resend_if_asked()
+            with self._cond:
+                if self.acked >= seq:
+                    return True
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False
-                self._cond.wait(left)
-        return True
+                if self._resend_after is None:
+                    self._cond.wait(left)
+
+    def recover(self, timeout_s: float) -> str:
+        """After an ack timeout: ask the server where this actor's sequence stands.
+
+        'down' (no answer: keep waiting), 'restarted' (a new epoch, or none heard before:
+        everything after its watermark is resent), or 'alive' (same epoch: the oldest
+        unacknowledged chunk is sent once more, in case the link lost it; a server that has it
+        drops the copy, counted as a duplicate).
+        """
+        raw = None
+        for reply in self.session.get(self.keys.watermark, timeout=timeout_s,
+                                      payload=encode(self.schemas["watermark_request"], {"actor": self.actor})):
+            if reply.ok is not None:
+                raw = reply.ok.payload.to_bytes()
+        if raw is None or peek_kind(raw) != "ack":
+            return "down"
+        ack = decode(self.schemas["ack"], raw, 4096)
+        with self._cond:
+            restarted = ack["epoch"] != self.epoch  # or never heard from: resend all it lacks
+            self._heard(ack)
+            if restarted:
+                self._resend_after = ack["seq"]
+            oldest = min(self.outbox, default=None)
+            probe = None if restarted or oldest is None else self.outbox[oldest]
+        self._resend_if_asked()
+        if probe is not None:
+            self._pub.put(probe)
+            self.resent += 1
+        return "restarted" if restarted else "alive"
 
     def close(self) -> None:
         self._sub.undeclare()

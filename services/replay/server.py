@@ -2,7 +2,10 @@
 
 Endpoints (keys from `common.transport.Keys`):
 - `replay/insert/<actor>`  subscriber, wire `transitions`; acked on `replay/ack/<actor>` with the
-  sender's watermark (highest contiguous-or-later sequence number stored).
+  sender's watermark (the highest sequence number stored; chunks are stored strictly in
+  sequence: one that arrives ahead of a missing chunk its sender still holds is not stored, and
+  the ack asks for a resend from the watermark). Acks carry this server's epoch (random per
+  start), so a sender notices a restart.
 - `replay/sample`          queryable, wire `sample_request` -> `batch` (or `error` "not_ready").
 - `replay/priorities`      subscriber, wire `priorities`.
 - `stats/replay`           queryable -> wire `stats`.
@@ -19,6 +22,7 @@ blocking publishers stall), and sample queries must still get through on the oth
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -53,10 +57,11 @@ class ReplayServer:
         self.rng = np.random.default_rng(cfg.run.seed + 7)
         self.cond = threading.Condition()
         self.watermarks: dict[str, int] = {}
-        self.counts = {"gaps": 0, "duplicates": 0, "rejected": 0, "inserted_chunks": 0, "sampled_batches": 0,
-                       "not_ready": 0}
+        self.counts = {"gaps": 0, "duplicates": 0, "out_of_order": 0, "rejected": 0, "inserted_chunks": 0,
+                       "sampled_batches": 0, "not_ready": 0}
         self.restored: dict = {}
         self.wal_from = 0  # the first log segment the restored snapshot does not cover
+        self.epoch = int.from_bytes(os.urandom(7), "little")  # this incarnation, in every ack
         self.stopping = threading.Event()
 
     # ---- endpoints -----------------------------------------------------------------------
@@ -74,23 +79,32 @@ class ReplayServer:
         except WireError as e:
             self._reject("insert", e)
             return None
-        actor, seq = msg["actor"], msg["seq"]
+        actor, seq, held = msg["actor"], msg["seq"], msg["held_from"]
+        resend = 0
         with self.cond:
             last = self.watermarks.get(actor, -1)
             if seq <= last:  # a resend of something already stored: drop it, ack again
                 self.counts["duplicates"] += 1
                 self.metrics(M.REPLAY_DUPLICATES).inc()
+            elif seq > max(last + 1, held):  # ahead of a chunk the sender still holds: have it resent
+                self.counts["out_of_order"] += 1
+                self.metrics(M.REPLAY_OUT_OF_ORDER).inc()
+                resend = 1
             else:
-                if seq > last + 1:
-                    self.counts["gaps"] += seq - last - 1
-                    self.metrics(M.REPLAY_GAPS).inc(seq - last - 1)
-                    log.warning("actor %s: sequence gap %d..%d", actor, last + 1, seq - 1)
+                if held > last + 1:  # the sender no longer has these: lost for good, counted
+                    self.counts["gaps"] += held - last - 1
+                    self.metrics(M.REPLAY_GAPS).inc(held - last - 1)
+                    log.warning("actor %s: sequence gap %d..%d", actor, last + 1, held - 1)
                 self._wait_insert_slot()
                 if self.wal is not None:
                     self.wal.append(raw)  # before the ack: an acknowledged chunk is on disk
                 self._store(msg)
-            ack = {"actor": actor, "seq": self.watermarks.get(actor, -1)}
-        return actor, encode(self.schemas["ack"], ack)
+            ack = self._ack(actor, resend)
+        return actor, ack
+
+    def _ack(self, actor: str, resend: int = 0) -> bytes:
+        return encode(self.schemas["ack"], {"actor": actor, "seq": self.watermarks.get(actor, -1),
+                                            "epoch": self.epoch, "resend": resend})
 
     def _store(self, msg: dict) -> None:
         """Insert a new chunk (caller holds the lock and has checked its sequence number)."""
@@ -104,6 +118,8 @@ class ReplayServer:
     def _check_chunk(self, msg: dict) -> None:
         if not KEY_SEGMENT.match(msg["actor"]):
             raise WireError("fields", f"actor name {msg['actor']!r} is not a valid key segment")
+        if msg["held_from"] > msg["seq"]:
+            raise WireError("range", f"held_from {msg['held_from']} is after the chunk's own seq {msg['seq']}")
         n = len(msg["step_type"])
         if not 1 <= n <= self.cfg.replay.max_chunk_rows:
             raise WireError("shape", f"chunk of {n} rows outside [1, {self.cfg.replay.max_chunk_rows}]")
@@ -179,7 +195,7 @@ class ReplayServer:
             self._reject("watermark", e)
             return encode(self.schemas["error"], {"reason": e.reason, "message": str(e)[:1000]})
         with self.cond:
-            return encode(self.schemas["ack"], {"actor": actor, "seq": self.watermarks.get(actor, -1)})
+            return self._ack(actor)
 
     # ---- snapshots -----------------------------------------------------------------------
     def snapshot(self, directory: str | Path) -> Path:

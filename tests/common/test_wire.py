@@ -12,7 +12,7 @@ TR = SCHEMAS["transitions"]
 
 def transitions(n=3):
     return {
-        "actor": "a0", "seq": 7, "env": 0,
+        "actor": "a0", "seq": 7, "held_from": 7, "env": 0,
         "step_type": np.full(n, STEP_FIRST, np.uint8),
         "depth_mm": np.arange(n * 256, dtype=np.uint16).reshape(n, 16, 16),
         "pos": np.ones((n, 4), np.float32), "action": np.zeros((n, 2), np.float32),

@@ -13,7 +13,7 @@ import pytest
 
 from common.config import load_config
 from common.transport import Keys, open_session
-from common.wire import STEP_FIRST, STEP_MID
+from common.wire import STEP_FIRST, STEP_MID, decode, encode
 from services.replay.client import ReplayClient, ReplayNotReady, TransitionWriter
 from services.replay.server import ReplayServer, ZenohReplay
 from services.replay.table import Table
@@ -69,8 +69,10 @@ def test_gaps_duplicates_and_garbage_are_counted_and_serving_goes_on(replay):
     server, session = replay
     w = TransitionWriter(session, Keys("t"), SPEC, "a0")
     w.send(0, chunk(0, 3, first=True))      # seq 0
-    w.next_seq = 2
-    w.send(0, chunk(3, 3))                   # seq 2: one missing
+    assert w.wait_acked(0, 5.0)
+    w.next_seq = 2                           # seq 1 is gone for good: seq 2 says it holds nothing older
+    w.send(0, chunk(3, 3))
+    assert w.wait_acked(2, 5.0)
     w.next_seq = 2
     w.send(0, chunk(3, 3))                   # seq 2 again: duplicate
     pub = session.declare_publisher(Keys("t").transitions("evil"))
@@ -79,8 +81,26 @@ def test_gaps_duplicates_and_garbage_are_counted_and_serving_goes_on(replay):
     w.send(0, chunk(6, 3))                   # seq 3 still stored after the garbage
     assert w.wait_acked(3, 5.0)
     st = ReplayClient(session, Keys("t"), SPEC).stats()
-    assert (st["gaps"], st["duplicates"], st["agent_rows_total"]) == (1, 1, 9)
+    assert (st["gaps"], st["duplicates"], st["out_of_order"], st["agent_rows_total"]) == (1, 1, 0, 9)
     assert st["rejected"] >= 2  # the empty payload may not count as a message at all
+
+
+def test_chunks_are_stored_in_sequence_and_a_missing_one_is_asked_for():
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''"])
+    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
+
+    def insert(seq, held):
+        raw = encode(server.schemas["transitions"], {"actor": "a0", "seq": seq, "held_from": held, "env": 0,
+                                                     **chunk(10 * seq, 10, first=seq == 0)})
+        return decode(server.schemas["ack"], server.handle_insert(raw)[1])
+
+    assert insert(0, 0)["seq"] == 0
+    ack = insert(2, 1)                       # seq 1 was lost on the way; its sender still holds it
+    assert (ack["seq"], ack["resend"]) == (0, 1) and server.table.agent_total == 10
+    assert insert(1, 1)["resend"] == 0 and insert(2, 1)["seq"] == 2
+    assert (server.counts["out_of_order"], server.counts["gaps"], server.table.agent_total) == (1, 0, 30)
+    assert insert(9, 5)["seq"] == 2          # 3, 4 are gone for good, 5 .. 8 are still held: wait
+    assert insert(5, 5)["seq"] == 5 and server.counts["gaps"] == 2
 
 
 @pytest.mark.parametrize("replay", [{"min_size": 100, "sample_timeout_s": 0.2}], indirect=True)
@@ -151,7 +171,7 @@ def test_service_killed_with_sigkill_restarts_with_every_acked_chunk(zenoh_route
     ep = zenoh_router.connect[0]
     args = [sys.executable, "-m", "services.replay", "sim.image_size=16", "run.name=t", "replay.expert_dir=''",
             f"replay.snapshot_dir={tmp_path}", "replay.snapshot_every_s=1", "transport.mode=client",
-            f"transport.connect=[{ep}]", "replay.min_size=1"]
+            f"transport.connect=[{ep}]", "replay.min_size=1", "replay.samples_per_insert=0"]  # no learner here
     proc = subprocess.Popen(args, cwd=ROOT)
     session = open_session(zenoh_router)
     client = ReplayClient(session, Keys("t"), SPEC, timeout_s=2)
@@ -180,10 +200,16 @@ def test_service_killed_with_sigkill_restarts_with_every_acked_chunk(zenoh_route
         assert w.wait_acked(5, 20.0)
         proc.send_signal(signal.SIGKILL)
         proc.wait(30)
+        for c in range(6, 8):                # sent while the server is down: nobody receives them
+            w.send(0, chunk(10 * c, 10))
         proc = subprocess.Popen(args, cwd=ROOT)
         st = stats()
         assert st["agent_rows_total"] == 60 and st["gaps"] == 0 and client.watermark("a0") == 5
         assert st["restored_agent_rows"] + 10 * st["wal_replayed_chunks"] == 60
+        assert not w.wait_acked(7, 0.5) and w.recover(5.0) == "restarted"  # a new epoch: resend 6, 7
+        assert w.wait_acked(7, 20.0) and w.resent == 2 and not w.outbox
+        st = client.stats()
+        assert st["agent_rows_total"] == 80 and st["gaps"] == 0 and st["duplicates"] == 0
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(30)

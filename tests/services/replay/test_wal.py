@@ -48,7 +48,7 @@ def _cfg(tmp_path):
 
 
 def _send(server, actor, seq, c):
-    raw = encode(server.schemas["transitions"], {"actor": actor, "seq": seq, "env": 0, **c})
+    raw = encode(server.schemas["transitions"], {"actor": actor, "seq": seq, "held_from": seq, "env": 0, **c})
     assert server.handle_insert(raw) is not None
 
 
