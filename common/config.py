@@ -203,6 +203,8 @@ class TrainConfig:
                            "ray job submit)")
     router_listen: str = opt("tcp/127.0.0.1:0", "where the run's Zenoh router listens (port 0 = a free port)")
     poll_s: float = opt(2.0, "seconds between progress/stat polls of the launcher", lo=0.1, hi=600.0)
+    service_restarts: int = opt(-1, "times Ray restarts a crashed replay, learner, depth or evaluator process "
+                                "(-1 = always); each comes back from its snapshot or checkpoint", lo=-1, hi=10**6)
 
 
 @dataclass
@@ -231,6 +233,8 @@ class DepthConfig:
                        lo=0, hi=1024)
     timeout_s: float = opt(2.0, "client: how long one depth request waits for its reply", lo=0.01, hi=3600.0)
     retries: int = opt(3, "client: extra tries after a timeout or a 'busy' reply, with backoff", lo=0, hi=100)
+    patience_s: float = opt(120.0, "actors and the evaluator: how long to keep asking an unanswering depth server "
+                            "(one that is being restarted) before failing", lo=0.0, hi=1e6)
     data_dir: str = opt("data/depth", "where `sesa depth make-data` writes and training/eval read the data set")
     train_scenes: int = opt(4000, "scenes (layouts) rendered for training", lo=1, hi=1_000_000)
     val_scenes: int = opt(150, "scenes rendered for validation (model selection)", lo=1, hi=1_000_000)

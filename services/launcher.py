@@ -84,6 +84,10 @@ def init_ray(cfg: Config) -> None:
     if address:
         ray.init(address=address, log_to_driver=False)
     else:  # one local node, everything on loopback
+        # Ray trades 127.0.0.1 for the host's address unless told the node is local-only; its knob is
+        # this variable, read when ray is imported: set it for the node's processes and for this one.
+        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+        ray._private.ray_constants.ENABLE_RAY_CLUSTER = False
         ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
                  num_cpus=max(2, cfg.actor.actors + 3))
 
@@ -96,14 +100,17 @@ class Run:
 
         self.cfg, self.dir, self.steps_before = cfg, run_dir(cfg), steps_before
         d = to_dict(cfg)
-        self.replay = ServiceActor.options(name=f"{cfg.run.name}-replay").remote("replay", d)
+        # A crashed service is restarted by Ray and comes back from its snapshot / checkpoint;
+        # calls made meanwhile wait for it (max_task_retries) instead of failing the run.
+        again = {"max_restarts": cfg.train.service_restarts, "max_task_retries": -1}
+        self.replay = ServiceActor.options(name=f"{cfg.run.name}-replay", **again).remote("replay", d)
         ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
         self.depth = None
         if cfg.sim.depth_source == "model":  # the paper's setting: the policy sees predicted depth
-            self.depth = ServiceActor.options(name=f"{cfg.run.name}-depth").remote("depth", d)
+            self.depth = ServiceActor.options(name=f"{cfg.run.name}-depth", **again).remote("depth", d)
             ray.get(self.depth.stats.remote())
-        self.learner = ServiceActor.options(name=f"{cfg.run.name}-learner").remote("learner", d)
-        self.evaluator = EvaluatorActor.remote(d, str(self.dir / "eval.csv"))
+        self.learner = ServiceActor.options(name=f"{cfg.run.name}-learner", **again).remote("learner", d)
+        self.evaluator = EvaluatorActor.options(**again).remote(d, str(self.dir / "eval.csv"))
         placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
         self.actors = [RolloutActor.options(max_restarts=cfg.actor.max_restarts, max_task_retries=-1, **placement)
                        .remote(d, i, str(self.dir / "episodes" / f"actor-{i}.csv")) for i in range(cfg.actor.actors)]

@@ -16,6 +16,7 @@ same client, wire, batcher and latency as the model.
 from __future__ import annotations
 
 import itertools
+import logging
 import os
 import random
 import time
@@ -30,6 +31,7 @@ from common.transport import Keys
 from common.wire import WireError, decode, encode, make_schemas
 
 BACKOFF_S = 0.005  # first retry pause; doubles per retry
+log = logging.getLogger("sesa.depth")
 
 
 class DepthBusy(RuntimeError):
@@ -146,15 +148,31 @@ class LocalDepthClient(DepthClient):
 
 
 class ServedDepth(DepthSource):
-    """A `DepthSource` answered by the depth server (model or oracle mode) through a client."""
+    """A `DepthSource` answered by the depth server (model or oracle mode) through a client.
 
-    def __init__(self, client: DepthClient):
-        self.client = client
+    A server that stays silent or busy through the client's retries is asked again, with
+    backoff capped at 1 s, for up to `patience_s` (Ray restarting it takes seconds); then the
+    error is raised. Each wait is logged and counted in `waits`.
+    """
+
+    def __init__(self, client: DepthClient, patience_s: float = 0.0):
+        self.client, self.patience_s = client, patience_s
+        self.waits = 0
 
     def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
-        return self.client.predict(rgb, true_depth if self.client.send_truth else None)
+        deadline, pause = time.monotonic() + self.patience_s, 0.05
+        while True:
+            try:
+                return self.client.predict(rgb, true_depth if self.client.send_truth else None)
+            except (TimeoutError, DepthBusy) as e:
+                if time.monotonic() + pause > deadline:
+                    raise
+                self.waits += 1
+                log.warning("depth server unavailable (%s); asking again in %.2fs", e, pause)
+                time.sleep(pause)
+                pause = min(1.0, 2 * pause)
 
 
 def make_model_depth_source(cfg: Config, session: zenoh.Session) -> ServedDepth:
     """The actors' `DepthSource` for sim.depth_source=model: the depth server, through a client."""
-    return ServedDepth(DepthClient.from_config(session, cfg))
+    return ServedDepth(DepthClient.from_config(session, cfg), cfg.depth.patience_s)

@@ -17,6 +17,7 @@ from common.sim.env import NavEnv
 from common.sim.wrappers import make_env
 from common.spec import make_spec, quantize_depth
 from common.transport import Keys, open_session
+from common.wire import SCHEMA_VERSION
 from services.depth import data as D
 from services.depth.client import DepthBusy, DepthClient, DepthRequestError, LocalDepthClient, ServedDepth
 from services.depth.server import DepthServer, ZenohDepth, build_server
@@ -153,7 +154,7 @@ def raw_request(rgb, truth=None, **extra):
         return {"d": a.dtype.str, "s": list(a.shape), "b": a.tobytes()}
 
     truth = np.zeros((0, N, N), np.uint16) if truth is None else truth
-    return msgpack.packb({"v": 1, "k": "depth_request", "id": 5, "rgb": arr(rgb), "truth_mm": arr(truth), **extra})
+    return msgpack.packb({"v": SCHEMA_VERSION, "k": "depth_request", "id": 5, "rgb": arr(rgb), "truth_mm": arr(truth), **extra})
 
 
 def ask(session, payload):
