@@ -81,13 +81,14 @@ def start_router(cfg: Config):
 def init_ray(cfg: Config) -> None:
     # Under `ray job submit` Ray sets RAY_ADDRESS: join that cluster instead of starting one.
     address = cfg.train.ray_address or os.environ.get("RAY_ADDRESS", "")
-    if address:
-        ray.init(address=address, log_to_driver=False)
-    else:  # one local node, everything on loopback
+    if not address or address.split("://")[-1].split(":")[0] in ("127.0.0.1", "localhost"):
         # Ray trades 127.0.0.1 for the host's address unless told the node is local-only; its knob is
         # this variable, read when ray is imported: set it for the node's processes and for this one.
         os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
         ray._private.ray_constants.ENABLE_RAY_CLUSTER = False
+    if address:
+        ray.init(address=address, log_to_driver=False)
+    else:  # one local node, everything on loopback
         ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
                  num_cpus=max(2, cfg.actor.actors + 3))
 

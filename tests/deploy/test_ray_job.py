@@ -21,6 +21,7 @@ import pytest
 
 from common.transport import free_port
 from tests.deploy.helpers import ROOT
+from tests.processes import stop_session
 
 BIN = Path(sys.executable).parent
 
@@ -31,30 +32,6 @@ def readme_submit_command() -> list[str]:
     lines = [ln for ln in text.splitlines() if ln.strip().startswith("ray job submit")]
     assert len(lines) == 1, lines
     return shlex.split(lines[0].split("#")[0])
-
-
-def _session_pids(sid: int) -> list[int]:
-    pids = []
-    for p in Path("/proc").iterdir():
-        if p.name.isdigit():
-            try:
-                if os.getsid(int(p.name)) == sid:
-                    pids.append(int(p.name))
-            except (ProcessLookupError, PermissionError):
-                pass
-    return pids
-
-
-def _stop_session(sid: int) -> None:
-    for sig, wait_s in ((signal.SIGTERM, 4), (signal.SIGKILL, 5)):
-        for pid in _session_pids(sid):
-            try:
-                os.kill(pid, sig)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + wait_s
-        while _session_pids(sid) and time.monotonic() < deadline:
-            time.sleep(0.2)
 
 
 @pytest.fixture
@@ -79,7 +56,7 @@ def ray_head():
         assert "Local node IP: 127.0.0.1" in out, out[-3000:]  # the head is on loopback
         yield f"http://127.0.0.1:{dashboard}", env
     finally:
-        _stop_session(head.pid)
+        stop_session(head.pid)
         shutil.rmtree(temp, ignore_errors=True)
 
 

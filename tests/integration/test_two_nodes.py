@@ -1,29 +1,26 @@
 """The same run on a two-node Ray cluster on 127.0.0.1, with the actors on the second node."""
 
-import subprocess
-import sys
-
 import pytest
 
 from services.launcher import prepare, train
 
-RAY = [sys.executable, "-m", "ray.scripts.scripts"]
-
 
 @pytest.fixture
-def two_node_cluster(tmp_path):
-    from common.transport import free_port
+def two_node_cluster(monkeypatch):
+    import ray
+    from ray.cluster_utils import Cluster
 
-    port = free_port()
-    env_args = ["--node-ip-address=127.0.0.1", "--disable-usage-stats"]
-    subprocess.run(RAY + ["start", "--head", f"--port={port}", "--num-cpus=3", "--include-dashboard=false",
-                          "--resources={\"head\": 1}", *env_args], check=True, capture_output=True)
+    # Loopback for every Ray process: without this Ray trades 127.0.0.1 for the host's address (and
+    # `ray start` refuses a second node then, so the nodes are started in-process by Cluster).
+    monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    monkeypatch.setattr(ray._private.ray_constants, "ENABLE_RAY_CLUSTER", False)
+    cluster = Cluster(initialize_head=True, head_node_args={
+        "num_cpus": 3, "resources": {"head": 1}, "node_ip_address": "127.0.0.1", "include_dashboard": False})
+    cluster.add_node(num_cpus=2, resources={"rollout": 10}, node_ip_address="127.0.0.1")
     try:
-        subprocess.run(RAY + ["start", f"--address=127.0.0.1:{port}", "--num-cpus=2",
-                              "--resources={\"rollout\": 10}", *env_args], check=True, capture_output=True)
-        yield f"127.0.0.1:{port}"
+        yield cluster.address
     finally:
-        subprocess.run(RAY + ["stop", "--force"], capture_output=True)
+        cluster.shutdown()
 
 
 def test_run_on_two_nodes_with_actors_on_the_second(two_node_cluster, tmp_path):
