@@ -259,6 +259,23 @@ class TransportConfig:
     connect: list = opt([], "Zenoh endpoints to connect to, e.g. tcp/127.0.0.1:7447")
     listen: list = opt([], "Zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447")
     max_message_bytes: int = opt(64 * 2**20, "largest wire message accepted, in bytes", lo=1024, hi=2**31 - 1)
+    tls_root_ca: str = opt("", "PEM file of the CA that signs the other side's certificate (tls/ endpoints; "
+                           "'' = no TLS settings)")
+    tls_cert: str = opt("", "PEM certificate of this node, shown when it listens and, with mutual TLS, when it "
+                        "connects")
+    tls_key: str = opt("", "PEM private key of tls_cert")
+    tls_mutual: bool = opt(False, "mutual TLS: a listener refuses peers without a certificate signed by "
+                           "tls_root_ca (every node then needs tls_cert and tls_key)")
+
+    def check(self) -> None:
+        if bool(self.tls_cert) != bool(self.tls_key):
+            raise ConfigError("transport.tls_cert and transport.tls_key go together")
+        if self.tls_mutual and not (self.tls_root_ca and self.tls_cert):
+            raise ConfigError("transport.tls_mutual needs tls_root_ca, tls_cert and tls_key")
+        for ep in [*self.connect, *self.listen]:
+            if ep.startswith("tls/") and not self.tls_root_ca:
+                raise ConfigError(f"endpoint {ep}: tls/ endpoints need transport.tls_root_ca (and a listener "
+                                  "needs tls_cert and tls_key)")
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 Safe by default: explicit endpoints only, multicast and gossip scouting off (Zenoh's
 defaults scout the LAN), so nothing leaves 127.0.0.1 unless a user configures endpoints
-that do. Every key lives under one run prefix `sesa/<run>/`, so runs never cross-talk.
+that do. TLS (`tls/` endpoints, `transport.tls_*`) and mutual TLS are a config switch away. Every key lives under one run prefix `sesa/<run>/`, so runs never cross-talk.
 """
 
 from __future__ import annotations
@@ -29,6 +29,12 @@ def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps(list(t.connect)))
     conf.insert_json5("listen/endpoints", json.dumps(list(t.listen)))
+    if t.tls_root_ca:  # tls/ endpoints: this CA authenticates the other side (no system roots)
+        tls = {"root_ca_certificate": t.tls_root_ca, "enable_mtls": t.tls_mutual, "verify_name_on_connect": True}
+        if t.tls_cert:
+            tls.update(listen_certificate=t.tls_cert, listen_private_key=t.tls_key,
+                       connect_certificate=t.tls_cert, connect_private_key=t.tls_key)
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
     return conf
 
 

@@ -28,6 +28,9 @@ share K-1 of them: s = frames[:, :K], s' = frames[:, 1:] (uint16 mm, `spec.dequa
 
 from __future__ import annotations
 
+import logging
+import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,6 +54,34 @@ class WireError(ValueError):
     def __init__(self, reason: str, message: str):
         super().__init__(f"{reason}: {message}")
         self.reason = reason
+
+
+class RejectLog:
+    """Counts rejected messages by reason and logs them without letting a flood flood the log:
+    the first of each reason at once, then at most one line per reason every `every_s`, saying
+    how many went unlogged in between."""
+
+    def __init__(self, logger: logging.Logger, endpoint: str, every_s: float = 10.0):
+        self.log, self.endpoint, self.every_s = logger, endpoint, every_s
+        self.counts: dict[str, int] = {}
+        self._last: dict[str, float] = {}
+        self._unlogged: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def __call__(self, e: WireError) -> None:
+        now = time.monotonic()
+        with self._lock:
+            self.counts[e.reason] = self.counts.get(e.reason, 0) + 1
+            if now - self._last.get(e.reason, -float("inf")) < self.every_s:
+                self._unlogged[e.reason] = self._unlogged.get(e.reason, 0) + 1
+                return
+            self._last[e.reason], quiet = now, self._unlogged.pop(e.reason, 0)
+        more = f" (and {quiet} more like it in the last {self.every_s:.0f}s)" if quiet else ""
+        self.log.warning("rejected %s message: %s%s", self.endpoint, e, more)
 
 
 @dataclass(frozen=True)

@@ -181,7 +181,8 @@ class RolloutWorker:
         episodes = sum(self.outcomes.values())
         return {"actor": self.actor_id, "env_steps": self.env_steps, "episodes": episodes,
                 "weight_version": self.version, "rows_sent": self.rows_sent,
-                "next_seq": self.writer.next_seq, "acked": self.writer.acked,
+                "next_seq": self.writer.next_seq, "acked": self.writer.acked, "resent": self.writer.resent,
+                "weights_rejected": self.weights.rejects.total if self.weights is not None else 0,
                 **{f"{k}_rate": v / max(1, episodes) for k, v in self.outcomes.items()}}
 
     def close(self) -> None:

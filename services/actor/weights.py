@@ -12,7 +12,8 @@ import zenoh
 from common.networks import Policy, load_policy_params
 from common.spec import Spec
 from common.transport import Keys
-from common.wire import WireError, decode, make_schemas
+from common import metrics as M
+from common.wire import RejectLog, WireError, decode, make_schemas
 
 log = logging.getLogger("sesa.actor")
 
@@ -25,11 +26,11 @@ class WeightsListener:
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, policy: Policy, variant: str,
-                 max_bytes: int):
+                 max_bytes: int, metrics: M.Metrics | None = None):
         self.schema = make_schemas(spec)["weights"]
-        self.variant, self.max_bytes = variant, max_bytes
+        self.variant, self.max_bytes, self.metrics = variant, max_bytes, metrics
         self.shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
-        self.rejected = 0
+        self.rejects = RejectLog(log, "weights")
         self._lock = threading.Lock()
         self._latest: tuple[int, dict[str, np.ndarray], float] | None = None
         self._sub = session.declare_subscriber(keys.weights, self._on_weights)
@@ -43,8 +44,9 @@ class WeightsListener:
             if shapes != self.shapes:
                 raise WireError("shape", "weights do not fit this policy")
         except WireError as e:
-            self.rejected += 1
-            log.warning("ignoring weights: %s", e)
+            self.rejects(e)
+            if self.metrics is not None:
+                self.metrics(M.WIRE_REJECTS, endpoint="weights", reason=e.reason).inc()
             return
         with self._lock:
             if self._latest is None or msg["version"] > self._latest[0]:

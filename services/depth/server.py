@@ -35,7 +35,7 @@ from common import metrics as M
 from common.config import Config, ConfigError, validate
 from common.spec import make_spec, quantize_depth
 from common.transport import Keys, open_session
-from common.wire import WireError, decode, encode, make_schemas
+from common.wire import RejectLog, WireError, decode, encode, make_schemas
 
 log = logging.getLogger("sesa.depth")
 
@@ -79,6 +79,7 @@ class DepthServer:
                        "max_batch_seen": 0, "multi_request_batches": 0}
         self.stopping = threading.Event()
         self._thread: threading.Thread | None = None
+        self._reject_log = RejectLog(log, "depth")
 
     # ---- intake ---------------------------------------------------------------------------
     def _error(self, reason: str, message: str) -> bytes:
@@ -103,7 +104,7 @@ class DepthServer:
                 self.counts["rejected"] += 1
             self.metrics(M.WIRE_REJECTS, endpoint="depth", reason=e.reason).inc()
             self._m["error"].inc()
-            log.warning("rejected depth request: %s", e)
+            self._reject_log(e)
             reply(self._error(e.reason, str(e)))
             return
         with self.cond:

@@ -35,7 +35,7 @@ from common.config import Config
 from common.durable import CorruptFileError
 from common.spec import make_spec
 from common.transport import KEY_SEGMENT, Keys, open_session, reliable_publisher
-from common.wire import STEP_LAST, WireError, decode, encode, make_schemas
+from common.wire import STEP_LAST, RejectLog, WireError, decode, encode, make_schemas
 from services.replay.rate_limiter import RateLimiter
 from services.replay.snapshot import latest_good_snapshot, save_snapshot
 from services.replay.table import Table
@@ -60,15 +60,19 @@ class ReplayServer:
         self.counts = {"gaps": 0, "duplicates": 0, "out_of_order": 0, "rejected": 0, "inserted_chunks": 0,
                        "sampled_batches": 0, "not_ready": 0}
         self.restored: dict = {}
+        self._reject_logs: dict[str, RejectLog] = {}
         self.wal_from = 0  # the first log segment the restored snapshot does not cover
         self.epoch = int.from_bytes(os.urandom(7), "little")  # this incarnation, in every ack
         self.stopping = threading.Event()
 
     # ---- endpoints -----------------------------------------------------------------------
     def _reject(self, endpoint: str, e: WireError) -> None:
-        self.counts["rejected"] += 1
+        with self.cond:  # the endpoints' callbacks run on several Zenoh threads
+            self.counts["rejected"] += 1
         self.metrics(M.WIRE_REJECTS, endpoint=endpoint, reason=e.reason).inc()
-        log.warning("rejected %s message: %s", endpoint, e)
+        if endpoint not in self._reject_logs:
+            self._reject_logs[endpoint] = RejectLog(log, endpoint)
+        self._reject_logs[endpoint](e)
 
     def handle_insert(self, raw: bytes) -> tuple[str, bytes] | None:
         """Store one chunk; returns (actor, ack to publish), or None for a rejected message."""

@@ -1,0 +1,85 @@
+"""Replay insert and sample over mutual TLS on 127.0.0.1, with certificates made here; a client without
+a certificate from the run's CA is refused."""
+
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from common.config import ConfigError, TransportConfig, load_config
+from common.transport import Keys, free_port, open_session
+from services.replay.client import ReplayClient, TransitionWriter
+from services.replay.server import ReplayServer, ZenohReplay
+from services.replay.table import Table
+from tests.services.replay.helpers import SPEC
+from tests.services.replay.test_server import chunk
+
+
+def _openssl(*args, cwd):
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
+
+
+def _ca(d, name):
+    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", f"/CN={name}",
+             "-keyout", f"{name}.key", "-out", f"{name}.pem", cwd=d)
+
+
+def _cert(d, name, ca):
+    """A certificate for 127.0.0.1 (what tls/127.0.0.1 endpoints verify) signed by `ca`."""
+    (d / f"{name}.ext").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
+    _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", f"/CN={name}", "-keyout", f"{name}.key",
+             "-out", f"{name}.csr", cwd=d)
+    _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial",
+             "-days", "2", "-extfile", f"{name}.ext", "-out", f"{name}.pem", cwd=d)
+
+
+@pytest.fixture
+def pki(tmp_path):
+    _ca(tmp_path, "ca")
+    _ca(tmp_path, "rogue-ca")
+    for name, ca in (("router", "ca"), ("replay", "ca"), ("learner", "ca"), ("intruder", "rogue-ca")):
+        _cert(tmp_path, name, ca)
+    return tmp_path
+
+
+def _tls(pki, mode, name, ep, ca="ca", listen=False):
+    return TransportConfig(mode=mode, connect=[] if listen else [ep], listen=[ep] if listen else [],
+                           tls_root_ca=str(pki / f"{ca}.pem"), tls_cert=str(pki / f"{name}.pem"),
+                           tls_key=str(pki / f"{name}.key"), tls_mutual=True)
+
+
+def test_replay_over_mutual_tls_and_a_stranger_is_refused(pki):
+    ep = f"tls/127.0.0.1:{free_port()}"
+    router = open_session(_tls(pki, "router", "router", ep, listen=True))
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1"])
+    cfg.transport = _tls(pki, "client", "replay", ep)
+    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
+    replay = ZenohReplay(server, Keys("t"))
+    session = open_session(_tls(pki, "client", "learner", ep))
+    try:
+        time.sleep(0.5)
+        writer = TransitionWriter(session, Keys("t"), SPEC, "a0")
+        for c in range(3):
+            writer.send(0, chunk(10 * c, 10, first=c == 0))
+        assert writer.wait_acked(2, 10.0)
+        batch = ReplayClient(session, Keys("t"), SPEC, timeout_s=5).sample(8)
+        assert batch["frames"].shape == (8, 5, 16, 16) and np.all(batch["weight"] > 0)
+        # Signed by another CA, or no certificate at all: the router's TLS handshake refuses it.
+        for stranger in (_tls(pki, "client", "intruder", ep, ca="rogue-ca"),
+                         TransportConfig(mode="client", connect=[ep], tls_root_ca=str(pki / "ca.pem"))):
+            with pytest.raises(Exception, match="Unable to connect"):
+                s = open_session(stranger)  # a client that cannot connect fails to open
+                s.close()
+        assert server.stats()["agent_rows_total"] == 30 and server.stats()["rejected"] == 0
+    finally:
+        session.close()
+        replay.close()
+        router.close()
+
+
+def test_tls_settings_are_checked_when_the_config_loads():
+    with pytest.raises(ConfigError, match="tls_root_ca"):
+        load_config(None, ["transport.connect=[tls/127.0.0.1:7447]"])
+    with pytest.raises(ConfigError, match="go together"):
+        load_config(None, ["transport.tls_cert=a.pem"])
