@@ -16,6 +16,7 @@ from common import metrics as M
 from common.wire import RejectLog, WireError, decode, make_schemas
 
 log = logging.getLogger("sesa.actor")
+QUEUE = 256  # weights messages Zenoh holds for the actor between two reads (then the oldest go)
 
 
 class WeightsListener:
@@ -23,6 +24,12 @@ class WeightsListener:
 
     Anything else (wrong variant or shapes, older version, bad bytes) is counted and ignored:
     an actor keeps acting with the last good weights.
+
+    Messages wait in Zenoh's own ring buffer and are read on the actor's thread (`apply_newer`),
+    not in a callback: a Python callback needs the interpreter lock, which the env loop holds, so
+    a flood of weights would stall the session's receive path, and the depth replies behind it.
+    The ring never blocks the sender: an actor that is not stepping (waiting for acks) drops the
+    oldest unread messages, and only the newest weights matter.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, policy: Policy, variant: str,
@@ -33,11 +40,15 @@ class WeightsListener:
         self.rejects = RejectLog(log, "weights")
         self._lock = threading.Lock()
         self._latest: tuple[int, dict[str, np.ndarray], float] | None = None
-        self._sub = session.declare_subscriber(keys.weights, self._on_weights)
+        self._sub = session.declare_subscriber(keys.weights, zenoh.handlers.RingChannel(QUEUE))
 
-    def _on_weights(self, sample) -> None:
+    def _drain(self) -> None:
+        while (sample := self._sub.try_recv()) is not None:
+            self._take(sample.payload.to_bytes())
+
+    def _take(self, raw: bytes) -> None:
         try:
-            msg = decode(self.schema, sample.payload.to_bytes(), self.max_bytes)
+            msg = decode(self.schema, raw, self.max_bytes)
             if msg["variant"] != self.variant:
                 raise WireError("fields", f"variant {msg['variant']!r}, this actor runs {self.variant!r}")
             shapes = {k: tuple(v.shape) for k, v in msg["params"].items()}
@@ -54,6 +65,7 @@ class WeightsListener:
 
     def apply_newer(self, policy: Policy, version: int) -> tuple[int, float | None]:
         """Load weights newer than `version` into `policy`; returns (version now, received at)."""
+        self._drain()
         with self._lock:
             latest = self._latest
         if latest is None or latest[0] <= version:

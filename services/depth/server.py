@@ -23,6 +23,7 @@ and no second request could join the batch.
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 from collections import deque
@@ -38,6 +39,7 @@ from common.transport import Keys, open_session
 from common.wire import RejectLog, WireError, decode, encode, make_schemas
 
 log = logging.getLogger("sesa.depth")
+SWITCH_INTERVAL_S = 5e-4
 
 # predict(rgb (N,H,W,3) u8, truth_mm (N,H,W) u2 or None) -> depth (N,H,W) uint16 mm
 PredictFn = Callable[[np.ndarray, "np.ndarray | None"], np.ndarray]
@@ -325,6 +327,9 @@ class DepthService:
     """The whole service: model, batcher, Zenoh queryables, /metrics (`run(stop)`, `stats()`)."""
 
     def __init__(self, cfg: Config):
+        # Zenoh callbacks (one per request) wait for the interpreter lock while the batcher holds it;
+        # Python's default 5 ms hand-over turns a burst of requests into a convoy. 0.5 ms does not.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.metrics = M.Metrics("depth", cfg.run.name)
         self.server = build_server(cfg, self.metrics).start()
         self.http = self.metrics.serve(cfg.metrics)
