@@ -240,9 +240,9 @@ class TransitionWriter:
         """After an ack timeout: ask the server where this actor's sequence stands.
 
         'down' (no answer: keep waiting), 'restarted' (a new epoch, or none heard before:
-        everything after its watermark is resent), or 'alive' (same epoch: the oldest
-        unacknowledged chunk is sent once more, in case the link lost it; a server that has it
-        drops the copy, counted as a duplicate).
+        everything after its watermark is resent), or 'alive' (same epoch: if the server says
+        nothing is queued there, what it lacks was lost on the way and is resent; a busy server
+        is left to catch up).
         """
         raw = None
         for reply in self.session.get(self.keys.watermark, timeout=timeout_s,
@@ -254,15 +254,10 @@ class TransitionWriter:
         ack = decode(self.schemas["ack"], raw, 4096)
         with self._cond:
             restarted = ack["epoch"] != self.epoch  # or never heard from: resend all it lacks
-            self._heard(ack)
+            self._heard(ack)  # a resend flag (nothing queued at the server) asks for the rest
             if restarted:
                 self._resend_after = ack["seq"]
-            oldest = min(self.outbox, default=None)
-            probe = None if restarted or oldest is None else self.outbox[oldest]
         self._resend_if_asked()
-        if probe is not None:
-            self._pub.put(probe)
-            self.resent += 1
         return "restarted" if restarted else "alive"
 
     def close(self) -> None:

@@ -191,15 +191,17 @@ class ReplayServer:
         self.metrics(M.REPLAY_ITEMS, region="agent").set(values["agent_items"])
         return values
 
-    def handle_watermark(self, raw: bytes) -> bytes:
-        """An actor (re)starting asks where its stored sequence ends, to continue from there."""
+    def handle_watermark(self, raw: bytes, pipeline_empty: bool = True) -> bytes:
+        """An actor (re)starting, or one that waited long for an ack, asks where its stored sequence
+        ends. `resend` says whether it should resend what it holds after that: only when nothing
+        is still queued here (a busy server, blocked on the rate limiter, is not flooded with copies)."""
         try:
             actor = decode(self.schemas["watermark_request"], raw, 4096)["actor"]
         except WireError as e:
             self._reject("watermark", e)
             return encode(self.schemas["error"], {"reason": e.reason, "message": str(e)[:1000]})
         with self.cond:
-            return self._ack(actor)
+            return self._ack(actor, int(pipeline_empty))
 
     # ---- snapshots -----------------------------------------------------------------------
     def snapshot(self, directory: str | Path) -> Path:
@@ -271,6 +273,7 @@ class ZenohReplay:
         self.query_session = open_session(t)
         self.inbox: queue.Queue = queue.Queue(maxsize=server.cfg.replay.insert_queue)
         self._ack_pubs: dict[str, object] = {}
+        self._inserting = False  # the insert worker holds a chunk (possibly waiting for the rate limiter)
         self._threads = [threading.Thread(target=self._insert_worker, name="replay-insert", daemon=True)]
         self._decl = [
             self.insert_session.declare_subscriber(keys.transitions("*"), self._on_insert),
@@ -292,7 +295,9 @@ class ZenohReplay:
             raw = self.inbox.get()
             if raw is None:
                 return
+            self._inserting = True
             done = self.server.handle_insert(raw)
+            self._inserting = False
             if done is not None:
                 actor, ack = done
                 pub = self._ack_pubs.get(actor)
@@ -309,7 +314,8 @@ class ZenohReplay:
 
     def _on_watermark(self, query) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
-        query.reply(query.key_expr, self.server.handle_watermark(raw))
+        empty = self.inbox.empty() and not self._inserting
+        query.reply(query.key_expr, self.server.handle_watermark(raw, empty))
 
     def _on_stats(self, query) -> None:
         query.reply(query.key_expr, encode(self.server.schemas["stats"],

@@ -101,6 +101,9 @@ def test_chunks_are_stored_in_sequence_and_a_missing_one_is_asked_for():
     assert (server.counts["out_of_order"], server.counts["gaps"], server.table.agent_total) == (1, 0, 30)
     assert insert(9, 5)["seq"] == 2          # 3, 4 are gone for good, 5 .. 8 are still held: wait
     assert insert(5, 5)["seq"] == 5 and server.counts["gaps"] == 2
+    ask = encode(server.schemas["watermark_request"], {"actor": "a0"})
+    assert decode(server.schemas["ack"], server.handle_watermark(ask, pipeline_empty=True))["resend"] == 1
+    assert decode(server.schemas["ack"], server.handle_watermark(ask, pipeline_empty=False))["resend"] == 0  # busy
 
 
 @pytest.mark.parametrize("replay", [{"min_size": 100, "sample_timeout_s": 0.2}], indirect=True)
