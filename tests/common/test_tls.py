@@ -13,7 +13,7 @@ from services.replay.client import ReplayClient, TransitionWriter
 from services.replay.server import ReplayServer, ZenohReplay
 from services.replay.table import Table
 from tests.services.replay.helpers import SPEC
-from tests.services.replay.test_server import chunk
+from tests.services.replay.test_server import send_chunks
 
 
 def _openssl(*args, cwd):
@@ -60,9 +60,7 @@ def test_replay_over_mutual_tls_and_a_stranger_is_refused(pki):
     try:
         time.sleep(0.5)
         writer = TransitionWriter(session, Keys("t"), SPEC, "a0")
-        for c in range(3):
-            writer.send(0, chunk(10 * c, 10, first=c == 0))
-        assert writer.wait_acked(2, 10.0)
+        assert send_chunks(writer, range(3))
         batch = ReplayClient(session, Keys("t"), SPEC, timeout_s=5).sample(8)
         assert batch["frames"].shape == (8, 5, 16, 16) and np.all(batch["weight"] > 0)
         # Signed by another CA, or no certificate at all: the router's TLS handshake refuses it.

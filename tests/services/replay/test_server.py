@@ -45,6 +45,13 @@ def chunk(start, n, first=False):
     return rows(np.arange(start, start + n), [STEP_FIRST if first and i == 0 else STEP_MID for i in range(n)])
 
 
+def send_chunks(writer, seqs):
+    """Chunk c of 10 rows for each c in `seqs` (chunk 0 starts the episode); True once all are acked."""
+    for c in seqs:
+        writer.send(0, chunk(10 * c, 10, first=c == 0))
+    return writer.wait_acked(seqs[-1], 20.0)
+
+
 @pytest.mark.parametrize("replay", [{"min_size": 5, "capacity": 1000}], indirect=True)
 def test_insert_ack_sample_priorities_stats(replay):
     server, session = replay
@@ -145,9 +152,7 @@ def test_service_snapshots_on_sigterm_and_restores(zenoh_router, tmp_path):
     try:
         time.sleep(2.0)
         w = TransitionWriter(session, Keys("t"), SPEC, "a0")
-        for c in range(3):
-            w.send(0, chunk(10 * c, 10, first=c == 0))
-        assert w.wait_acked(2, 20.0)
+        assert send_chunks(w, range(3))
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(30) == 0
         assert list(tmp_path.glob("snapshot-*.json"))
@@ -191,9 +196,7 @@ def test_service_killed_with_sigkill_restarts_with_every_acked_chunk(zenoh_route
     try:
         stats()
         w = TransitionWriter(session, Keys("t"), SPEC, "a0")
-        for c in range(3):
-            w.send(0, chunk(10 * c, 10, first=c == 0))
-        assert w.wait_acked(2, 20.0)
+        assert send_chunks(w, range(3))
         deadline = time.time() + 20
         while not list(tmp_path.glob("snapshot-*.json")):  # a periodic snapshot covers the first three
             assert time.time() < deadline
