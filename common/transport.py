@@ -2,7 +2,8 @@
 
 Safe by default: explicit endpoints only, multicast and gossip scouting off (Zenoh's
 defaults scout the LAN), so nothing leaves 127.0.0.1 unless a user configures endpoints
-that do. TLS (`tls/` endpoints, `transport.tls_*`) and mutual TLS are a config switch away. Every key lives under one run prefix `sesa/<run>/`, so runs never cross-talk.
+that do. TLS (`tls/` endpoints, `transport.tls_*`) and mutual TLS are a config switch away.
+Every key lives under one run prefix `sesa/<run>/`, so runs never cross-talk.
 """
 
 from __future__ import annotations

@@ -15,11 +15,11 @@ Transitions (`transitions`): rows of consecutive steps of one environment, in th
 actor saw them. Row i holds the observation at i (its new depth frame and P_i), and the action
 taken there with its reward and flags: `terminated`/`truncated` on row i mean the step i -> i+1
 ended the episode, so row i+1 is the episode's final observation, sent with `step_type` LAST
-and zero action/reward. A new episode starts with `step_type` FIRST. `held_from` is the oldest sequence number the
-sender can still resend (its outbox): the replay server stores chunks strictly in sequence,
-asks (`ack.resend`) for what it is missing while the sender holds it, and counts as lost only
-what the sender says it no longer has. `ack.epoch` names the server's incarnation, so a
-sender sees a restart and resends what the new one has not stored.
+and zero action/reward. A new episode starts with `step_type` FIRST. `held_from` is the oldest
+sequence number the sender can still resend (its outbox): the replay server stores chunks
+strictly in sequence, asks (`ack.resend`) for what it is missing while the sender holds it,
+and counts as lost only what the sender says it no longer has. `ack.epoch` names the server's
+incarnation, so a sender sees a restart and resends what the new one has not stored.
 
 Batches (`batch`): `frames` holds K+1 depth frames per item, oldest first, because s and s'
 share K-1 of them: s = frames[:, :K], s' = frames[:, 1:] (uint16 mm, `spec.dequantize_depth`).

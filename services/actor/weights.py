@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import threading
 import time
 
 import numpy as np
@@ -38,7 +37,6 @@ class WeightsListener:
         self.variant, self.max_bytes, self.metrics = variant, max_bytes, metrics
         self.shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
         self.rejects = RejectLog(log, "weights")
-        self._lock = threading.Lock()
         self._latest: tuple[int, dict[str, np.ndarray], float] | None = None
         self._sub = session.declare_subscriber(keys.weights, zenoh.handlers.RingChannel(QUEUE))
 
@@ -59,15 +57,13 @@ class WeightsListener:
             if self.metrics is not None:
                 self.metrics(M.WIRE_REJECTS, endpoint="weights", reason=e.reason).inc()
             return
-        with self._lock:
-            if self._latest is None or msg["version"] > self._latest[0]:
-                self._latest = (msg["version"], msg["params"], time.monotonic())
+        if self._latest is None or msg["version"] > self._latest[0]:
+            self._latest = (msg["version"], msg["params"], time.monotonic())
 
     def apply_newer(self, policy: Policy, version: int) -> tuple[int, float | None]:
         """Load weights newer than `version` into `policy`; returns (version now, received at)."""
-        self._drain()
-        with self._lock:
-            latest = self._latest
+        self._drain()  # on this thread: everything here is the actor's own, no lock needed
+        latest = self._latest
         if latest is None or latest[0] <= version:
             return version, None
         load_policy_params(policy, latest[1])

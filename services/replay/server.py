@@ -60,7 +60,7 @@ class ReplayServer:
         self.counts = {"gaps": 0, "duplicates": 0, "out_of_order": 0, "rejected": 0, "inserted_chunks": 0,
                        "sampled_batches": 0, "not_ready": 0}
         self.restored: dict = {}
-        self._reject_logs: dict[str, RejectLog] = {}
+        self._reject_logs = {e: RejectLog(log, e) for e in ("insert", "sample", "priorities", "watermark")}
         self.wal_from = 0  # the first log segment the restored snapshot does not cover
         self.epoch = int.from_bytes(os.urandom(7), "little")  # this incarnation, in every ack
         self.stopping = threading.Event()
@@ -70,8 +70,6 @@ class ReplayServer:
         with self.cond:  # the endpoints' callbacks run on several Zenoh threads
             self.counts["rejected"] += 1
         self.metrics(M.WIRE_REJECTS, endpoint=endpoint, reason=e.reason).inc()
-        if endpoint not in self._reject_logs:
-            self._reject_logs[endpoint] = RejectLog(log, endpoint)
         self._reject_logs[endpoint](e)
 
     def handle_insert(self, raw: bytes) -> tuple[str, bytes] | None:
@@ -83,28 +81,38 @@ class ReplayServer:
         except WireError as e:
             self._reject("insert", e)
             return None
-        actor, seq, held = msg["actor"], msg["seq"], msg["held_from"]
-        resend = 0
+        actor = msg["actor"]
         with self.cond:
-            last = self.watermarks.get(actor, -1)
-            if seq <= last:  # a resend of something already stored: drop it, ack again
+            verdict = self._admit(msg)
+            if verdict == "duplicate":  # a resend of something already stored: drop it, ack again
                 self.counts["duplicates"] += 1
                 self.metrics(M.REPLAY_DUPLICATES).inc()
-            elif seq > max(last + 1, held):  # ahead of a chunk the sender still holds: have it resent
+            elif verdict == "ahead":  # ahead of a chunk the sender still holds: have it resent
                 self.counts["out_of_order"] += 1
                 self.metrics(M.REPLAY_OUT_OF_ORDER).inc()
-                resend = 1
             else:
-                if held > last + 1:  # the sender no longer has these: lost for good, counted
-                    self.counts["gaps"] += held - last - 1
-                    self.metrics(M.REPLAY_GAPS).inc(held - last - 1)
-                    log.warning("actor %s: sequence gap %d..%d", actor, last + 1, held - 1)
                 self._wait_insert_slot()
                 if self.wal is not None:
                     self.wal.append(raw)  # before the ack: an acknowledged chunk is on disk
                 self._store(msg)
-            ack = self._ack(actor, resend)
+            ack = self._ack(actor, int(verdict == "ahead"))
         return actor, ack
+
+    def _admit(self, msg: dict) -> str:
+        """'duplicate', 'ahead' (of a missing chunk its sender still holds) or 'store' for chunk `seq`
+        of its actor (caller holds the lock). Storing counts as a gap what comes before `held_from`
+        and after the watermark: chunks the sender no longer has, lost for good."""
+        actor, seq, held = msg["actor"], msg["seq"], msg["held_from"]
+        last = self.watermarks.get(actor, -1)
+        if seq <= last:
+            return "duplicate"
+        if seq > max(last + 1, held):
+            return "ahead"
+        if held > last + 1:
+            self.counts["gaps"] += held - last - 1
+            self.metrics(M.REPLAY_GAPS).inc(held - last - 1)
+            log.warning("actor %s: sequence gap %d..%d", actor, last + 1, held - 1)
+        return "store"
 
     def _ack(self, actor: str, resend: int = 0) -> bytes:
         return encode(self.schemas["ack"], {"actor": actor, "seq": self.watermarks.get(actor, -1),
@@ -249,11 +257,8 @@ class ReplayServer:
                 report.bad_tails.append(f"undecodable record: {e}")
                 continue
             with self.cond:
-                last = self.watermarks.get(msg["actor"], -1)
-                if msg["seq"] <= last:
+                if self._admit(msg) != "store":  # in the restored snapshot already
                     continue
-                if msg["seq"] > last + 1:
-                    self.counts["gaps"] += msg["seq"] - last - 1
                 self._store(msg)
                 replayed += 1
         for problem in report.bad_tails:

@@ -29,7 +29,6 @@ HEADER = struct.Struct("<II")  # payload length, crc32 of the payload
 @dataclass
 class ReplayReport:
     segments: int = 0
-    records: int = 0
     bad_tails: list[str] = field(default_factory=list)
 
 
@@ -54,7 +53,6 @@ def read_segments(directory: str | Path, first: int, report: ReplayReport) -> It
             if len(payload) != length or zlib.crc32(payload) != crc:
                 report.bad_tails.append(f"{path.name}: torn or corrupt record at byte {at}")
                 break
-            report.records += 1
             yield payload
             at += HEADER.size + length
 
@@ -67,7 +65,6 @@ class WriteAheadLog:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.segment = 1 + max((n for n, _ in _segments(self.dir)), default=0)
         self._fd = self._open(self.segment)
-        self.bytes_written = 0
 
     def _open(self, n: int) -> int:
         return os.open(self.dir / f"wal-{n:08d}.log", os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
@@ -79,7 +76,6 @@ class WriteAheadLog:
             raise OSError(f"write-ahead log: wrote {written} of {len(record)} bytes (disk full?)")
         if self.fsync:
             os.fsync(self._fd)
-        self.bytes_written += written
 
     def rotate(self) -> int:
         """Close the segment (fsynced) and start the next; returns the new segment's number."""
