@@ -160,19 +160,24 @@ def test_ten_thousand_bad_messages_per_endpoint_while_a_run_goes_on(tmp_path):
         pids = [ray.get(h.pid.remote()) for h in (run.replay, run.learner, run.depth)]
         clean, before = _rate(run, 15.0)
         session = open_session(TransportConfig(mode="client", connect=run.cfg.transport.connect))
+        keys = Keys(cfg.run.name)
+        for service in ("replay", "depth"):  # the attacker's session sees the services' endpoints first
+            while not any(r.ok is not None for r in session.get(keys.stats(service), timeout=2.0)):
+                time.sleep(0.2)
         replies = {"sample_request": 0, "depth_request": 0}
-        attacker = threading.Thread(target=_attack, args=(session, Keys(cfg.run.name), bad, replies))
+        attacker = threading.Thread(target=_attack, args=(session, keys, bad, replies))
         attacker.start()
         under, after = _rate(run, attack_s)
         attacker.join(120)
         assert not attacker.is_alive()
         deadline = time.monotonic() + 30
         while True:  # until the last messages have reached their endpoints
-            final = run.poll()
-            if min(a["weights_rejected"] for a in final["actors"]) >= N or time.monotonic() > deadline:
+            final, depth = run.poll(), ray.get(run.depth.stats.remote())
+            arrived = (min(a["weights_rejected"] for a in final["actors"]) >= N and depth["rejected"] >= N
+                       and final["replay"]["rejected"] - before["replay"]["rejected"] >= 3 * N)
+            if arrived or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
-        depth = ray.get(run.depth.stats.remote())
         session.close()
         assert [ray.get(h.pid.remote()) for h in (run.replay, run.learner, run.depth)] == pids  # nobody died
         assert all(a["pid"] == b["pid"] for a, b in zip(before["actors"], final["actors"]))
