@@ -266,12 +266,19 @@ class TransportConfig:
     tls_key: str = opt("", "PEM private key of tls_cert")
     tls_mutual: bool = opt(False, "mutual TLS: a listener refuses peers without a certificate signed by "
                            "tls_root_ca (every node then needs tls_cert and tls_key)")
+    auth_user: str = opt("", "user name this node presents (Zenoh user/password authentication; '' = none)")
+    auth_password_file: str = opt("", "file whose first line is auth_user's password (kept out of config files "
+                                  "and command lines)")
+    auth_dictionary_file: str = opt("", "file of accepted 'user:password' lines: a listener (the router) then "
+                                    "refuses every peer without a matching pair")
 
     def check(self) -> None:
         if bool(self.tls_cert) != bool(self.tls_key):
             raise ConfigError("transport.tls_cert and transport.tls_key go together")
         if self.tls_mutual and not (self.tls_root_ca and self.tls_cert):
             raise ConfigError("transport.tls_mutual needs tls_root_ca, tls_cert and tls_key")
+        if bool(self.auth_user) != bool(self.auth_password_file):
+            raise ConfigError("transport.auth_user and transport.auth_password_file go together")
         for ep in [*self.connect, *self.listen]:
             if ep.startswith("tls/") and not self.tls_root_ca:
                 raise ConfigError(f"endpoint {ep}: tls/ endpoints need transport.tls_root_ca (and a listener "

@@ -2,7 +2,8 @@
 
 Safe by default: explicit endpoints only, multicast and gossip scouting off (Zenoh's
 defaults scout the LAN), so nothing leaves 127.0.0.1 unless a user configures endpoints
-that do. TLS (`tls/` endpoints, `transport.tls_*`) and mutual TLS are a config switch away.
+that do. TLS (`tls/` endpoints, `transport.tls_*`), mutual TLS and user/password authentication
+(`transport.auth_*`) are a config switch away.
 Every key lives under one run prefix `sesa/<run>/`, so runs never cross-talk.
 """
 
@@ -12,6 +13,7 @@ import json
 import re
 import socket
 from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
@@ -36,7 +38,26 @@ def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
             tls.update(listen_certificate=t.tls_cert, listen_private_key=t.tls_key,
                        connect_certificate=t.tls_cert, connect_private_key=t.tls_key)
         conf.insert_json5("transport/link/tls", json.dumps(tls))
+    usrpwd = {}
+    if t.auth_user:
+        usrpwd.update(user=t.auth_user, password=_password(t.auth_password_file))
+    if t.auth_dictionary_file:
+        if not Path(t.auth_dictionary_file).is_file():
+            raise ConfigError(f"transport.auth_dictionary_file={t.auth_dictionary_file!r}: no such file")
+        usrpwd["dictionary_file"] = t.auth_dictionary_file
+    if usrpwd:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
     return conf
+
+
+def _password(path: str) -> str:
+    try:
+        password = Path(path).read_text().splitlines()[0].strip()
+    except (OSError, IndexError) as e:
+        raise ConfigError(f"transport.auth_password_file={path!r}: cannot read a password from it ({e})") from None
+    if not password:
+        raise ConfigError(f"transport.auth_password_file={path!r}: the first line is empty")
+    return password
 
 
 def open_session(t: TransportConfig) -> zenoh.Session:

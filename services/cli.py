@@ -8,6 +8,7 @@
     sesa bench replay   [--repeats R] [--seconds S] [--preset NAME] [section.key=value ...]
     sesa bench learner  [--updates N] [--repeats R] [--variants ...] [--modes ...] [--profile V:M]
     sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--frames F] [--image-size 64] [k=v ...]
+    sesa bench fuzz     [--rate R] [--seconds S] [--rounds N] [--kinds ...] [--preset NAME] [k=v ...]
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
@@ -92,6 +93,18 @@ def _cmd_bench_learner(args: argparse.Namespace, cfg: Config) -> int:
                             tuple(args.modes.split(",")), log=print)
     print(format_bench(res))
     print(json.dumps(res))
+    return 0
+
+
+def _cmd_bench_fuzz(args: argparse.Namespace, cfg: Config) -> int:
+    from services.fuzz import KINDS, run_fuzz_bench
+    from services.launcher import prepare
+
+    kinds = [k for k in args.kinds.split(",") if k]
+    if unknown := set(kinds) - set(KINDS):
+        raise ConfigError(f"--kinds: unknown {sorted(unknown)}; choose from {', '.join(KINDS)}")
+    cfg = prepare(args.preset, args.overrides, None)
+    print(json.dumps(run_fuzz_bench(cfg, args.rate, args.seconds, args.rounds, kinds)))
     return 0
 
 
@@ -198,6 +211,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--image-size", type=int, default=64, help="frame side in pixels (the issue's figures: 64)")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_depth)
+
+    from services.fuzz import KINDS
+
+    p = bsub.add_parser("fuzz", help="env steps/s of a run under a flood of bad messages against clean "
+                        "windows in between, per endpoint and all at once, with the extra CPU per process")
+    p.add_argument("--rate", type=float, default=1000.0, help="bad messages/s, over the endpoints attacked")
+    p.add_argument("--seconds", type=float, default=10.0, help="seconds of each clean and each attack window")
+    p.add_argument("--rounds", type=int, default=3, help="clean/attack pairs per plan; the median ratio is reported")
+    p.add_argument("--kinds", default=",".join(KINDS),
+                   help="comma list of endpoints to attack one at a time before all at once ('' for only all)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_fuzz)
 
     depth = sub.add_parser("depth", help="the monocular depth model: data, training, accuracy report")
     dsub = depth.add_subparsers(dest="depth", required=True)

@@ -22,7 +22,7 @@ from typing import Iterator
 import ray
 from tqdm import tqdm
 
-from common.config import Config, ConfigError, TransportConfig, dump_yaml, load_config, to_dict
+from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
 from common.transport import free_port, open_session
 
 log = logging.getLogger("sesa.launcher")
@@ -74,7 +74,8 @@ def start_router(cfg: Config):
     if listen.endswith(":0"):
         host = listen.split("/", 1)[1].rsplit(":", 1)[0]
         listen = f"{listen[:-2]}:{free_port(host)}"
-    router = open_session(TransportConfig(mode="router", listen=[listen]))
+    # With the run's TLS and authentication settings: the router is what strangers would reach.
+    router = open_session(dataclasses.replace(cfg.transport, mode="router", listen=[listen], connect=[]))
     return router, dataclasses.replace(cfg.transport, mode="client", connect=[listen], listen=[])
 
 

@@ -4,9 +4,10 @@ Setup: a Zenoh router in this process, the server as its own process (`python -m
 so clients and server do not share an interpreter lock), and C clients, each with its own
 Zenoh session and `inflight` requests of `frames` frames kept in flight. `frames=1,
 inflight=8` is an actor whose 8 envs each send their frame as soon as it is rendered;
-`frames=8, inflight=1` one that sends all 8 at once, as `RolloutWorker` does. Each client is a
-closed loop: a reply immediately sends that slot's next request. Latency is measured at the
-client, from sending a request to holding its decoded reply.
+`frames=8, inflight=1` one that sends all 8 at once, as `RolloutWorker` does. Each in-flight
+slot is a thread making the blocking query the actors make (`DepthClient.query`), a closed
+loop: a reply immediately sends that slot's next request. Latency is measured at the client,
+from sending a request to holding its decoded reply.
 
 Modes: "on" is the configured batcher (depth.max_batch, depth.max_wait_ms); "off" is
 depth.max_batch=frames, depth.max_wait_ms=0: one forward pass per request, of that request's
@@ -75,7 +76,8 @@ def _bare_rates(cfg: Config, batches: list[int], seconds: float) -> dict[str, fl
 
 
 class _Loop:
-    """One client: `inflight` slots, each re-sending its request as soon as the reply is in."""
+    """One client: `inflight` slots, each a thread that sends its request and, once the reply is
+    in, the next one, through the blocking query the actors use (`DepthClient.query`)."""
 
     def __init__(self, client, payload: bytes, inflight: int):
         self.client, self.payload = client, payload
@@ -83,28 +85,30 @@ class _Loop:
         self.errors = 0
         self.lock = threading.Lock()
         self.running = True
-        for _ in range(inflight):
-            self._send()
+        self.threads = [threading.Thread(target=self._slot, daemon=True) for _ in range(inflight)]
+        for t in self.threads:
+            t.start()
 
-    def _send(self) -> None:
-        t0 = time.perf_counter()
-        self.client.session.get(self.client.key, payload=self.payload, timeout=self.client.timeout_s,
-                                handler=lambda reply: self._on_reply(reply, t0))
-
-    def _on_reply(self, reply, t0: float) -> None:
-        ok = reply.ok is not None and self.client.decode_reply(reply.ok.payload.to_bytes())[0] is not None
-        with self.lock:
-            if ok:
-                self.lat.append(time.perf_counter() - t0)
-            else:
-                self.errors += 1
-        if self.running:
-            self._send()
+    def _slot(self) -> None:
+        while self.running:
+            t0 = time.perf_counter()
+            raw = self.client.query(self.payload)
+            ok = raw is not None and self.client.decode_reply(raw)[0] is not None
+            with self.lock:
+                if ok:
+                    self.lat.append(time.perf_counter() - t0)
+                else:
+                    self.errors += 1
 
     def take(self) -> tuple[list[float], int]:
         with self.lock:
             lat, err, self.lat, self.errors = self.lat, self.errors, [], 0
         return lat, err
+
+    def stop(self) -> None:
+        self.running = False
+        for t in self.threads:
+            t.join(2 * self.client.timeout_s)
 
 
 def _closed_loop(clients: list, payload: bytes, frames: int, inflight: int, seconds: float) -> dict:
@@ -117,8 +121,7 @@ def _closed_loop(clients: list, payload: bytes, frames: int, inflight: int, seco
     took = [lp.take() for lp in loops]
     dt = time.perf_counter() - t0
     for lp in loops:
-        lp.running = False
-    time.sleep(0.2)  # let the last replies drain
+        lp.stop()
     lat = np.array([x for ls, _ in took for x in ls]) * 1e3
     return {"frames_per_s": len(lat) * frames / dt, "p50_ms": float(np.percentile(lat, 50)) if len(lat) else None,
             "p99_ms": float(np.percentile(lat, 99)) if len(lat) else None, "requests": int(len(lat)),

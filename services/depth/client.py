@@ -84,7 +84,7 @@ class DepthClient:
             if attempt:
                 self.counts["retries"] += 1
                 time.sleep(BACKOFF_S * 2 ** (attempt - 1) * (0.5 + random.random()))
-            raw = self._query(payload)
+            raw = self.query(payload)
             if raw is None:
                 self.counts["timeouts"] += 1
                 last = "timeout"
@@ -117,7 +117,8 @@ class DepthClient:
         """rgb (N, H, W, 3) uint8 -> depth (N, H, W) float32 metres."""
         return dequantize_depth(self.predict_mm(rgb, true_depth))
 
-    def _query(self, payload: bytes) -> bytes | None:
+    def query(self, payload: bytes) -> bytes | None:
+        """One encoded request out, blocking; the first good reply's bytes, or None on timeout."""
         for reply in self.session.get(self.key, payload=payload, timeout=self.timeout_s):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
@@ -137,7 +138,7 @@ class LocalDepthClient(DepthClient):
         self.server = server
         super().__init__(None, Keys("local"), spec, timeout_s, retries, send_truth=server.needs_truth)
 
-    def _query(self, payload: bytes) -> bytes | None:
+    def query(self, payload: bytes) -> bytes | None:
         try:
             return self.server.handle(payload, self.timeout_s)
         except TimeoutError:

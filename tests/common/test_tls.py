@@ -1,5 +1,5 @@
-"""Replay insert and sample over mutual TLS on 127.0.0.1, with certificates made here; a client without
-a certificate from the run's CA is refused."""
+"""Replay insert and sample over mutual TLS, and with user/password authentication, on 127.0.0.1
+(certificates and credentials made here); a client without the right certificate or password is refused."""
 
 import subprocess
 import time
@@ -9,6 +9,7 @@ import pytest
 
 from common.config import ConfigError, TransportConfig, load_config
 from common.transport import Keys, free_port, open_session
+from services.launcher import start_router
 from services.replay.client import ReplayClient, TransitionWriter
 from services.replay.server import ReplayServer, ZenohReplay
 from services.replay.table import Table
@@ -81,3 +82,61 @@ def test_tls_settings_are_checked_when_the_config_loads():
         load_config(None, ["transport.connect=[tls/127.0.0.1:7447]"])
     with pytest.raises(ConfigError, match="go together"):
         load_config(None, ["transport.tls_cert=a.pem"])
+
+
+def test_replay_with_user_password_authentication_and_a_stranger_is_refused(tmp_path):
+    (tmp_path / "accepted.txt").write_text("replay:s3cret-r\nlearner:s3cret-l\n")
+    for user, password in (("replay", "s3cret-r"), ("learner", "s3cret-l"), ("learner", "guessed")):
+        (tmp_path / f"{user}-{password}.pw").write_text(password + "\n")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+
+    def client(user, password):
+        return TransportConfig(mode="client", connect=[ep], auth_user=user,
+                               auth_password_file=str(tmp_path / f"{user}-{password}.pw"))
+
+    router = open_session(TransportConfig(mode="router", listen=[ep],
+                                          auth_dictionary_file=str(tmp_path / "accepted.txt")))
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1"])
+    cfg.transport = client("replay", "s3cret-r")
+    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
+    replay = ZenohReplay(server, Keys("t"))
+    session = open_session(client("learner", "s3cret-l"))
+    try:
+        time.sleep(0.5)
+        assert send_chunks(TransitionWriter(session, Keys("t"), SPEC, "a0"), range(2))
+        assert ReplayClient(session, Keys("t"), SPEC, timeout_s=5).sample(4)["frames"].shape == (4, 5, 16, 16)
+        # A wrong password, or none at all: the router refuses the session.
+        for stranger in (client("learner", "guessed"), TransportConfig(mode="client", connect=[ep])):
+            with pytest.raises(Exception, match="Unable to connect"):
+                open_session(stranger).close()
+        assert server.stats()["agent_rows_total"] == 20
+    finally:
+        session.close()
+        replay.close()
+        router.close()
+
+
+def test_auth_settings_are_checked(tmp_path):
+    with pytest.raises(ConfigError, match="go together"):
+        load_config(None, ["transport.auth_user=me"])
+    empty = tmp_path / "empty.pw"
+    empty.write_text("\n")
+    for path, why in ((tmp_path / "missing.pw", "cannot read"), (empty, "empty")):
+        with pytest.raises(ConfigError, match=why):
+            open_session(TransportConfig(mode="client", connect=["tcp/127.0.0.1:1"], auth_user="me",
+                                         auth_password_file=str(path)))
+
+
+def test_the_run_router_applies_the_run_authentication(tmp_path):
+    (tmp_path / "accepted.txt").write_text("actor:pw1\n")
+    (tmp_path / "actor.pw").write_text("pw1\n")
+    cfg = load_config(None, ["train.router_listen=tcp/127.0.0.1:0", "transport.auth_user=actor",
+                             f"transport.auth_password_file={tmp_path / 'actor.pw'}",
+                             f"transport.auth_dictionary_file={tmp_path / 'accepted.txt'}"])
+    router, transport = start_router(cfg)
+    try:
+        open_session(transport).close()  # the services' settings get in
+        with pytest.raises(Exception, match="Unable to connect"):
+            open_session(TransportConfig(mode="client", connect=transport.connect)).close()
+    finally:
+        router.close()

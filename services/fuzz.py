@@ -1,0 +1,261 @@
+"""Hostile input for every Zenoh endpoint of a run, and `sesa bench fuzz`.
+
+`mutants` makes messages our decoder refuses (random bytes, truncations, flipped bytes, wrong
+version, missing or extra fields, wrong shapes, dtypes, huge lengths, NaN/inf) from one valid
+message per endpoint; `attack` sends them paced at a given rate. The fuzz test checks that each
+one is counted where it arrives; the bench measures what an attack costs a run: env steps/s in
+attack windows against clean windows in between (same run, alternating), with the CPU each
+process spent, to show where the cost goes.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import statistics
+import threading
+import time
+
+import msgpack
+import numpy as np
+import zenoh
+
+from common.config import Config, TransportConfig
+from common.networks import make_policy, policy_params
+from common.spec import make_spec
+from common.transport import Keys, open_session, reliable_publisher
+from common.wire import STEP_FIRST, SCHEMA_VERSION, WireError, decode, encode, make_schemas
+
+KINDS = ("transitions", "sample_request", "priorities", "depth_request", "weights")
+QUERIES = ("sample_request", "depth_request")
+
+
+def valid_messages(cfg: Config) -> dict[str, bytes]:
+    """One well-formed message per endpoint kind (the seeds the mutants are made from)."""
+    spec = make_spec(cfg.sim)
+    sch, h, n = make_schemas(spec), spec.image_size, 4
+    rng = np.random.default_rng(0)
+    params = policy_params(make_policy(spec, cfg.learner))
+    return {
+        "transitions": encode(sch["transitions"], {
+            "actor": "fuzz", "seq": 0, "held_from": 0, "env": 0,
+            "step_type": np.array([STEP_FIRST, 1, 1, 1], np.uint8),
+            "depth_mm": rng.integers(0, 5000, (n, h, h), dtype=np.uint16), "pos": np.zeros((n, 4), np.float32),
+            "action": np.zeros((n, 2), np.float32), "reward": np.zeros(n, np.float32),
+            "terminated": np.zeros(n, bool), "truncated": np.zeros(n, bool)}),
+        "sample_request": encode(sch["sample_request"], {"batch_size": 16}),
+        "priorities": encode(sch["priorities"], {"key": np.arange(8, dtype=np.int64),
+                                                 "priority": np.ones(8)}),
+        "depth_request": encode(sch["depth_request"], {"id": 1, "rgb": np.zeros((2, h, h, 3), np.uint8),
+                                                       "truth_mm": np.zeros((0, h, h), np.uint16)}),
+        "weights": encode(sch["weights"], {"version": 1, "variant": cfg.learner.variant, "params": params}),
+    }
+
+
+def _first_array(msg: dict) -> str | None:
+    return next((k for k, v in msg.items() if isinstance(v, dict) and "s" in v), None)
+
+
+def mutants(valid: bytes, schema, rng: np.random.Generator, n: int, max_bytes: int) -> list[bytes]:
+    """`n` messages our decoder refuses, made from `valid` in turn by each way of spoiling it."""
+    arr = _first_array(msgpack.unpackb(valid, raw=False))
+
+    def flipped():
+        b = bytearray(valid)
+        for i in rng.integers(0, len(b), 1 + int(rng.integers(0, 4))):
+            b[i] ^= int(rng.integers(1, 256))
+        return bytes(b)
+
+    def edited(change):
+        m = msgpack.unpackb(valid, raw=False)  # a fresh copy to change
+        change(m)
+        return msgpack.packb(m, use_bin_type=True)
+
+    def nonfinite(m):
+        """NaN or inf into the first float array (top level, or in a map of arrays as in weights)."""
+        arrays = [v for v in m.values() if isinstance(v, dict) and "d" in v]
+        arrays += [a for v in m.values() if isinstance(v, dict) and "d" not in v for a in v.values()]
+        for a in arrays:
+            if isinstance(a, dict) and a.get("d") in ("<f4", "<f8") and a["b"]:
+                x = np.frombuffer(a["b"], a["d"]).copy()
+                x[int(rng.integers(0, len(x)))] = rng.choice([np.nan, np.inf, -np.inf])
+                a["b"] = x.tobytes()
+                return
+
+    makers = [
+        lambda: rng.bytes(int(rng.integers(0, 300))),
+        lambda: valid[:int(rng.integers(0, len(valid)))],
+        flipped,
+        lambda: edited(lambda m: m.update(v=SCHEMA_VERSION + 1 + int(rng.integers(0, 100)))),
+        lambda: edited(lambda m: m.pop(next(k for k in m if k not in ("v", "k"))) and None),
+        lambda: edited(lambda m: m.update(extra=1)),
+        lambda: edited(nonfinite),
+    ]
+    if arr is not None:
+        makers += [
+            lambda: edited(lambda m: m[arr].update(s=[int(x) + 1 for x in m[arr]["s"]])),   # wrong shape
+            lambda: edited(lambda m: m[arr].update(s=[2**40] + list(m[arr]["s"][1:]))),     # huge length
+            lambda: edited(lambda m: m[arr].update(d="<f8" if m[arr]["d"] != "<f8" else "<i8")),  # wrong dtype
+        ]
+    out: list[bytes] = []
+    tries = 0
+    while len(out) < n:
+        raw = makers[tries % len(makers)]()  # some makers cannot spoil every kind: they are skipped
+        tries += 1
+        if not raw:  # an empty payload may not reach an endpoint as a message at all
+            continue
+        try:
+            decode(schema, raw, max_bytes)
+        except WireError:
+            out.append(raw)
+    return out
+
+
+def make_attack(cfg: Config, n: int, kinds=KINDS, seed: int = 7) -> dict[str, list[bytes]]:
+    """`n` refused messages for each of `kinds`."""
+    schemas = make_schemas(make_spec(cfg.sim))
+    rng = np.random.default_rng(seed)
+    valid = valid_messages(cfg)
+    return {k: mutants(valid[k], schemas[k], rng, n, cfg.transport.max_message_bytes) for k in kinds}
+
+
+def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate: float,
+           seconds: float | None = None, replies: dict[str, int] | None = None) -> int:
+    """Send `bad` round-robin over its kinds at `rate` messages/s: each list once, or cycled for
+    `seconds`. Publishers are reliable and blocking (every message reaches its endpoint); at most
+    64 queries are in flight, and every reply is counted in `replies`. Returns messages sent."""
+    pubs = {k: reliable_publisher(session, key) for k, key in
+            (("transitions", keys.transitions("fuzz")), ("priorities", keys.priorities), ("weights", keys.weights))
+            if k in bad}
+    queriers = {k: session.declare_querier(key, timeout=10.0) for k, key in
+                (("sample_request", keys.sample), ("depth_request", keys.depth)) if k in bad}
+    replies = replies if replies is not None else {}
+    inflight, pending = threading.Semaphore(64), queue.SimpleQueue()
+
+    def read_replies():
+        # Replies are read from each query's channel on this thread: a Python callback per reply,
+        # run on Zenoh's own threads, costs the attacker half again as much CPU per query.
+        while (item := pending.get()) is not None:
+            kind, channel = item
+            replies[kind] = replies.get(kind, 0) + sum(1 for _ in channel)
+            inflight.release()
+
+    reader = threading.Thread(target=read_replies, daemon=True)
+    reader.start()
+    kinds, length = list(bad), min(len(v) for v in bad.values())
+    total = len(kinds) * length if seconds is None else int(seconds * rate)
+    t0 = time.monotonic()
+    for n in range(total):
+        kind, i = kinds[n % len(kinds)], (n // len(kinds)) % length
+        if kind in pubs:
+            pubs[kind].put(bad[kind][i])
+        else:
+            inflight.acquire()
+            pending.put((kind, queriers[kind].get(payload=bad[kind][i])))
+        ahead = t0 + (n + 1) / rate - time.monotonic()
+        if ahead > 0:
+            time.sleep(ahead)
+    pending.put(None)
+    reader.join()  # every query answered (or timed out)
+    for d in (*pubs.values(), *queriers.values()):
+        d.undeclare()
+    return total
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system, all threads) a live process has used."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _total_cpu_s() -> float:
+    with open("/proc/stat") as f:
+        busy = [int(x) for x in f.readline().split()[1:]]
+    return (sum(busy) - busy[3] - busy[4]) / os.sysconf("SC_CLK_TCK")  # all but idle and iowait
+
+
+def _window(run, pids: dict[str, int], seconds: float, work=None) -> dict:
+    """Env steps/s and CPU seconds per process over `seconds`, with `work` running meanwhile."""
+    s0, c0, all0, t0 = run.poll()["env_steps"], {k: _cpu_s(p) for k, p in pids.items()}, _total_cpu_s(), \
+        time.monotonic()
+    if work is None:
+        time.sleep(seconds)
+    else:
+        work()
+    dt = time.monotonic() - t0
+    cpu = {k: (_cpu_s(p) - c0[k]) / dt for k, p in pids.items()}
+    cpu["other"] = (_total_cpu_s() - all0) / dt - sum(cpu.values())
+    return {"steps_per_s": (run.poll()["env_steps"] - s0) / dt, "cpu": cpu}
+
+
+def _attacker(conn, cfg_dict: dict, connect: list[str], per_kind: int, rate: float) -> None:
+    """The bench's attacker, a process of its own (a stranger on the bus): runs `(kinds, seconds)`
+    commands from `conn`, answering each with the number of messages sent."""
+    from common.config import config_from_dict
+
+    cfg = config_from_dict(cfg_dict)
+    bad = make_attack(cfg, per_kind)
+    session = open_session(TransportConfig(mode="client", connect=connect))
+    conn.send("ready")
+    while (command := conn.recv()) is not None:
+        kinds, seconds = command
+        conn.send(attack(session, Keys(cfg.run.name), {k: bad[k] for k in kinds}, rate, seconds))
+    session.close()
+
+
+def run_fuzz_bench(cfg: Config, rate: float, seconds: float, rounds: int, kinds: list[str]) -> dict:
+    """For each of `kinds` (and "all": every kind at once), `rounds` pairs of a clean window and
+    an attack window of `seconds` at `rate` messages/s; the median ratio of env steps/s, and the
+    extra CPU each process spent under attack (median over rounds, in cores)."""
+    import multiprocessing
+
+    import ray
+
+    from common.config import to_dict
+    from services.launcher import running
+
+    plans = {k: [k] for k in kinds} | {"all": list(KINDS)}
+    result: dict = {"rate_msg_per_s": rate, "seconds": seconds, "rounds": rounds, "kinds": {}}
+    with running(cfg) as run:
+        ctl, end = multiprocessing.get_context("spawn").Pipe()
+        attacker = multiprocessing.get_context("spawn").Process(
+            target=_attacker, args=(end, to_dict(cfg), run.cfg.transport.connect, max(100, int(rate * seconds)), rate),
+            daemon=True)
+        attacker.start()
+        try:
+            if not ctl.poll(300) or ctl.recv() != "ready":
+                raise RuntimeError("the attacker process did not start")
+            deadline = time.monotonic() + 180
+            while run.poll()["updates"] < 5:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the run did not start learning within 180 s")
+                time.sleep(0.5)
+            st = run.poll()
+            pids = {"attacker": attacker.pid, "driver+router": os.getpid(),
+                    "replay": ray.get(run.replay.pid.remote()), "learner": ray.get(run.learner.pid.remote())}
+            if run.depth is not None:
+                pids["depth"] = ray.get(run.depth.pid.remote())
+            pids |= {f"actor-{i}": a["pid"] for i, a in enumerate(st["actors"])}
+
+            def attack_window():
+                ctl.send((plan, seconds))
+                ctl.recv()
+
+            for name, plan in plans.items():
+                ratios, extra = [], []
+                for _ in range(rounds):
+                    clean = _window(run, pids, seconds)
+                    under = _window(run, pids, seconds, attack_window)
+                    ratios.append(under["steps_per_s"] / clean["steps_per_s"])
+                    extra.append({k: under["cpu"][k] - clean["cpu"][k] for k in clean["cpu"]})
+                cores = {k: round(statistics.median(e[k] for e in extra), 3) for k in extra[0]}
+                result["kinds"][name] = {"ratio_median": round(statistics.median(ratios), 3),
+                                         "ratios": [round(r, 3) for r in ratios], "extra_cpu_cores": cores}
+                print(f"{name:15s} under attack / clean {statistics.median(ratios):.2f} "
+                      f"({', '.join(f'{r:.2f}' for r in ratios)}); extra CPU (cores): "
+                      + ", ".join(f"{k} {v:+.2f}" for k, v in cores.items()), flush=True)
+        finally:
+            ctl.send(None)
+            attacker.join(30)
+    return result
