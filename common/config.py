@@ -229,8 +229,12 @@ class DepthConfig:
                          "else fp32", choices=("auto", "fp32", "bf16"))
     memory_format: str = opt("auto", "conv tensor layout: auto = channels_last on CPU and with bf16, "
                              "contiguous for CUDA fp32", choices=("auto", "contiguous", "channels_last"))
-    threads: int = opt(0, "torch intra-op threads of the depth server, trainer and eval (0 = torch's default)",
+    threads: int = opt(0, "torch intra-op threads of depth training and `sesa depth eval` (0 = torch's default)",
                        lo=0, hi=1024)
+    server_threads: int = opt(1, "torch intra-op threads of the depth server (0 = torch's default). One leaves "
+                              "the other cores to Zenoh, the request handling and the clients: on 2 cores it "
+                              "served 1.4-2x the frames/s of two (docs/DEPTH.md); Ray's workers default to one",
+                              lo=0, hi=1024)
     timeout_s: float = opt(2.0, "client: how long one depth request waits for its reply", lo=0.01, hi=3600.0)
     retries: int = opt(3, "client: extra tries after a timeout or a 'busy' reply, with backoff", lo=0, hi=100)
     patience_s: float = opt(120.0, "actors and the evaluator: how long to keep asking an unanswering depth server "
@@ -271,6 +275,9 @@ class TransportConfig:
                                   "and command lines)")
     auth_dictionary_file: str = opt("", "file of accepted 'user:password' lines: a listener (the router) then "
                                     "refuses every peer without a matching pair")
+    weights_publishers: list = opt([], "user names (of auth_dictionary_file) allowed to publish policy weights: a "
+                                   "router then drops weights from every other session, so an actor's "
+                                   "credentials cannot push a policy (Zenoh access control; [] = any session)")
 
     def check(self) -> None:
         if bool(self.tls_cert) != bool(self.tls_key):
@@ -279,6 +286,12 @@ class TransportConfig:
             raise ConfigError("transport.tls_mutual needs tls_root_ca, tls_cert and tls_key")
         if bool(self.auth_user) != bool(self.auth_password_file):
             raise ConfigError("transport.auth_user and transport.auth_password_file go together")
+        if self.weights_publishers and not self.auth_dictionary_file:
+            raise ConfigError("transport.weights_publishers names users: it needs transport.auth_dictionary_file "
+                              "(without authentication the router cannot tell who publishes)")
+        if any(not u.strip() or ":" in u for u in self.weights_publishers):
+            raise ConfigError(f"transport.weights_publishers={self.weights_publishers!r}: user names must be "
+                              "non-empty and without ':'")
         for ep in [*self.connect, *self.listen]:
             if ep.startswith("tls/") and not self.tls_root_ca:
                 raise ConfigError(f"endpoint {ep}: tls/ endpoints need transport.tls_root_ca (and a listener "

@@ -3,7 +3,8 @@
 Safe by default: explicit endpoints only, multicast and gossip scouting off (Zenoh's
 defaults scout the LAN), so nothing leaves 127.0.0.1 unless a user configures endpoints
 that do. TLS (`tls/` endpoints, `transport.tls_*`), mutual TLS and user/password authentication
-(`transport.auth_*`) are a config switch away.
+(`transport.auth_*`) are a config switch away, and so is a router that lets only some users publish
+weights (`transport.weights_publishers`, Zenoh access control).
 Every key lives under one run prefix `sesa/<run>/`, so runs never cross-talk.
 """
 
@@ -47,7 +48,43 @@ def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
         usrpwd["dictionary_file"] = t.auth_dictionary_file
     if usrpwd:
         conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+    if t.mode == "router" and t.weights_publishers:
+        conf.insert_json5("access_control", json.dumps(weights_acl(t)))
     return conf
+
+
+def weights_acl(t: TransportConfig) -> dict:
+    """Zenoh access control for a router: only `t.weights_publishers` may publish weights through it.
+
+    Zenoh 1.x (checked with 1.10.2, tests/common/test_tls.py) decides per subject a session matches, a deny
+    rule beating an allow rule within one subject, and lets a message pass if any of its subjects allows
+    it. So every session (a subject without properties matches all) is denied weights puts and deletes
+    on ingress, and the publishers' own subject allows them, which wins for those users only. Everything
+    else keeps the default, allow; egress is not filtered, so subscribers still get the weights."""
+    if not t.auth_dictionary_file:
+        raise ConfigError("transport.weights_publishers needs transport.auth_dictionary_file")
+    users = _dictionary_users(t.auth_dictionary_file)
+    unknown = [u for u in t.weights_publishers if u not in users]
+    if unknown:
+        raise ConfigError(f"transport.weights_publishers: {', '.join(map(repr, unknown))} not in "
+                          f"transport.auth_dictionary_file={t.auth_dictionary_file!r}")
+    weights = {"flows": ["ingress"], "messages": ["put", "delete"], "key_exprs": [Keys.weights_of_every_run()]}
+    return {"enabled": True, "default_permission": "allow",
+            "rules": [{"id": "weights-denied", "permission": "deny", **weights},
+                      {"id": "weights-allowed", "permission": "allow", **weights}],
+            "subjects": [{"id": "every-session"},
+                         {"id": "weights-publishers", "usernames": list(t.weights_publishers)}],
+            "policies": [{"rules": ["weights-denied"], "subjects": ["every-session"]},
+                         {"rules": ["weights-allowed"], "subjects": ["weights-publishers"]}]}
+
+
+def _dictionary_users(path: str) -> set[str]:
+    """User names of a Zenoh usrpwd dictionary (lines of user:password)."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError as e:
+        raise ConfigError(f"transport.auth_dictionary_file={path!r}: cannot read it ({e})") from None
+    return {line.split(":", 1)[0] for line in lines if ":" in line}
 
 
 def _password(path: str) -> str:
@@ -88,13 +125,19 @@ def check_segment(name: str, what: str) -> str:
 class Keys:
     """Key expressions of one run; the one place their layout is written down."""
     run: str
+    _ROOT, _WEIGHTS = "sesa", "learner/weights"  # class attributes, not fields
 
     def __post_init__(self):
         check_segment(self.run, "run name")
 
     @property
     def prefix(self) -> str:
-        return f"sesa/{self.run}"
+        return f"{self._ROOT}/{self.run}"
+
+    @classmethod
+    def weights_of_every_run(cls) -> str:
+        """`weights` of any run: the pattern the router's access control guards (transport.weights_publishers)."""
+        return f"{cls._ROOT}/*/{cls._WEIGHTS}"
 
     def transitions(self, actor: str = "*") -> str:
         return f"{self.prefix}/replay/insert/{actor}"
@@ -120,7 +163,7 @@ class Keys:
 
     @property
     def weights(self) -> str:
-        return f"{self.prefix}/learner/weights"
+        return f"{self.prefix}/{self._WEIGHTS}"
 
     def stats(self, service: str = "*") -> str:
         return f"{self.prefix}/stats/{service}"

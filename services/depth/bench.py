@@ -139,7 +139,7 @@ def _start_server(cfg: Config, endpoint: str, overrides: list[str]) -> subproces
 def _depth_overrides(cfg: Config) -> list[str]:
     d = cfg.depth
     return [f"depth.{k}={getattr(d, k)}" for k in ("max_batch", "max_wait_ms", "queue_frames", "model", "device",
-                                                   "precision", "memory_format", "threads")] + \
+                                                   "precision", "memory_format", "server_threads")] + \
         ([f"depth.model_path={d.model_path}"] if d.model_path else [])
 
 
@@ -163,7 +163,7 @@ def run_depth_bench(cfg: Config, clients: tuple[int, ...] = (1, 2, 4), seconds: 
     spec, keys = make_spec(cfg.sim), Keys(cfg.run.name)
     res: dict = {"image_size": image_size, "frames_per_request": frames, "inflight_per_client": inflight,
                  "max_batch": cfg.depth.max_batch, "max_wait_ms": cfg.depth.max_wait_ms, "model": cfg.depth.model,
-                 "threads": cfg.depth.threads, "on": {}, "off": {},
+                 "threads": cfg.depth.server_threads, "on": {}, "off": {},
                  "runtime": resolve_runtime(cfg.depth.device, cfg.depth.precision, cfg.depth.memory_format).describe()}
     res["bare"] = _bare_rates(cfg, sorted({1, frames, cfg.depth.max_batch}), min(seconds, 3.0))
     log("bare model: " + ", ".join(f"{k} {v:.0f} frames/s" for k, v in res["bare"].items()))
@@ -223,9 +223,9 @@ if __name__ == "__main__":  # the bare-model measurement: BATCHES SECONDS [secti
     from common.config import load_config
 
     _cfg = load_config("default", sys.argv[3:])
-    if _cfg.depth.threads:
+    if _cfg.depth.server_threads:
         import torch
 
-        torch.set_num_threads(_cfg.depth.threads)
+        torch.set_num_threads(_cfg.depth.server_threads)
     _rgb = _frames(_cfg, 64)  # real frames: the cost of a conv does not depend on them, denormals might
     print(json.dumps({f"batch_{b}": bare_rate(_cfg, _rgb, int(b), float(sys.argv[2])) for b in sys.argv[1].split(",")}))

@@ -273,8 +273,8 @@ def make_predict(cfg: Config) -> tuple[PredictFn, bool, str]:
     from services.depth.model import shipped_predictor, torchscript_predictor
 
     torch.set_flush_denormal(True)
-    if d.threads:
-        torch.set_num_threads(d.threads)
+    if d.server_threads:
+        torch.set_num_threads(d.server_threads)
     runtime = resolve_runtime(d.device, d.precision, d.memory_format, what="depth")
     if d.model == "torchscript":
         if not d.model_path:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.config import ConfigError, TransportConfig, load_config
-from common.transport import Keys, free_port, open_session
+from common.transport import Keys, free_port, open_session, reliable_publisher
 from services.launcher import start_router
 from services.replay.client import ReplayClient, TransitionWriter
 from services.replay.server import ReplayServer, ZenohReplay
@@ -140,3 +140,61 @@ def test_the_run_router_applies_the_run_authentication(tmp_path):
             open_session(TransportConfig(mode="client", connect=transport.connect)).close()
     finally:
         router.close()
+
+
+def test_only_the_weights_publishers_may_publish_weights_through_the_router(tmp_path):
+    (tmp_path / "accepted.txt").write_text("learner:pw-l\nactor:pw-a\nreplay:pw-r\n")
+    for user in ("learner", "actor", "replay"):
+        (tmp_path / f"{user}.pw").write_text(f"pw-{user[0]}\n")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+
+    def client(user):
+        return TransportConfig(mode="client", connect=[ep], auth_user=user,
+                               auth_password_file=str(tmp_path / f"{user}.pw"))
+
+    router = open_session(TransportConfig(mode="router", listen=[ep], weights_publishers=["learner"],
+                                          auth_dictionary_file=str(tmp_path / "accepted.txt")))
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1"])
+    cfg.transport = client("replay")
+    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
+    replay = ZenohReplay(server, Keys("t"))
+    # A put also reaches the subscribers of its own session without passing the router, so the actor that
+    # listens and the actor that tries to publish are two sessions with the same credentials.
+    learner, actor, rogue = (open_session(client(u)) for u in ("learner", "actor", "actor"))
+    got = []
+    sub = actor.declare_subscriber(Keys("t").weights, lambda s: got.append((str(s.kind), s.payload.to_bytes())))
+    try:
+        time.sleep(0.5)
+        publisher = reliable_publisher(learner, Keys("t").weights)
+        publisher.put(b"v1")
+        rogue.put(Keys("t").weights, b"v999")
+        rogue.delete(Keys("t").weights)
+        publisher.put(b"v2")
+        deadline = time.monotonic() + 5
+        while len(got) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # time for anything else to arrive
+        assert [payload for _, payload in got] == [b"v1", b"v2"] and all("PUT" in kind for kind, _ in got)
+        # The rest of the data plane is untouched for the actor: inserts, acks, sampling.
+        assert send_chunks(TransitionWriter(rogue, Keys("t"), SPEC, "a0"), range(2))
+        assert ReplayClient(rogue, Keys("t"), SPEC, timeout_s=5).sample(4)["frames"].shape == (4, 5, 16, 16)
+        assert server.stats()["agent_rows_total"] == 20
+    finally:
+        sub.undeclare()
+        for s in (rogue, actor, learner):
+            s.close()
+        replay.close()
+        router.close()
+
+
+def test_weights_publishers_settings_are_checked(tmp_path):
+    with pytest.raises(ConfigError, match="auth_dictionary_file"):
+        load_config(None, ["transport.weights_publishers=[learner]"])
+    (tmp_path / "accepted.txt").write_text("learner:pw\n")
+    with pytest.raises(ConfigError, match="non-empty"):
+        load_config(None, ["transport.weights_publishers=['']",
+                           f"transport.auth_dictionary_file={tmp_path / 'accepted.txt'}"])
+    with pytest.raises(ConfigError, match="'lerner' not in"):  # a typo would silence the learner
+        open_session(TransportConfig(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"],
+                                     weights_publishers=["lerner"],
+                                     auth_dictionary_file=str(tmp_path / "accepted.txt")))

@@ -246,7 +246,7 @@ def test_served_depth_source_drives_the_env_wrapper(served):
 
 def test_service_entry_point_serves_and_stops_on_sigterm(zenoh_router, frames):
     ep = zenoh_router.connect[0]
-    proc = subprocess.Popen([sys.executable, "-m", "services.depth", "run.name=t", "depth.threads=1",
+    proc = subprocess.Popen([sys.executable, "-m", "services.depth", "run.name=t", "depth.server_threads=1",
                              f"sim.image_size={N}", "transport.mode=client", f"transport.connect=[{ep}]"],
                             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
