@@ -124,6 +124,9 @@ class LearnerConfig:
                          choices=("auto", "fp32", "bf16"))
     memory_format: str = opt("auto", "conv tensor layout: auto = channels_last on CPU and with bf16, "
                              "contiguous for CUDA fp32", choices=("auto", "contiguous", "channels_last"))
+    threads: int = opt(0, "torch intra-op threads of the learner (0 = as the process has it: torch's default "
+                       "standalone, 1 under Ray, which sets OMP_NUM_THREADS=1); on a node of its own, its cores",
+                       lo=0, hi=1024)
     checkpoint_keep: int = opt(2, "checkpoints kept on disk; older ones are deleted after a good save",
                                lo=1, hi=1000)
     checkpoint_every: int = opt(1000, "updates between checkpoints (0 = only on SIGTERM and at the end)",

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 import zenoh
 
 from common import metrics as M
@@ -70,6 +71,8 @@ class Learner:
     def __init__(self, cfg: Config, source: BatchSource, publish, metrics: M.Metrics | None = None):
         self.cfg, self.source, self.publish = cfg, source, publish
         self.metrics = metrics or M.Metrics("learner", cfg.run.name)
+        if cfg.learner.threads:
+            torch.set_num_threads(cfg.learner.threads)
         self.state = make_learner_state(make_spec(cfg.sim), cfg.learner, seed=cfg.run.seed)
         self.timer = StageTimer(self.state.runtime.device)
         path, _ = restore_latest(checkpoint_dir(cfg), self.state)

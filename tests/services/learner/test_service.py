@@ -94,3 +94,18 @@ def test_service_over_zenoh_broadcasts_weights_and_checkpoints_on_sigterm(zenoh_
         sub.undeclare()
         session.close()
         replay.close()
+
+
+def test_learner_threads_sets_the_torch_thread_count(tmp_path):
+    import torch
+
+    before = torch.get_num_threads()
+    want = 1 if before > 1 else 2
+    cfg = config(tmp_path, f"learner.threads={want}", "learner.max_updates=1")
+    source = BatchSource(LocalReplayClient(filled_server(cfg)), cfg.learner.batch_size, depth=1)
+    try:
+        Learner(cfg, source, lambda st: st.step).run(threading.Event())
+        assert torch.get_num_threads() == want
+    finally:
+        source.close()
+        torch.set_num_threads(before)
