@@ -70,8 +70,9 @@ class SimConfig:
     lidar_beams: int = opt(24, "beams of the simulated cheap 2D LiDAR over 360 degrees", lo=1, hi=1440)
     lidar_range_m: float = opt(3.5, "LiDAR max range in metres (returned when there is no echo)", lo=0.2, hi=50.0)
     frame_stack: int = opt(4, "depth maps stacked into the state S_t (paper: 4)", lo=1, hi=16)
-    depth_source: str = opt("oracle", "where the policy's depth maps come from: the renderer or the depth model",
-                            choices=("oracle", "model"))
+    depth_source: str = opt("oracle", "where the policy's depth maps come from: the depth model (the paper's "
+                            "setting; the default and paper presets) or the renderer (oracle: the ablation, "
+                            "and the tests' fast path)", choices=("oracle", "model"))
 
     def check(self) -> None:
         if self.obstacles_min > self.obstacles_max:

@@ -1,8 +1,6 @@
 # docker compose preset: the default run, its services in containers of their own
 # (docker-compose.yml). Paths are the compose volumes; Zenoh goes through the `zenoh` router.
 extends: default
-sim:
-  depth_source: model    # the paper's setting: the policy sees the depth service's maps
 transport:
   mode: client
   connect: ["tcp/zenoh:7447"]

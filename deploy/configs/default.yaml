@@ -3,6 +3,7 @@ run:
   name: default
 sim:
   image_size: 32
+  depth_source: model        # the paper's setting: the policy sees the depth model's maps (oracle = ablation)
 expert:
   out: data/expert-default
 learner:                     # CPU-sized networks (paper sizes: `--preset paper`)

@@ -1,6 +1,7 @@
 # Paper-sized preset: 64x64 depth stacks and Table I hyperparameters, for a GPU learner.
 sim:
   image_size: 64
+  depth_source: model
   frame_stack: 4
   max_episode_steps: 500
 learner:

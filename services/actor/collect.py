@@ -66,8 +66,10 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
     t0 = time.perf_counter()
     meta = {"source": "expert", "run_seed": cfg.run.seed, "sim": to_dict(cfg.sim), "expert": to_dict(cfg.expert)}
     meta["expert"].pop("out")  # where it is written is not what it is
+    meta["sim"].pop("depth_source")  # the stored depth is ground truth, whichever source the policy will see
     if (Path(out) / MANIFEST).exists() and not overwrite:
         manifest = read_manifest(out, make_spec(cfg.sim))
+        manifest["meta"].get("sim", {}).pop("depth_source", None)  # data sets written before it was left out
         if manifest["meta"] == meta and manifest["episode_count"] == episodes:
             return {**_summary(manifest["episodes"]), "reused": str(out), "seconds": 0.0}
         raise FileExistsError(f"{out} holds {manifest['episode_count']} episodes that are not these "

@@ -2,6 +2,8 @@
 
 import csv
 
+from common.config import load_config
+from services.actor.evaluate_checkpoint import evaluate_checkpoint
 from services.launcher import prepare, train
 
 
@@ -24,3 +26,9 @@ def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
     resumed = train(prepare("tiny", ["train.total_env_steps=3000"], resume=str(run)))
     assert resumed["env_steps"] >= 3000 and resumed["updates"] > out["updates"]  # the learner went on
     assert resumed["rows_stored"] == resumed["rows_sent"] + out["rows_sent"]  # replay restored its snapshot
+
+    # `sesa eval` on the saved policy, with the renderer's depth and with the depth model in-process
+    ckpt = max((run / "learner").glob("ckpt-*.sesa"))
+    for source in ("oracle", "model"):
+        ev = evaluate_checkpoint(load_config(run / "config.yaml", [f"sim.depth_source={source}"]), ckpt, episodes=1)
+        assert ev["depth_source"] == source and ev["step"] > 0 and 0.0 <= ev["success_rate"] <= 1.0
