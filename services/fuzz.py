@@ -120,10 +120,12 @@ def make_attack(cfg: Config, n: int, kinds=KINDS, seed: int = 7) -> dict[str, li
 
 
 def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate: float,
-           seconds: float | None = None, replies: dict[str, int] | None = None) -> int:
+           seconds: float | None = None, replies: dict[str, int] | None = None,
+           unanswered: list[tuple[str, int]] | None = None) -> int:
     """Send `bad` round-robin over its kinds at `rate` messages/s: each list once, or cycled for
     `seconds`. Publishers are reliable and blocking (every message reaches its endpoint); at most
-    64 queries are in flight, and every reply is counted in `replies`. Returns messages sent."""
+    64 queries are in flight, every reply is counted in `replies`, and each query that got none
+    (timed out, or lost on the way) is listed in `unanswered` as (kind, index). Returns messages sent."""
     pubs = {k: reliable_publisher(session, key) for k, key in
             (("transitions", keys.transitions("fuzz")), ("priorities", keys.priorities), ("weights", keys.weights))
             if k in bad}
@@ -136,8 +138,11 @@ def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate
         # Replies are read from each query's channel on this thread: a Python callback per reply,
         # run on Zenoh's own threads, costs the attacker half again as much CPU per query.
         while (item := pending.get()) is not None:
-            kind, channel = item
-            replies[kind] = replies.get(kind, 0) + sum(1 for _ in channel)
+            kind, i, channel = item
+            got = sum(1 for _ in channel)
+            replies[kind] = replies.get(kind, 0) + got
+            if not got and unanswered is not None:
+                unanswered.append((kind, i))
             inflight.release()
 
     reader = threading.Thread(target=read_replies, daemon=True)
@@ -151,7 +156,7 @@ def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate
             pubs[kind].put(bad[kind][i])
         else:
             inflight.acquire()
-            pending.put((kind, queriers[kind].get(payload=bad[kind][i])))
+            pending.put((kind, i, queriers[kind].get(payload=bad[kind][i])))
         ahead = t0 + (n + 1) / rate - time.monotonic()
         if ahead > 0:
             time.sleep(ahead)
