@@ -7,7 +7,7 @@ from common.sim.bench import run_env_bench
 
 
 def test_bench_reports_consistent_costs():
-    out = run_env_bench(SimConfig(image_size=32), steps=150, repeats=1)
+    out = run_env_bench(SimConfig(image_size=32), steps=300, repeats=3)  # medians: one preemption does not flip them
     assert {"steps_per_s", "step_ms", "render_ms", "physics_ms", "reset_ms", "step_to_render"} <= set(out)
     assert 0 < out["physics_ms"] < out["step_ms"]
     assert 0 < out["render_ms"] < out["step_ms"]  # a full step contains one render
