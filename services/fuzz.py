@@ -27,7 +27,13 @@ from common.transport import Keys, open_session, reliable_publisher
 from common.wire import STEP_FIRST, SCHEMA_VERSION, WireError, decode, encode, make_schemas
 
 KINDS = ("transitions", "sample_request", "priorities", "depth_request", "weights")
-QUERIES = ("sample_request", "depth_request")
+QUERIES = ("sample_request", "depth_request")  # the kinds sent as queries; the others are published
+
+
+def endpoint_key(keys: Keys, kind: str) -> str:
+    """The key expression a message of `kind` is sent to."""
+    return {"transitions": keys.transitions("fuzz"), "priorities": keys.priorities, "weights": keys.weights,
+            "sample_request": keys.sample, "depth_request": keys.depth}[kind]
 
 
 def valid_messages(cfg: Config) -> dict[str, bytes]:
@@ -126,11 +132,8 @@ def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate
     `seconds`. Publishers are reliable and blocking (every message reaches its endpoint); at most
     64 queries are in flight, every reply is counted in `replies`, and each query that got none
     (timed out, or lost on the way) is listed in `unanswered` as (kind, index). Returns messages sent."""
-    pubs = {k: reliable_publisher(session, key) for k, key in
-            (("transitions", keys.transitions("fuzz")), ("priorities", keys.priorities), ("weights", keys.weights))
-            if k in bad}
-    queriers = {k: session.declare_querier(key, timeout=10.0) for k, key in
-                (("sample_request", keys.sample), ("depth_request", keys.depth)) if k in bad}
+    pubs = {k: reliable_publisher(session, endpoint_key(keys, k)) for k in bad if k not in QUERIES}
+    queriers = {k: session.declare_querier(endpoint_key(keys, k), timeout=10.0) for k in bad if k in QUERIES}
     replies = replies if replies is not None else {}
     inflight, pending = threading.Semaphore(64), queue.SimpleQueue()
 

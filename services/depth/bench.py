@@ -222,10 +222,6 @@ def format_bench(res: dict) -> str:
 if __name__ == "__main__":  # the bare-model measurement: BATCHES SECONDS [section.key=value ...]
     from common.config import load_config
 
-    _cfg = load_config("default", sys.argv[3:])
-    if _cfg.depth.server_threads:
-        import torch
-
-        torch.set_num_threads(_cfg.depth.server_threads)
+    _cfg = load_config("default", sys.argv[3:])  # make_predict sets the server's thread count
     _rgb = _frames(_cfg, 64)  # real frames: the cost of a conv does not depend on them, denormals might
     print(json.dumps({f"batch_{b}": bare_rate(_cfg, _rgb, int(b), float(sys.argv[2])) for b in sys.argv[1].split(",")}))

@@ -50,13 +50,18 @@ def _tls(pki, mode, name, ep, ca="ca", listen=False):
                            tls_key=str(pki / f"{name}.key"), tls_mutual=True)
 
 
+def _replay_server(transport: TransportConfig) -> tuple[ReplayServer, ZenohReplay]:
+    """A replay server of run "t" (16x16, no expert data) on `transport`."""
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1"])
+    cfg.transport = transport
+    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
+    return server, ZenohReplay(server, Keys("t"))
+
+
 def test_replay_over_mutual_tls_and_a_stranger_is_refused(pki):
     ep = f"tls/127.0.0.1:{free_port()}"
     router = open_session(_tls(pki, "router", "router", ep, listen=True))
-    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1"])
-    cfg.transport = _tls(pki, "client", "replay", ep)
-    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
-    replay = ZenohReplay(server, Keys("t"))
+    server, replay = _replay_server(_tls(pki, "client", "replay", ep))
     session = open_session(_tls(pki, "client", "learner", ep))
     try:
         time.sleep(0.5)
@@ -96,10 +101,7 @@ def test_replay_with_user_password_authentication_and_a_stranger_is_refused(tmp_
 
     router = open_session(TransportConfig(mode="router", listen=[ep],
                                           auth_dictionary_file=str(tmp_path / "accepted.txt")))
-    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1"])
-    cfg.transport = client("replay", "s3cret-r")
-    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
-    replay = ZenohReplay(server, Keys("t"))
+    server, replay = _replay_server(client("replay", "s3cret-r"))
     session = open_session(client("learner", "s3cret-l"))
     try:
         time.sleep(0.5)
@@ -154,10 +156,7 @@ def test_only_the_weights_publishers_may_publish_weights_through_the_router(tmp_
 
     router = open_session(TransportConfig(mode="router", listen=[ep], weights_publishers=["learner"],
                                           auth_dictionary_file=str(tmp_path / "accepted.txt")))
-    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1"])
-    cfg.transport = client("replay")
-    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
-    replay = ZenohReplay(server, Keys("t"))
+    server, replay = _replay_server(client("replay"))
     # A put also reaches the subscribers of its own session without passing the router, so the actor that
     # listens and the actor that tries to publish are two sessions with the same credentials.
     learner, actor, rogue = (open_session(client(u)) for u in ("learner", "actor", "actor"))

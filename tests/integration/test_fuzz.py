@@ -11,7 +11,7 @@ import ray
 
 from common.config import TransportConfig
 from common.transport import Keys, open_session
-from services.fuzz import attack, make_attack
+from services.fuzz import attack, endpoint_key, make_attack
 from services.launcher import prepare, running
 
 N = 10_000
@@ -54,9 +54,8 @@ def test_ten_thousand_bad_messages_per_endpoint_while_a_run_goes_on(tmp_path):
         # 10,000 depth rejects).
         assert len(unanswered) <= 10, unanswered
         for kind, i in unanswered:
-            key = keys.sample if kind == "sample_request" else keys.depth
             for _ in range(3):
-                if got := sum(1 for _ in session.get(key, payload=bad[kind][i], timeout=10.0)):
+                if got := sum(1 for _ in session.get(endpoint_key(keys, kind), payload=bad[kind][i], timeout=10.0)):
                     replies[kind] += got
                     break
         deadline = time.monotonic() + 30
