@@ -108,6 +108,19 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
                                      reliability=zenoh.Reliability.RELIABLE)
 
 
+# Queries block rather than drop: Zenoh's default drops a message that waits over 1 ms for a full
+# queue (a lagging receiver), and each loss costs its caller a whole timeout. (Replies cannot be
+# set: zenoh 1.10 ignores `Query.reply(congestion_control=...)`, deprecated.)
+def request(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: float) -> bytes | None:
+    """One query out, blocking; the first reply's bytes, or None when none came in `timeout_s`
+    (Zenoh's own "Timeout" error reply is not an answer)."""
+    for reply in session.get(key, payload=payload, timeout=timeout_s,
+                             congestion_control=zenoh.CongestionControl.BLOCK):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+    return None
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A port free on `host` right now (for embedded routers, tests and benchmarks)."""
     with socket.socket() as s:

@@ -12,6 +12,7 @@
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
+    sesa compare        RUN_DIR [RUN_DIR ...] [--out PATH] [--goal 0.8]
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
 
@@ -118,6 +119,17 @@ def _cmd_bench_depth(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace, cfg: Config) -> int:
+    from services.plots import compare_runs
+
+    try:
+        print(json.dumps(compare_runs(args.runs, args.out, args.goal)))
+    except (FileNotFoundError, ValueError) as e:
+        print(f"sesa compare: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _cmd_depth_make_data(args: argparse.Namespace, cfg: Config) -> int:
     from services.depth.data import make_data
 
@@ -216,9 +228,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = bsub.add_parser("fuzz", help="env steps/s of a run under a flood of bad messages against clean "
                         "windows in between, per endpoint and all at once, with the extra CPU per process")
-    p.add_argument("--rate", type=float, default=1000.0, help="bad messages/s, over the endpoints attacked")
+    p.add_argument("--rate", type=float, default=500.0, help="bad messages/s, over the endpoints attacked")
     p.add_argument("--seconds", type=float, default=10.0, help="seconds of each clean and each attack window")
-    p.add_argument("--rounds", type=int, default=3, help="clean/attack pairs per plan; the median ratio is reported")
+    p.add_argument("--rounds", type=int, default=3,
+                   help="attack windows per plan, each between two clean ones; the median ratio is reported")
     p.add_argument("--kinds", default=",".join(KINDS),
                    help="comma list of endpoints to attack one at a time before all at once ('' for only all)")
     _config_args(p)
@@ -244,6 +257,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", choices=("train", "val", "test"), help="data split to evaluate on")
     _config_args(p)
     p.set_defaults(func=_cmd_depth_eval)
+
+    p = sub.add_parser("compare", help="evaluation curves of several runs on one PNG, with a CSV row per run")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories (each with eval.csv, config.yaml)")
+    p.add_argument("--out", default="docs/training/compare", help="output path without suffix: PATH.png, PATH.csv")
+    p.add_argument("--goal", type=float, default=0.8, help="success rate whose first evaluation is reported")
+    p.set_defaults(func=_cmd_compare, preset="default", overrides=[])
 
     p = sub.add_parser("config", help="show the resolved config, or list every option")
     p.add_argument("what", choices=("show", "help"), help="show: resolved YAML; help: every option")

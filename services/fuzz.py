@@ -129,12 +129,16 @@ def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate
            seconds: float | None = None, replies: dict[str, int] | None = None,
            unanswered: list[tuple[str, int]] | None = None) -> int:
     """Send `bad` round-robin over its kinds at `rate` messages/s: each list once, or cycled for
-    `seconds`. Publishers are reliable and blocking (every message reaches its endpoint); at most
-    64 queries are in flight, every reply is counted in `replies`, and each query that got none
-    (timed out, or lost on the way) is listed in `unanswered` as (kind, index). Returns messages sent."""
+    `seconds`. Publishers and queriers block rather than drop (every message reaches its endpoint).
+    With `replies` (a dict), at most 64 queries are in flight, every server reply is counted there,
+    and each query that got none (timed out) is listed in `unanswered` as (kind, index); without,
+    replies are not read (a flood does not wait for answers, and reading them is the attacker's
+    own CPU, on the machine it attacks in the bench). Returns messages sent."""
     pubs = {k: reliable_publisher(session, endpoint_key(keys, k)) for k in bad if k not in QUERIES}
-    queriers = {k: session.declare_querier(endpoint_key(keys, k), timeout=10.0) for k in bad if k in QUERIES}
-    replies = replies if replies is not None else {}
+    queriers = {k: session.declare_querier(endpoint_key(keys, k), timeout=10.0,
+                                           congestion_control=zenoh.CongestionControl.BLOCK)
+                for k in bad if k in QUERIES}
+    counting = replies is not None
     inflight, pending = threading.Semaphore(64), queue.SimpleQueue()
 
     def read_replies():
@@ -142,14 +146,15 @@ def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate
         # run on Zenoh's own threads, costs the attacker half again as much CPU per query.
         while (item := pending.get()) is not None:
             kind, i, channel = item
-            got = sum(1 for _ in channel)
+            got = sum(r.ok is not None for r in channel)  # a timeout is an error reply of Zenoh's own
             replies[kind] = replies.get(kind, 0) + got
             if not got and unanswered is not None:
                 unanswered.append((kind, i))
             inflight.release()
 
     reader = threading.Thread(target=read_replies, daemon=True)
-    reader.start()
+    if counting:
+        reader.start()
     kinds, length = list(bad), min(len(v) for v in bad.values())
     total = len(kinds) * length if seconds is None else int(seconds * rate)
     t0 = time.monotonic()
@@ -157,14 +162,17 @@ def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate
         kind, i = kinds[n % len(kinds)], (n // len(kinds)) % length
         if kind in pubs:
             pubs[kind].put(bad[kind][i])
-        else:
+        elif counting:
             inflight.acquire()
             pending.put((kind, i, queriers[kind].get(payload=bad[kind][i])))
+        else:
+            queriers[kind].get(payload=bad[kind][i])  # its replies go to a channel nobody reads
         ahead = t0 + (n + 1) / rate - time.monotonic()
         if ahead > 0:
             time.sleep(ahead)
-    pending.put(None)
-    reader.join()  # every query answered (or timed out)
+    if counting:
+        pending.put(None)
+        reader.join()  # every query answered (or timed out)
     for d in (*pubs.values(), *queriers.values()):
         d.undeclare()
     return total
@@ -213,9 +221,10 @@ def _attacker(conn, cfg_dict: dict, connect: list[str], per_kind: int, rate: flo
 
 
 def run_fuzz_bench(cfg: Config, rate: float, seconds: float, rounds: int, kinds: list[str]) -> dict:
-    """For each of `kinds` (and "all": every kind at once), `rounds` pairs of a clean window and
-    an attack window of `seconds` at `rate` messages/s; the median ratio of env steps/s, and the
-    extra CPU each process spent under attack (median over rounds, in cores)."""
+    """For each of `kinds` (and "all": every kind at once), `rounds` attack windows of `seconds` at
+    `rate` messages/s, each between two clean windows; the median ratio of env steps/s under attack
+    to the mean of the clean windows on either side, and the extra CPU each process spent under
+    attack (median over rounds, in cores)."""
     import multiprocessing
 
     import ray
@@ -252,11 +261,14 @@ def run_fuzz_bench(cfg: Config, rate: float, seconds: float, rounds: int, kinds:
 
             for name, plan in plans.items():
                 ratios, extra = [], []
-                for _ in range(rounds):
-                    clean = _window(run, pids, seconds)
+                clean = [_window(run, pids, seconds)]
+                for _ in range(rounds):  # each attack window against the clean ones on both sides (drift cancels)
                     under = _window(run, pids, seconds, attack_window)
-                    ratios.append(under["steps_per_s"] / clean["steps_per_s"])
-                    extra.append({k: under["cpu"][k] - clean["cpu"][k] for k in clean["cpu"]})
+                    clean.append(_window(run, pids, seconds))
+                    around = clean[-2:]
+                    ratios.append(under["steps_per_s"] / statistics.mean(c["steps_per_s"] for c in around))
+                    extra.append({k: under["cpu"][k] - statistics.mean(c["cpu"][k] for c in around)
+                                  for k in under["cpu"]})
                 cores = {k: round(statistics.median(e[k] for e in extra), 3) for k in extra[0]}
                 result["kinds"][name] = {"ratio_median": round(statistics.median(ratios), 3),
                                          "ratios": [round(r, 3) for r in ratios], "extra_cpu_cores": cores}

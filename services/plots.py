@@ -48,3 +48,49 @@ def plot_run(run_dir: str | Path) -> list[Path]:
         fig.savefig(out[-1], dpi=110)
         plt.close(fig)
     return out
+
+
+def _label(run_dir: Path) -> str:
+    import yaml
+
+    cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) if (run_dir / "config.yaml").exists() else {}
+    variant = cfg.get("learner", {}).get("variant", "?")
+    return f"{run_dir.name} ({variant}, {cfg.get('sim', {}).get('depth_source', '?')} depth)"
+
+
+def compare_runs(run_dirs: list[str | Path], out: str | Path, goal: float = 0.8) -> dict:
+    """Evaluation curves of several runs on one figure (`out`.png) and one row per run (`out`.csv):
+    env steps and minutes to the first evaluation with success >= `goal`, best and last-5 success."""
+    out = Path(out)
+    rows = []
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for d in map(Path, run_dirs):
+        if not (d / "eval.csv").exists():
+            raise FileNotFoundError(f"{d}: no eval.csv (is it a run directory?)")
+        ev, label = _rows(d / "eval.csv"), _label(d)
+        if not ev:
+            raise ValueError(f"{d / 'eval.csv'}: no evaluations")
+        for ax, key in ((a1, "mean_return"), (a2, "success_rate")):
+            ax.plot([r["env_steps"] for r in ev], [r[key] for r in ev], marker="o", ms=3, label=label)
+        first = next((r for r in ev if r["success_rate"] >= goal), None)
+        last = ev[-5:]
+        rows.append({"run": label, "evaluations": len(ev), "env_steps_to_goal": first and int(first["env_steps"]),
+                     "minutes_to_goal": first and round(first["wall_s"] / 60, 1),
+                     "best_success": max(r["success_rate"] for r in ev),
+                     "last5_success": round(sum(r["success_rate"] for r in last) / len(last), 3),
+                     "last_env_steps": int(ev[-1]["env_steps"])})
+    a1.set(xlabel="env steps", ylabel="test reward (mean of episodes)", title="Test reward")
+    a2.set(xlabel="env steps", ylabel="success rate", ylim=(-0.05, 1.05), title="Evaluation success")
+    a2.axhline(goal, color="grey", ls=":", lw=1)
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    a2.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out.with_suffix(".png"), dpi=110)
+    plt.close(fig)
+    with open(out.with_suffix(".csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return {"png": str(out.with_suffix(".png")), "csv": str(out.with_suffix(".csv")), "runs": rows}

@@ -183,6 +183,7 @@ class RolloutWorker:
                 "weight_version": self.version, "rows_sent": self.rows_sent,
                 "next_seq": self.writer.next_seq, "acked": self.writer.acked, "resent": self.writer.resent,
                 "weights_rejected": self.weights.rejects.total if self.weights is not None else 0,
+                "weights_overflows": self.weights.overflows if self.weights is not None else 0,
                 **{f"{k}_rate": v / max(1, episodes) for k, v in self.outcomes.items()}}
 
     def close(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 import time
 
 import numpy as np
@@ -16,6 +17,7 @@ from common.wire import RejectLog, WireError, decode, make_schemas
 
 log = logging.getLogger("sesa.actor")
 QUEUE = 256  # weights messages Zenoh holds for the actor between two reads (then the oldest go)
+POLL_S = 0.01  # the reader's pause when the ring is empty
 
 
 class WeightsListener:
@@ -24,11 +26,14 @@ class WeightsListener:
     Anything else (wrong variant or shapes, older version, bad bytes) is counted and ignored:
     an actor keeps acting with the last good weights.
 
-    Messages wait in Zenoh's own ring buffer and are read on the actor's thread (`apply_newer`),
-    not in a callback: a Python callback needs the interpreter lock, which the env loop holds, so
-    a flood of weights would stall the session's receive path, and the depth replies behind it.
-    The ring never blocks the sender: an actor that is not stepping (waiting for acks) drops the
-    oldest unread messages, and only the newest weights matter.
+    Messages wait in Zenoh's own ring buffer and are read by a thread of ours, not in a Zenoh
+    callback: a Python callback needs the interpreter lock, which the env loop holds, so a flood of
+    weights would stall the session's receive path, and the depth replies behind it. The ring never
+    blocks the sender; the thread reads it while the actor waits (depth replies, acks), so the
+    ring fills only if the thread is starved for QUEUE messages' time. A read that finds the ring
+    full counts an `overflows` (the oldest unread may be gone; only the newest weights matter).
+    The thread polls (`try_recv`): undeclaring a subscriber while another thread waits in its
+    blocking `recv` aborts the process (zenoh 1.10: "Already borrowed").
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, policy: Policy, variant: str,
@@ -37,12 +42,28 @@ class WeightsListener:
         self.variant, self.max_bytes, self.metrics = variant, max_bytes, metrics
         self.shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
         self.rejects = RejectLog(log, "weights")
-        self._latest: tuple[int, dict[str, np.ndarray], float] | None = None
+        self.overflows = 0
+        self._latest: tuple[int, dict[str, np.ndarray], float] | None = None  # swapped whole: no lock
         self._sub = session.declare_subscriber(keys.weights, zenoh.handlers.RingChannel(QUEUE))
+        self._stop = threading.Event()
+        self._reader = threading.Thread(target=self._read, name="weights-reader", daemon=True)
+        self._reader.start()
 
-    def _drain(self) -> None:
-        while (sample := self._sub.try_recv()) is not None:
-            self._take(sample.payload.to_bytes())
+    def _read(self) -> None:
+        logged = -float("inf")
+        while not self._stop.is_set():
+            n = 0
+            while (sample := self._sub.try_recv()) is not None:
+                self._take(sample.payload.to_bytes())
+                n += 1
+            if n >= QUEUE:
+                self.overflows += 1
+                if time.monotonic() - logged >= 10.0:  # at most one line per 10 s in a flood
+                    logged = time.monotonic()
+                    log.warning("weights: %d messages unread at once, the oldest may have been dropped "
+                                "(%d times so far)", n, self.overflows)
+            if not n:
+                self._stop.wait(POLL_S)
 
     def _take(self, raw: bytes) -> None:
         try:
@@ -62,7 +83,6 @@ class WeightsListener:
 
     def apply_newer(self, policy: Policy, version: int) -> tuple[int, float | None]:
         """Load weights newer than `version` into `policy`; returns (version now, received at)."""
-        self._drain()  # on this thread: everything here is the actor's own, no lock needed
         latest = self._latest
         if latest is None or latest[0] <= version:
             return version, None
@@ -70,4 +90,6 @@ class WeightsListener:
         return latest[0], latest[2]
 
     def close(self) -> None:
+        self._stop.set()
+        self._reader.join()
         self._sub.undeclare()

@@ -32,7 +32,7 @@ import numpy as np
 
 from common.config import Config, TransportConfig
 from common.spec import make_spec
-from common.transport import Keys, free_port, open_session
+from common.transport import Keys, free_port, open_session, request
 
 ROOT = Path(__file__).resolve().parents[2]
 WARMUP_S = 1.0
@@ -148,9 +148,8 @@ def _wait_ready(session, cfg: Config, payload: bytes, proc: subprocess.Popen, ti
     while time.time() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"depth server exited: {proc.stderr.read().decode()[-2000:]}")
-        for reply in session.get(key, payload=payload, timeout=1.0):
-            if reply.ok is not None:
-                return
+        if request(session, key, payload, 1.0) is not None:
+            return
     raise TimeoutError(f"depth server did not answer within {timeout_s}s")
 
 

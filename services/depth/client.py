@@ -27,7 +27,7 @@ import zenoh
 from common.config import Config
 from common.sim.wrappers import DepthSource
 from common.spec import Spec, dequantize_depth, quantize_depth
-from common.transport import Keys
+from common.transport import Keys, request
 from common.wire import WireError, decode, encode, make_schemas
 
 BACKOFF_S = 0.005  # first retry pause; doubles per retry
@@ -119,15 +119,12 @@ class DepthClient:
 
     def query(self, payload: bytes) -> bytes | None:
         """One encoded request out, blocking; the first good reply's bytes, or None on timeout."""
-        for reply in self.session.get(self.key, payload=payload, timeout=self.timeout_s):
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-        return None
+        return request(self.session, self.key, payload, self.timeout_s)
 
     def stats(self) -> dict:
-        for reply in self.session.get(self.keys.stats("depth"), timeout=self.timeout_s):
-            if reply.ok is not None:
-                return decode(self.schemas["stats"], reply.ok.payload.to_bytes())["values"]
+        raw = request(self.session, self.keys.stats("depth"), None, self.timeout_s)
+        if raw is not None:
+            return decode(self.schemas["stats"], raw)["values"]
         raise TimeoutError("no stats reply from the depth server")
 
 

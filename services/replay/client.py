@@ -10,7 +10,7 @@ import numpy as np
 import zenoh
 
 from common.spec import Spec
-from common.transport import Keys, reliable_publisher
+from common.transport import Keys, reliable_publisher, request
 from common.wire import WireError, decode, encode, make_schemas, peek_kind
 
 
@@ -26,11 +26,10 @@ class ReplayClient:
         self.schemas = make_schemas(spec)
         self._prio = reliable_publisher(session, keys.priorities)
 
-    def _query(self, key: str, payload: bytes) -> bytes:
-        for reply in self.session.get(key, payload=payload, timeout=self.timeout_s):
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-        raise TimeoutError(f"no reply from {key} within {self.timeout_s}s")
+    def _query(self, key: str, payload: bytes | None) -> bytes:
+        if (raw := request(self.session, key, payload, self.timeout_s)) is None:
+            raise TimeoutError(f"no reply from {key} within {self.timeout_s}s")
+        return raw
 
     def sample(self, batch_size: int) -> dict[str, np.ndarray]:
         raw = self._query(self.keys.sample, encode(self.schemas["sample_request"], {"batch_size": batch_size}))
@@ -41,7 +40,7 @@ class ReplayClient:
                                                            "priority": np.asarray(priorities, np.float64)}))
 
     def stats(self) -> dict:
-        return decode(self.schemas["stats"], self._query(self.keys.stats("replay"), b""))["values"]
+        return decode(self.schemas["stats"], self._query(self.keys.stats("replay"), None))["values"]
 
     def watermark(self, actor: str) -> int:
         """The highest sequence number of `actor` the server has stored (-1: none)."""
@@ -244,11 +243,8 @@ class TransitionWriter:
         nothing is queued there, what it lacks was lost on the way and is resent; a busy server
         is left to catch up).
         """
-        raw = None
-        for reply in self.session.get(self.keys.watermark, timeout=timeout_s,
-                                      payload=encode(self.schemas["watermark_request"], {"actor": self.actor})):
-            if reply.ok is not None:
-                raw = reply.ok.payload.to_bytes()
+        raw = request(self.session, self.keys.watermark,
+                      encode(self.schemas["watermark_request"], {"actor": self.actor}), timeout_s)
         if raw is None or peek_kind(raw) != "ack":
             return "down"
         ack = decode(self.schemas["ack"], raw, 4096)

@@ -1,0 +1,65 @@
+"""The actor's weights listener: newest good weights kept, bad ones counted, a full ring reported."""
+
+import time
+
+import numpy as np
+
+from common.config import LearnerConfig, SimConfig
+from common.networks import make_policy, policy_params
+from common.spec import make_spec
+from common.transport import Keys, open_session, reliable_publisher
+from common.wire import encode, make_schemas
+from services.actor import weights as W
+
+
+def _until(cond, seconds=5.0):
+    deadline = time.monotonic() + seconds
+    while not cond():
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+
+
+def _setup(zenoh_router):
+    spec, lcfg = make_spec(SimConfig(image_size=32)), LearnerConfig()
+    policy = make_policy(spec, lcfg)
+    session = open_session(zenoh_router)
+    keys = Keys("w")
+    listener = W.WeightsListener(session, keys, spec, policy, lcfg.variant, 1 << 24)
+    pub = reliable_publisher(session, keys.weights)
+    time.sleep(0.2)  # the subscription is known before anything is sent
+    return spec, lcfg, policy, session, listener, pub
+
+
+def test_newest_good_weights_are_applied_and_bad_ones_counted(zenoh_router):
+    spec, lcfg, policy, session, listener, pub = _setup(zenoh_router)
+    schema = make_schemas(spec)["weights"]
+    params = policy_params(make_policy(spec, lcfg))
+    try:
+        for version in (3, 5, 4):  # the older 4 after 5 is ignored
+            pub.put(encode(schema, {"version": version, "variant": lcfg.variant, "params": params}))
+        pub.put(encode(schema, {"version": 9, "variant": "sac", "params": params}))  # not our variant
+        pub.put(b"\x93garbage")
+        _until(lambda: listener.rejects.total == 2 and listener._latest is not None and listener._latest[0] == 5)
+        version, at = listener.apply_newer(policy, 0)
+        assert version == 5 and at is not None
+        assert all(np.array_equal(v.detach().numpy(), params[k]) for k, v in policy.state_dict().items())
+        assert listener.apply_newer(policy, 5) == (5, None)  # nothing newer
+        assert listener.overflows == 0
+    finally:
+        listener.close()
+        session.close()
+
+
+def test_a_full_ring_is_counted_as_an_overflow(zenoh_router, monkeypatch):
+    monkeypatch.setattr(W, "POLL_S", 2.0)  # the reader sleeps while the ring fills
+    spec, lcfg, policy, session, listener, pub = _setup(zenoh_router)
+    try:
+        for i in range(W.QUEUE + 50):
+            pub.put(b"\x93bad" + i.to_bytes(4, "little"))
+        _until(lambda: listener.rejects.total >= W.QUEUE)
+        time.sleep(0.1)
+        assert listener.rejects.total == W.QUEUE  # the 50 oldest went unread
+        assert listener.overflows == 1
+    finally:
+        listener.close()
+        session.close()

@@ -1,0 +1,43 @@
+"""`sesa compare`: several runs' evaluation curves on one PNG, one CSV row per run."""
+
+import csv
+import shutil
+from pathlib import Path
+
+from services.cli import main
+
+DOCS_RUN = Path(__file__).resolve().parents[2] / "docs" / "training" / "cpu-default"
+
+
+def _run(tmp_path: Path, name: str, variant: str, success: list[float]) -> Path:
+    d = tmp_path / name
+    d.mkdir()
+    (d / "config.yaml").write_text(f"learner:\n  variant: {variant}\nsim:\n  depth_source: model\n")
+    with open(d / "eval.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_steps", "updates", "weight_version", "mean_return", "success_rate", "collision_rate",
+                    "mean_path_length_m", "spl", "wall_s"])
+        for i, s in enumerate(success):
+            w.writerow([5000 * (i + 1), 100 * i, 100 * i, 100 * s - 50, s, 1 - s, 2.5, s, 60.0 * (i + 1)])
+    return d
+
+
+def test_compare_writes_a_figure_and_the_first_evaluation_at_the_goal(tmp_path, capsys):
+    real = shutil.copytree(DOCS_RUN, tmp_path / "cpu-default")  # a real run directory as `sesa train` leaves it
+    sac = _run(tmp_path, "cpu-sac", "sac", [0.0, 0.5, 0.8, 0.6, 0.9, 1.0])
+    never = _run(tmp_path, "cpu-sac-norm", "sac_norm", [0.0, 0.1])
+    assert main(["compare", str(real), str(sac), str(never), "--out", str(tmp_path / "cmp")]) == 0
+    assert (tmp_path / "cmp.png").stat().st_size > 10_000
+    with open(tmp_path / "cmp.csv", newline="") as f:
+        rows = {r["run"]: r for r in csv.DictReader(f)}
+    assert rows["cpu-default (sesa, model depth)"]["minutes_to_goal"] == "18.9"  # RESULTS.md's figure
+    r = rows["cpu-sac (sac, model depth)"]
+    assert (r["env_steps_to_goal"], r["minutes_to_goal"], r["best_success"], r["last5_success"]) == \
+        ("15000", "3.0", "1.0", "0.76")
+    assert rows["cpu-sac-norm (sac_norm, model depth)"]["env_steps_to_goal"] == ""  # never reached
+
+
+def test_compare_refuses_a_directory_that_is_not_a_run(tmp_path, capsys):
+    assert main(["compare", str(tmp_path), "--out", str(tmp_path / "cmp")]) == 1
+    assert "no eval.csv" in capsys.readouterr().err
+    assert not (tmp_path / "cmp.png").exists()
