@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus
+.PHONY: setup run test prometheus variants
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -26,3 +26,18 @@ prometheus:
 
 test: setup prometheus
 	$(VENV)/bin/python -m pytest
+
+# The paper's comparison on this machine: the two SAC baselines, VARIANT_MINUTES each, one after
+# another (each run wants both cores), against the SESA-SAC run in docs/training/cpu-default.
+# Each run's config, curves and summary go to docs/training/cpu-<variant>/, and one figure of all
+# three to docs/training/variants.png (with variants.csv).
+VARIANT_MINUTES ?= 20
+variants: setup
+	set -e; mkdir -p runs; for v in sac sac_norm; do \
+		n=cpu-$$(echo $$v | tr _ -); mkdir -p docs/training/$$n; \
+		$(VENV)/bin/sesa train run.name=$$n learner.variant=$$v train.max_minutes=$(VARIANT_MINUTES) > runs/$$n.out; \
+		tail -1 runs/$$n.out > docs/training/$$n/summary.json; \
+		cp runs/$$n/config.yaml runs/$$n/eval.csv runs/$$n/*.png docs/training/$$n/; \
+	done
+	$(VENV)/bin/sesa compare docs/training/cpu-default docs/training/cpu-sac docs/training/cpu-sac-norm \
+		--out docs/training/variants

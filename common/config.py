@@ -267,6 +267,9 @@ class TransportConfig:
     connect: list = opt([], "Zenoh endpoints to connect to, e.g. tcp/127.0.0.1:7447")
     listen: list = opt([], "Zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447")
     max_message_bytes: int = opt(64 * 2**20, "largest wire message accepted, in bytes", lo=1024, hi=2**31 - 1)
+    block_close_s: float = opt(120.0, "how long a send that blocks on a full queue (a stalled receiver: backpressure) "
+                               "waits before Zenoh closes the link, losing what is queued on it (Zenoh's default: "
+                               "5 s); a dead peer is found by its lease, not by this", lo=1.0, hi=86400.0)
     tls_root_ca: str = opt("", "PEM file of the CA that signs the other side's certificate (tls/ endpoints; "
                            "'' = no TLS settings)")
     tls_cert: str = opt("", "PEM certificate of this node, shown when it listens and, with mutual TLS, when it "

@@ -33,6 +33,10 @@ def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps(list(t.connect)))
     conf.insert_json5("listen/endpoints", json.dumps(list(t.listen)))
+    # Backpressure is ours by design (a full replay inbox stalls the senders): with Zenoh's 5 s, a
+    # receiver stalled longer has its link closed and loses what was queued, reliable or not.
+    conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                      str(int(t.block_close_s * 1e6)))
     if t.tls_root_ca:  # tls/ endpoints: this CA authenticates the other side (no system roots)
         tls = {"root_ca_certificate": t.tls_root_ca, "enable_mtls": t.tls_mutual, "verify_name_on_connect": True}
         if t.tls_cert:

@@ -74,10 +74,11 @@ def test_ten_thousand_bad_messages_per_endpoint_while_a_run_goes_on(tmp_path):
               "weights ring overflows": [f["weights_overflows"] for f in final["actors"]],
               "replies": replies, "asked again": len(unanswered)}
     again = sum(kind == "sample_request" for kind, _ in unanswered)  # counted twice if the first one was late
-    assert 3 * N <= counts["replay"] <= 3 * N + again, counts
-    assert counts["depth"] >= N, counts
+    why = str(counts)  # whole: pytest shortens a dict's repr
+    assert 3 * N <= counts["replay"] <= 3 * N + again, why
+    assert counts["depth"] >= N, why
     # every weights message counted, unless the actor's ring overflowed (counted; only the newest matter)
-    assert all(w == N or (w < N and o) for w, o in zip(counts["weights"], counts["weights ring overflows"])), counts
-    assert replies == {"sample_request": N, "depth_request": N}, counts
+    assert all(w == N or (w < N and o) for w, o in zip(counts["weights"], counts["weights ring overflows"])), why
+    assert replies == {"sample_request": N, "depth_request": N}, why
     print(f"\nclean {clean:.0f} env steps/s, under attack {under:.0f} ({under / clean:.2f}) at {RATE} msg/s; {counts}")
     assert under > 0  # the run goes on
