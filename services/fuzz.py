@@ -152,8 +152,8 @@ def attack(session: zenoh.Session, keys: Keys, bad: dict[str, list[bytes]], rate
                 unanswered.append((kind, i))
             inflight.release()
 
-    reader = threading.Thread(target=read_replies, daemon=True)
     if counting:
+        reader = threading.Thread(target=read_replies, daemon=True)
         reader.start()
     kinds, length = list(bad), min(len(v) for v in bad.values())
     total = len(kinds) * length if seconds is None else int(seconds * rate)

@@ -157,7 +157,9 @@ def running(cfg: Config, steps_before: int = 0) -> Iterator[Run]:
     cfg = dataclasses.replace(cfg, transport=transport)
     init_ray(cfg)
     try:
-        yield Run(cfg, steps_before)
+        run = Run(cfg, steps_before)
+        run.router = router  # the driver's Zenoh session (transport events, for tests)
+        yield run
     finally:
         ray.shutdown()
         router.close()

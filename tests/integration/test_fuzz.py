@@ -8,6 +8,7 @@ import threading
 import time
 
 import ray
+import zenoh
 
 from common.config import TransportConfig
 from common.transport import Keys, open_session, request
@@ -42,6 +43,7 @@ def test_ten_thousand_bad_messages_per_endpoint_while_a_run_goes_on(tmp_path):
         for service in ("replay", "depth"):  # the attacker's session sees the services' endpoints first
             while request(session, keys.stats(service), None, 2.0) is None:
                 time.sleep(0.2)
+        links = run.router.info.declare_transport_events_listener()  # a link closed would lose what it held
         replies, unanswered = {"sample_request": 0, "depth_request": 0}, []
         attacker = threading.Thread(target=attack, args=(session, keys, bad, RATE),
                                     kwargs={"replies": replies, "unanswered": unanswered})
@@ -63,6 +65,8 @@ def test_ten_thousand_bad_messages_per_endpoint_while_a_run_goes_on(tmp_path):
             if arrived or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
+        closed = [str(e.transport) for e in iter(links.try_recv, None) if e.kind == zenoh.SampleKind.DELETE]
+        links.undeclare()
         session.close()
         assert [ray.get(h.pid.remote()) for h in (run.replay, run.learner, run.depth)] == pids  # nobody died
         assert all(a["pid"] == b["pid"] for a, b in zip(before["actors"], final["actors"]))
@@ -72,7 +76,7 @@ def test_ten_thousand_bad_messages_per_endpoint_while_a_run_goes_on(tmp_path):
               "weights": [f["weights_rejected"] - b["weights_rejected"] for b, f in zip(before["actors"],
                                                                                      final["actors"])],
               "weights ring overflows": [f["weights_overflows"] for f in final["actors"]],
-              "replies": replies, "asked again": len(unanswered)}
+              "replies": replies, "asked again": len(unanswered), "links closed at the router": closed}
     again = sum(kind == "sample_request" for kind, _ in unanswered)  # counted twice if the first one was late
     why = str(counts)  # whole: pytest shortens a dict's repr
     assert 3 * N <= counts["replay"] <= 3 * N + again, why
