@@ -61,6 +61,8 @@ def _label(run_dir: Path) -> str:
 def compare_runs(run_dirs: list[str | Path], out: str | Path, goal: float = 0.8) -> dict:
     """Evaluation curves of several runs on one figure (`out`.png) and one row per run (`out`.csv):
     env steps and minutes to the first evaluation with success >= `goal`, best and last-5 success."""
+    if not 0.0 < goal <= 1.0:
+        raise ValueError(f"--goal {goal}: a success rate in (0, 1]")
     out = Path(out)
     rows = []
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -84,7 +86,7 @@ def compare_runs(run_dirs: list[str | Path], out: str | Path, goal: float = 0.8)
     a2.axhline(goal, color="grey", ls=":", lw=1)
     for a in (a1, a2):
         a.grid(alpha=0.3)
-    a2.legend(fontsize=7, loc="lower right")
+    a2.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out.with_suffix(".png"), dpi=110)

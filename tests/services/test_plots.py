@@ -41,3 +41,9 @@ def test_compare_refuses_a_directory_that_is_not_a_run(tmp_path, capsys):
     assert main(["compare", str(tmp_path), "--out", str(tmp_path / "cmp")]) == 1
     assert "no eval.csv" in capsys.readouterr().err
     assert not (tmp_path / "cmp.png").exists()
+
+
+def test_compare_refuses_a_goal_that_is_not_a_success_rate(tmp_path, capsys):
+    run = _run(tmp_path, "r", "sac", [0.5])
+    assert main(["compare", str(run), "--goal", "80", "--out", str(tmp_path / "cmp")]) == 1
+    assert "success rate" in capsys.readouterr().err
