@@ -21,6 +21,7 @@ from typing import Iterator
 
 import ray
 from tqdm import tqdm
+import zenoh
 
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
 from common.transport import free_port, open_session
@@ -97,10 +98,11 @@ def init_ray(cfg: Config) -> None:
 class Run:
     """The services of one run as Ray actors, polled for progress."""
 
-    def __init__(self, cfg: Config, steps_before: int = 0):
+    def __init__(self, cfg: Config, router: zenoh.Session, steps_before: int = 0):
         from services.ray_actors import EvaluatorActor, RolloutActor, ServiceActor
 
         self.cfg, self.dir, self.steps_before = cfg, run_dir(cfg), steps_before
+        self.router = router  # the driver's Zenoh session (its transport events, for tests)
         d = to_dict(cfg)
         # A crashed service is restarted by Ray and comes back from its snapshot / checkpoint;
         # calls made meanwhile wait for it (max_task_retries) instead of failing the run.
@@ -157,9 +159,7 @@ def running(cfg: Config, steps_before: int = 0) -> Iterator[Run]:
     cfg = dataclasses.replace(cfg, transport=transport)
     init_ray(cfg)
     try:
-        run = Run(cfg, steps_before)
-        run.router = router  # the driver's Zenoh session (transport events, for tests)
-        yield run
+        yield Run(cfg, router, steps_before)
     finally:
         ray.shutdown()
         router.close()

@@ -64,14 +64,16 @@ def compare_runs(run_dirs: list[str | Path], out: str | Path, goal: float = 0.8)
     if not 0.0 < goal <= 1.0:
         raise ValueError(f"--goal {goal}: a success rate in (0, 1]")
     out = Path(out)
-    rows = []
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for d in map(Path, run_dirs):
+    runs = []
+    for d in map(Path, run_dirs):  # every run read and checked before anything is drawn or written
         if not (d / "eval.csv").exists():
             raise FileNotFoundError(f"{d}: no eval.csv (is it a run directory?)")
-        ev, label = _rows(d / "eval.csv"), _label(d)
-        if not ev:
+        if not (ev := _rows(d / "eval.csv")):
             raise ValueError(f"{d / 'eval.csv'}: no evaluations")
+        runs.append((_label(d), ev))
+    rows = []
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for label, ev in runs:
         for ax, key in ((a1, "mean_return"), (a2, "success_rate")):
             ax.plot([r["env_steps"] for r in ev], [r[key] for r in ev], marker="o", ms=3, label=label)
         first = next((r for r in ev if r["success_rate"] >= goal), None)
