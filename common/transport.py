@@ -37,6 +37,12 @@ def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
     # receiver stalled longer has its link closed and loses what was queued, reliable or not.
     conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
                       str(int(t.block_close_s * 1e6)))
+    # Zenoh 1.x hands payloads over 3 KB between processes on one host through a shared-memory pool;
+    # a buffer can be reclaimed before a stalled receiver reads it ("Buffer is invalidated", a debug
+    # log line) and the message is dropped, reliable and blocking or not (`sesa bench stall`). So puts
+    # and queries go by socket; replies keep the pool (4x the sampled batches/s of a socket), as the
+    # asker waits for them with a timeout and asks again.
+    conf.insert_json5("transport/shared_memory/transport_optimization/messages", '["reply"]')
     if t.tls_root_ca:  # tls/ endpoints: this CA authenticates the other side (no system roots)
         tls = {"root_ca_certificate": t.tls_root_ca, "enable_mtls": t.tls_mutual, "verify_name_on_connect": True}
         if t.tls_cert:

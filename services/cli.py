@@ -9,6 +9,7 @@
     sesa bench learner  [--updates N] [--repeats R] [--variants ...] [--modes ...] [--profile V:M]
     sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--frames F] [--image-size 64] [k=v ...]
     sesa bench fuzz     [--rate R] [--seconds S] [--rounds N] [--kinds ...] [--preset NAME] [k=v ...]
+    sesa bench stall    [--rounds N] [--messages N] [--rate R] [--stall-s S] [--hogs H]
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
@@ -106,6 +107,12 @@ def _cmd_bench_fuzz(args: argparse.Namespace, cfg: Config) -> int:
         raise ConfigError(f"--kinds: unknown {sorted(unknown)}; choose from {', '.join(KINDS)}")
     cfg = prepare(args.preset, args.overrides, None)
     print(json.dumps(run_fuzz_bench(cfg, args.rate, args.seconds, args.rounds, kinds)))
+    return 0
+
+
+def _cmd_bench_stall(args: argparse.Namespace, cfg: Config) -> int:
+    from services.stall_bench import run_stall_bench
+    print(json.dumps(run_stall_bench(args.rounds, args.messages, args.rate, args.stall_s, args.hogs)))
     return 0
 
 
@@ -236,6 +243,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma list of endpoints to attack one at a time before all at once ('' for only all)")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_fuzz)
+
+    p = bsub.add_parser("stall", help="messages lost in transit when a receiver stalls, with Zenoh's "
+                        "default shared-memory transport against ours (replies only)")
+    p.add_argument("--rounds", type=int, default=3, help="trials with Zenoh's default and ours, alternating")
+    p.add_argument("--messages", type=int, default=4000, help="messages of each size (and queries) per trial")
+    p.add_argument("--rate", type=float, default=500.0, help="messages/s the sender sends, all kinds together")
+    p.add_argument("--stall-s", type=float, default=2.0, help="longest stall of a receiver callback, seconds")
+    p.add_argument("--hogs", type=int, default=1, help="busy-loop processes loading the machine meanwhile")
+    p.set_defaults(func=_cmd_bench_stall, preset="default", overrides=[])
 
     depth = sub.add_parser("depth", help="the monocular depth model: data, training, accuracy report")
     dsub = depth.add_subparsers(dest="depth", required=True)

@@ -14,6 +14,14 @@ def test_safe_defaults():
     assert conf["multicast"]["enabled"] is False and conf["gossip"]["enabled"] is False
 
 
+def test_only_replies_use_shared_memory():
+    # Zenoh's same-host shared-memory pool can drop a message whose buffer is reclaimed before a
+    # stalled receiver reads it (`sesa bench stall`): puts and queries go by socket, replies (whose
+    # asker times out and asks again) keep the pool's speed.
+    shm = json.loads(make_zenoh_config(TransportConfig()).get_json("transport/shared_memory"))
+    assert shm["transport_optimization"]["messages"] == ["reply"]
+
+
 def test_endpoints_must_be_explicit():
     with pytest.raises(ConfigError, match="explicit"):
         make_zenoh_config(TransportConfig(connect=["127.0.0.1:7447"]))
