@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus variants
+.PHONY: setup run test prometheus variants variants-seed
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -41,3 +41,19 @@ variants: setup
 	done
 	$(VENV)/bin/sesa compare docs/training/cpu-default docs/training/cpu-sac docs/training/cpu-sac-norm \
 		--out docs/training/variants
+
+# Another seed of the same comparison: all three variants, VARIANT_MINUTES each, run.seed=SEED
+# (the sim scenes, the networks' initial weights, replay sampling, and the expert episodes,
+# collected once into data/expert-default-s<SEED>), into docs/training/cpu-<variant>-s<SEED>/ and
+# docs/training/variants-s<SEED>.png.
+SEED ?= 1
+variants-seed: setup
+	set -e; mkdir -p runs; for v in sesa sac sac_norm; do \
+		n=cpu-$$(echo $$v | tr _ -)-s$(SEED); mkdir -p docs/training/$$n; \
+		$(VENV)/bin/sesa train run.name=$$n run.seed=$(SEED) learner.variant=$$v \
+			replay.expert_dir=data/expert-default-s$(SEED) train.max_minutes=$(VARIANT_MINUTES) > runs/$$n.out; \
+		tail -1 runs/$$n.out > docs/training/$$n/summary.json; \
+		cp runs/$$n/config.yaml runs/$$n/eval.csv runs/$$n/*.png docs/training/$$n/; \
+	done
+	$(VENV)/bin/sesa compare docs/training/cpu-sesa-s$(SEED) docs/training/cpu-sac-s$(SEED) \
+		docs/training/cpu-sac-norm-s$(SEED) --out docs/training/variants-s$(SEED)
