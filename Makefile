@@ -32,13 +32,19 @@ test: setup prometheus
 # Each run's config, curves and summary go to docs/training/cpu-<variant>/, and one figure of all
 # three to docs/training/variants.png (with variants.csv).
 VARIANT_MINUTES ?= 20
+
+# One variant's run: $(call train_variant,NAME,SESA TRAIN OVERRIDES) trains runs/NAME and keeps its
+# config, curves and last-line summary in docs/training/NAME/.
+define train_variant
+mkdir -p runs docs/training/$(1)
+$(VENV)/bin/sesa train run.name=$(1) train.max_minutes=$(VARIANT_MINUTES) $(2) > runs/$(1).out
+tail -1 runs/$(1).out > docs/training/$(1)/summary.json
+cp runs/$(1)/config.yaml runs/$(1)/eval.csv runs/$(1)/*.png docs/training/$(1)/
+endef
+
 variants: setup
-	set -e; mkdir -p runs; for v in sac sac_norm; do \
-		n=cpu-$$(echo $$v | tr _ -); mkdir -p docs/training/$$n; \
-		$(VENV)/bin/sesa train run.name=$$n learner.variant=$$v train.max_minutes=$(VARIANT_MINUTES) > runs/$$n.out; \
-		tail -1 runs/$$n.out > docs/training/$$n/summary.json; \
-		cp runs/$$n/config.yaml runs/$$n/eval.csv runs/$$n/*.png docs/training/$$n/; \
-	done
+	$(call train_variant,cpu-sac,learner.variant=sac)
+	$(call train_variant,cpu-sac-norm,learner.variant=sac_norm)
 	$(VENV)/bin/sesa compare docs/training/cpu-default docs/training/cpu-sac docs/training/cpu-sac-norm \
 		--out docs/training/variants
 
@@ -47,13 +53,10 @@ variants: setup
 # collected once into data/expert-default-s<SEED>), into docs/training/cpu-<variant>-s<SEED>/ and
 # docs/training/variants-s<SEED>.png.
 SEED ?= 1
+SEED_ARGS = run.seed=$(SEED) replay.expert_dir=data/expert-default-s$(SEED)
 variants-seed: setup
-	set -e; mkdir -p runs; for v in sesa sac sac_norm; do \
-		n=cpu-$$(echo $$v | tr _ -)-s$(SEED); mkdir -p docs/training/$$n; \
-		$(VENV)/bin/sesa train run.name=$$n run.seed=$(SEED) learner.variant=$$v \
-			replay.expert_dir=data/expert-default-s$(SEED) train.max_minutes=$(VARIANT_MINUTES) > runs/$$n.out; \
-		tail -1 runs/$$n.out > docs/training/$$n/summary.json; \
-		cp runs/$$n/config.yaml runs/$$n/eval.csv runs/$$n/*.png docs/training/$$n/; \
-	done
+	$(call train_variant,cpu-sesa-s$(SEED),learner.variant=sesa $(SEED_ARGS))
+	$(call train_variant,cpu-sac-s$(SEED),learner.variant=sac $(SEED_ARGS))
+	$(call train_variant,cpu-sac-norm-s$(SEED),learner.variant=sac_norm $(SEED_ARGS))
 	$(VENV)/bin/sesa compare docs/training/cpu-sesa-s$(SEED) docs/training/cpu-sac-s$(SEED) \
 		docs/training/cpu-sac-norm-s$(SEED) --out docs/training/variants-s$(SEED)

@@ -67,11 +67,11 @@ def _receiver(ep: str, shm: bool, stall_s: float, seed: int, ready, stop, out) -
         # (a FIFO: when full it blocks the link rather than dropping, so any loss is in transit).
         large = s.declare_subscriber("stall/large", zenoh.handlers.FifoChannel(256))
         ready.set()
-        while not stop.wait(0.01):
+        stopping = False
+        while not stopping:  # one last drain after the stop
+            stopping = stop.wait(0.01)
             while large.try_recv() is not None:
                 counts["large"] += 1
-        while large.try_recv() is not None:
-            counts["large"] += 1
         for d in (*decl, large):
             d.undeclare()
     out.put(counts)

@@ -111,7 +111,8 @@ class Prefetcher:
     """Keeps up to `depth` sample queries in flight so the learner rarely waits for a batch.
 
     Each worker thread loops query -> queue; `get()` takes the oldest ready batch. A server
-    that is not ready yet is retried with a short pause (counted in `not_ready`).
+    that is not ready yet is retried with a short pause (counted in `not_ready`); a timed-out or
+    refused query too (counted in `errors`, the last one kept for `get()`'s message).
     """
 
     def __init__(self, client: "ReplayClient | LocalReplayClient", batch_size: int, depth: int = 2,
@@ -119,7 +120,9 @@ class Prefetcher:
         self.client, self.batch_size, self.retry_s = client, batch_size, retry_s
         self.ready: queue.Queue = queue.Queue(maxsize=depth)
         self.not_ready = 0
-        self.errors: list[BaseException] = []
+        self.errors = 0
+        self.last_error: BaseException | None = None
+        self._count_lock = threading.Lock()  # `depth` threads count into the same fields
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._run, name=f"prefetch-{i}", daemon=True) for i in range(depth)]
         for t in self._threads:
@@ -130,11 +133,13 @@ class Prefetcher:
             try:
                 batch = self.client.sample(self.batch_size)
             except ReplayNotReady:
-                self.not_ready += 1
+                with self._count_lock:
+                    self.not_ready += 1
                 self._stop.wait(self.retry_s)
                 continue
             except (TimeoutError, WireError) as e:  # surfaced to the caller of get()
-                self.errors.append(e)
+                with self._count_lock:
+                    self.errors, self.last_error = self.errors + 1, e
                 self._stop.wait(self.retry_s)
                 continue
             while not self._stop.is_set():
@@ -149,7 +154,7 @@ class Prefetcher:
         try:
             return self.ready.get(timeout=timeout_s)
         except queue.Empty:
-            last = f" (last error: {self.errors[-1]})" if self.errors else ""
+            last = f" ({self.errors} errors, the last: {self.last_error})" if self.errors else ""
             raise TimeoutError(f"no batch within {timeout_s}s{last}") from None
 
     def close(self) -> None:

@@ -64,10 +64,12 @@ def test_a_default_embedded_run_listens_only_on_loopback(tmp_path):
             assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
             assert time.monotonic() < deadline, "the run's services did not all start"
             time.sleep(0.5)
-        found = sockets_of(session_pids(proc.pid))
-        names = {pid: Path(f"/proc/{pid}/comm").read_text().strip() for *_, pid in found}
+        # Targets first: a process writes its file once it listens, so every port read here is listening
+        # at the scan below; read after the scan, a second actor's file could name a port opened since.
         metrics_ports = {int(t["targets"][0].rsplit(":", 1)[1])
                          for p in targets.glob("*.json") for t in json.loads(p.read_text())}
+        found = sockets_of(session_pids(proc.pid))
+        names = {pid: Path(f"/proc/{pid}/comm").read_text().strip() for *_, pid in found}
     finally:
         stop_session(proc.pid)
     outside = [(proto, addr, port, names[pid]) for proto, addr, port, pid in found if not _loopback(addr)]

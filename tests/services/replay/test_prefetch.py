@@ -1,0 +1,42 @@
+"""The learner's Prefetcher: batches through, not-ready retried, failures counted and named."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from services.replay.client import Prefetcher, ReplayNotReady
+
+
+class ScriptedClient:
+    """sample() answers from a script: an exception to raise, or a batch to return; then batches."""
+
+    def __init__(self, script):
+        self.script, self.lock = list(script), threading.Lock()
+
+    def sample(self, batch_size):
+        with self.lock:
+            step = self.script.pop(0) if self.script else "batch"
+        if isinstance(step, BaseException):
+            raise step
+        return {"reward": np.zeros(batch_size, np.float32)}
+
+
+def test_batches_come_through_after_not_ready_retries():
+    p = Prefetcher(ScriptedClient([ReplayNotReady("min size")] * 3), batch_size=4, depth=2, retry_s=0.001)
+    try:
+        assert p.get(5.0)["reward"].shape == (4,)
+        assert p.not_ready == 3 and p.errors == 0
+    finally:
+        p.close()
+
+
+def test_failures_are_counted_and_the_last_one_named():
+    p = Prefetcher(ScriptedClient([TimeoutError("query 1 timed out")] * 10**6), batch_size=4, depth=2,
+                   retry_s=0.001)
+    try:
+        with pytest.raises(TimeoutError, match=r"no batch within 0.2s \(\d+ errors, the last: query 1 timed out\)"):
+            p.get(0.2)
+        assert p.errors > 1 and isinstance(p.last_error, TimeoutError)
+    finally:
+        p.close()
