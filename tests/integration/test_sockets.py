@@ -11,10 +11,13 @@ import sys
 import time
 from pathlib import Path
 
+from common.config import load_config
+from services.actor.process import actor_id
 from tests.processes import session_pids, stop_session
 
 ROOT = Path(__file__).resolve().parents[2]
-SERVICES = {"replay", "learner", "depth", "actor", "evaluator"}
+PROCESSES = ["replay", "learner", "depth", "evaluator"] + [f"actor-{actor_id(i)}"
+                                                           for i in range(load_config("tiny").actor.actors)]
 
 
 def _address(hex_addr: str) -> str:
@@ -60,12 +63,13 @@ def test_a_default_embedded_run_listens_only_on_loopback(tmp_path):
         cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 180
-        while {p.name.split("-")[0] for p in targets.glob("*.json")} < SERVICES:  # every service serving
+        # every process serving: a target file each, `<service>-<instance>.json` (common/metrics.py)
+        while not all(any(targets.glob(f"{name}*.json")) for name in PROCESSES):
             assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
             assert time.monotonic() < deadline, "the run's services did not all start"
             time.sleep(0.5)
         # Targets first: a process writes its file once it listens, so every port read here is listening
-        # at the scan below; read after the scan, a second actor's file could name a port opened since.
+        # at the scan below (read after it, a file written meanwhile would name a port the scan missed).
         metrics_ports = {int(t["targets"][0].rsplit(":", 1)[1])
                          for p in targets.glob("*.json") for t in json.loads(p.read_text())}
         found = sockets_of(session_pids(proc.pid))
