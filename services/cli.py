@@ -13,7 +13,7 @@
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
-    sesa compare        RUN_DIR [RUN_DIR ...] [--out PATH] [--goal 0.8]
+    sesa compare        RUN_DIR [RUN_DIR ...] [--out PATH] [--goal 0.8] [--by-variant]
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
 
@@ -130,7 +130,7 @@ def _cmd_compare(args: argparse.Namespace, cfg: Config) -> int:
     from services.plots import compare_runs
 
     try:
-        print(json.dumps(compare_runs(args.runs, args.out, args.goal)))
+        print(json.dumps(compare_runs(args.runs, args.out, args.goal, args.by_variant)))
     except (FileNotFoundError, ValueError) as e:
         print(f"sesa compare: {e}", file=sys.stderr)
         return 1
@@ -278,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories (each with eval.csv, config.yaml)")
     p.add_argument("--out", default="docs/training/compare", help="output path without suffix: PATH.png, PATH.csv")
     p.add_argument("--goal", type=float, default=0.8, help="success rate whose first evaluation is reported")
+    p.add_argument("--by-variant", action="store_true",
+                   help="one curve per variant and depth source (the mean over its runs, e.g. seeds, with the "
+                        "min-max band) and one CSV row per variant")
     p.set_defaults(func=_cmd_compare, preset="default", overrides=[])
 
     p = sub.add_parser("config", help="show the resolved config, or list every option")

@@ -7,6 +7,7 @@ import csv
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -50,17 +51,43 @@ def plot_run(run_dir: str | Path) -> list[Path]:
     return out
 
 
-def _label(run_dir: Path) -> str:
+def _variant(run_dir: Path) -> str:
+    """What a run compares: its learner variant and the depth the policy saw."""
     import yaml
 
     cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) if (run_dir / "config.yaml").exists() else {}
-    variant = cfg.get("learner", {}).get("variant", "?")
-    return f"{run_dir.name} ({variant}, {cfg.get('sim', {}).get('depth_source', '?')} depth)"
+    return f"{cfg.get('learner', {}).get('variant', '?')}, {cfg.get('sim', {}).get('depth_source', '?')} depth"
 
 
-def compare_runs(run_dirs: list[str | Path], out: str | Path, goal: float = 0.8) -> dict:
+def _summary(ev: list[dict], goal: float) -> dict:
+    first = next((r for r in ev if r["success_rate"] >= goal), None)
+    last = ev[-5:]
+    return {"evaluations": len(ev), "env_steps_to_goal": first and int(first["env_steps"]),
+            "minutes_to_goal": first and round(first["wall_s"] / 60, 1),
+            "best_success": max(r["success_rate"] for r in ev),
+            "last5_success": round(sum(r["success_rate"] for r in last) / len(last), 3),
+            "last_env_steps": int(ev[-1]["env_steps"])}
+
+
+def _group_row(variant: str, summaries: list[dict]) -> dict:
+    """One variant over its runs (seeds): how many reached the goal, and success means with their spread."""
+    minutes = [s["minutes_to_goal"] for s in summaries]
+    last5 = np.array([s["last5_success"] for s in summaries])
+    return {"variant": variant, "runs": len(summaries), "reached_goal": sum(m is not None for m in minutes),
+            # each run's, in the order given ("-": never reached): a median would hide the runs that did not
+            "minutes_to_goal": " ".join("-" if m is None else str(m) for m in minutes),
+            "mean_best_success": round(float(np.mean([s["best_success"] for s in summaries])), 3),
+            "mean_last5_success": round(float(last5.mean()), 3),
+            "min_last5_success": float(last5.min()), "max_last5_success": float(last5.max())}
+
+
+def compare_runs(run_dirs: list[str | Path], out: str | Path, goal: float = 0.8, by_variant: bool = False) -> dict:
     """Evaluation curves of several runs on one figure (`out`.png) and one row per run (`out`.csv):
-    env steps and minutes to the first evaluation with success >= `goal`, best and last-5 success."""
+    env steps and minutes to the first evaluation with success >= `goal`, best and last-5 success.
+
+    `by_variant`: runs of the same variant and depth source (e.g. seeds) become one curve, their
+    mean on a common env-step grid with the min-max band, and one CSV row per variant.
+    """
     if not 0.0 < goal <= 1.0:
         raise ValueError(f"--goal {goal}: a success rate in (0, 1]")
     out = Path(out)
@@ -70,19 +97,28 @@ def compare_runs(run_dirs: list[str | Path], out: str | Path, goal: float = 0.8)
             raise FileNotFoundError(f"{d}: no eval.csv (is it a run directory?)")
         if not (ev := _rows(d / "eval.csv")):
             raise ValueError(f"{d / 'eval.csv'}: no evaluations")
-        runs.append((_label(d), ev))
-    rows = []
+        runs.append((d.name, _variant(d), ev))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for label, ev in runs:
-        for ax, key in ((a1, "mean_return"), (a2, "success_rate")):
-            ax.plot([r["env_steps"] for r in ev], [r[key] for r in ev], marker="o", ms=3, label=label)
-        first = next((r for r in ev if r["success_rate"] >= goal), None)
-        last = ev[-5:]
-        rows.append({"run": label, "evaluations": len(ev), "env_steps_to_goal": first and int(first["env_steps"]),
-                     "minutes_to_goal": first and round(first["wall_s"] / 60, 1),
-                     "best_success": max(r["success_rate"] for r in ev),
-                     "last5_success": round(sum(r["success_rate"] for r in last) / len(last), 3),
-                     "last_env_steps": int(ev[-1]["env_steps"])})
+    rows = []
+    if by_variant:
+        groups: dict[str, list[list[dict]]] = {}
+        for _, variant, ev in runs:
+            groups.setdefault(variant, []).append(ev)
+        for variant, evs in groups.items():
+            # the steps every run of the group reached: past the shortest run a mean would mix fewer seeds
+            grid = np.linspace(max(ev[0]["env_steps"] for ev in evs), min(ev[-1]["env_steps"] for ev in evs), 60)
+            label = f"{variant} ({len(evs)} runs)"
+            for ax, key in ((a1, "mean_return"), (a2, "success_rate")):
+                ys = np.array([np.interp(grid, [r["env_steps"] for r in ev], [r[key] for r in ev]) for ev in evs])
+                line, = ax.plot(grid, ys.mean(0), label=label)
+                ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.15, lw=0)
+            rows.append(_group_row(variant, [_summary(ev, goal) for ev in evs]))
+    else:
+        for name, variant, ev in runs:
+            label = f"{name} ({variant})"
+            for ax, key in ((a1, "mean_return"), (a2, "success_rate")):
+                ax.plot([r["env_steps"] for r in ev], [r[key] for r in ev], marker="o", ms=3, label=label)
+            rows.append({"run": label, **_summary(ev, goal)})
     a1.set(xlabel="env steps", ylabel="test reward (mean of episodes)", title="Test reward")
     a2.set(xlabel="env steps", ylabel="success rate", ylim=(-0.05, 1.05), title="Evaluation success")
     a2.axhline(goal, color="grey", ls=":", lw=1)

@@ -47,3 +47,20 @@ def test_compare_refuses_a_goal_that_is_not_a_success_rate(tmp_path, capsys):
     run = _run(tmp_path, "r", "sac", [0.5])
     assert main(["compare", str(run), "--goal", "80", "--out", str(tmp_path / "cmp")]) == 1
     assert "success rate" in capsys.readouterr().err
+
+
+def test_compare_by_variant_gives_one_row_per_variant_over_its_seeds(tmp_path, capsys):
+    runs = [_run(tmp_path, "sesa-s0", "sesa", [0.2, 0.9, 0.8, 0.9, 0.7, 0.8]),
+            _run(tmp_path, "sesa-s1", "sesa", [0.0, 0.4, 0.6, 0.8, 1.0, 0.6, 0.9]),
+            _run(tmp_path, "sac-s0", "sac", [0.0, 0.1, 0.3, 0.2, 0.5, 0.4])]
+    assert main(["compare", *map(str, runs), "--by-variant", "--out", str(tmp_path / "cmp")]) == 0
+    assert (tmp_path / "cmp.png").stat().st_size > 10_000
+    with open(tmp_path / "cmp.csv", newline="") as f:
+        rows = {r["variant"]: r for r in csv.DictReader(f)}
+    sesa = rows["sesa, model depth"]
+    # reached 80% at evaluation 2 (2.0 min) and 4 (4.0 min); last five: 0.82 and 0.78
+    assert (sesa["runs"], sesa["reached_goal"], sesa["minutes_to_goal"]) == ("2", "2", "2.0 4.0")
+    assert (sesa["mean_best_success"], sesa["mean_last5_success"]) == ("0.95", "0.8")
+    assert (sesa["min_last5_success"], sesa["max_last5_success"]) == ("0.78", "0.82")
+    sac = rows["sac, model depth"]
+    assert (sac["runs"], sac["reached_goal"], sac["minutes_to_goal"]) == ("1", "0", "-")
