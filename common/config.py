@@ -221,10 +221,11 @@ class DepthConfig:
                             "answered 'busy' at once", lo=1, hi=1_000_000)
     max_request_frames: int = opt(256, "most frames one request may carry (larger ones get an error reply)",
                                   lo=1, hi=1_000_000)
-    model: str = opt("shipped", "what answers depth requests: the shipped weights, a user TorchScript file "
-                     "(depth.model_path), or the renderer's depth sent along with the request (ablation)",
-                     choices=("shipped", "torchscript", "oracle"))
-    model_path: str = opt("", "TorchScript file for depth.model=torchscript, or a `sesa depth train` weights "
+    model: str = opt("shipped", "what answers depth requests: the shipped weights, a user TorchScript or ONNX "
+                     "file (depth.model_path; ONNX runs on ONNX Runtime), or the renderer's depth sent along with "
+                     "the request (ablation)", choices=("shipped", "torchscript", "onnx", "oracle"))
+    model_path: str = opt("", "TorchScript or ONNX file for depth.model=torchscript / onnx, or a `sesa depth "
+                          "train` weights "
                           "file replacing the shipped ones for depth.model=shipped ('' = services/depth/weights/"
                           "depth_<image_size>.pt, else depth_64.pt resized)")
     device: str = opt("auto", "where the depth model runs: auto = CUDA when present, else CPU",
@@ -259,6 +260,8 @@ class DepthConfig:
         if self.max_request_frames > self.queue_frames:
             raise ConfigError(f"depth.max_request_frames={self.max_request_frames} exceeds depth.queue_frames="
                               f"{self.queue_frames}: such a request could never be queued and would be busy forever")
+        if self.model in ("torchscript", "onnx") and not self.model_path:
+            raise ConfigError(f"depth.model={self.model} needs depth.model_path (the {self.model} file to load)")
 
 
 @dataclass

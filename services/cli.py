@@ -13,6 +13,7 @@
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
+    sesa depth export   --format onnx|torchscript --out FILE [--weights FILE] [--preset NAME] [section.key=value ...]
     sesa compare        RUN_DIR [RUN_DIR ...] [--out PATH] [--goal 0.8] [--by-variant]
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
@@ -30,7 +31,7 @@ import sys
 from common.config import Config, ConfigError, describe, dump_yaml, load_config
 from common.durable import CorruptFileError
 from common.episodes import EpisodeFormatError
-from services.depth.errors import DepthDataError
+from services.depth.errors import EXPORT_FORMATS, DepthDataError, DepthModelError
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -158,6 +159,17 @@ def _cmd_depth_eval(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _cmd_depth_export(args: argparse.Namespace, cfg: Config) -> int:
+    from services.depth.model import export_model, load_net, shipped_weights
+
+    weights = args.weights or cfg.depth.model_path or shipped_weights(cfg.sim)
+    net, _ = load_net(weights, cfg.sim)
+    out = export_model(net, cfg.sim, args.format, args.out)
+    print(json.dumps({"weights": str(weights), "format": args.format, "out": str(out), "image_size": cfg.sim.image_size,
+                      "bytes": out.stat().st_size}))
+    return 0
+
+
 def _cmd_config(args: argparse.Namespace, cfg: Config) -> int:
     if args.what == "show":
         sys.stdout.write(dump_yaml(cfg))
@@ -274,6 +286,15 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_depth_eval)
 
+    p = dsub.add_parser("export", help="the shipped (or a trained) depth model as an ONNX or TorchScript file meeting "
+                        "the model contract, for depth.model=onnx / torchscript or another runtime")
+    p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
+    p.add_argument("--out", required=True, help="file to write (atomically)")
+    p.add_argument("--weights", help="`sesa depth train` weights to export (default: the shipped ones for "
+                   "sim.image_size)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_depth_export)
+
     p = sub.add_parser("compare", help="evaluation curves of several runs on one PNG, with a CSV row per run")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories (each with eval.csv, config.yaml)")
     p.add_argument("--out", default="docs/training/compare", help="output path without suffix: PATH.png, PATH.csv")
@@ -299,7 +320,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.func(args, cfg)
-    except (ConfigError, FileExistsError, EpisodeFormatError, CorruptFileError, DepthDataError) as e:
+    except (ConfigError, FileExistsError, EpisodeFormatError, CorruptFileError, DepthDataError,
+            DepthModelError) as e:
         print(f"sesa {args.command}: {e}", file=sys.stderr)
         return 1
 

@@ -1,4 +1,6 @@
-"""Errors of the depth service, importable without torch or PyBullet (the CLI catches them)."""
+"""Errors of the depth service and the names the CLI offers, importable without torch or PyBullet."""
+
+EXPORT_FORMATS = ("onnx", "torchscript")  # what `sesa depth export` writes (model.export_model)
 
 
 class DepthDataError(ValueError):
@@ -6,4 +8,4 @@ class DepthDataError(ValueError):
 
 
 class DepthModelError(ValueError):
-    """A weights or TorchScript file is missing, corrupt, or breaks the model contract."""
+    """A weights, TorchScript or ONNX file is missing, corrupt, or breaks the model contract."""

@@ -1,13 +1,15 @@
 """`sesa depth eval`: the accuracy report on the held-out test scenes, and a PNG grid to look at.
 
-The predictions come from the same `Predictor` the server runs (traced, frozen, fp32 unless
-configured otherwise), so the figures are the served model's.
+The predictions come from the same predictor the server runs (`model.build_predictor`: for the
+shipped weights traced, frozen, fp32 unless configured otherwise), so the figures are the served
+model's; `depth.model=onnx depth.model_path=FILE` reports a user's model on the same scenes.
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -15,13 +17,13 @@ from common.config import Config
 from common.runtime import resolve_runtime
 from services.depth.accuracy import depth_metrics
 from services.depth.data import BLACK_OBSTACLE, MIRROR_OBSTACLE, Frames, load_split
-from services.depth.model import Predictor, load_net, shipped_weights
+from services.depth.model import build_predictor
 
 GRID_ROWS = 6
 MAX_REL_ERROR_SHOWN = 0.5
 
 
-def predict_split(predictor: Predictor, frames: Frames, batch: int = 256) -> np.ndarray:
+def predict_split(predictor: Callable[[np.ndarray], np.ndarray], frames: Frames, batch: int = 256) -> np.ndarray:
     return np.concatenate([predictor(frames.rgb[i:i + batch]) for i in range(0, len(frames), batch)])
 
 
@@ -69,23 +71,25 @@ def save_grid(path: str | Path, frames: Frames, pred: np.ndarray, far_m: float) 
 
 
 def evaluate_cli(cfg: Config, weights: str | None, grid: str | None, split: str = "test") -> dict:
+    """The report for `weights` (a `sesa depth train` file), else for what `depth.model` names:
+    the shipped weights, or a user's TorchScript or ONNX file."""
+    import dataclasses
+
     import torch
 
     torch.set_flush_denormal(True)
     if cfg.depth.threads:
         torch.set_num_threads(cfg.depth.threads)
-    path = Path(weights or cfg.depth.model_path or shipped_weights(cfg.sim))
-    net, facts = load_net(path, cfg.sim)
-    runtime = resolve_runtime(cfg.depth.device, cfg.depth.precision, cfg.depth.memory_format, what="depth")
-    predictor = Predictor(net, runtime, cfg.sim, f"DepthNet({path})")
+    depth = dataclasses.replace(cfg.depth, model="shipped", model_path=weights) if weights else cfg.depth
+    runtime = resolve_runtime(depth.device, depth.precision, depth.memory_format, what="depth")
+    predictor = build_predictor(cfg.sim, depth, runtime, depth.threads)
     frames = load_split(cfg.depth.data_dir, split, cfg.sim)
     t0 = time.perf_counter()
     pred = predict_split(predictor, frames)
     seconds = time.perf_counter() - t0
     metrics = depth_metrics(pred, frames.depth_mm, frames.material)
-    out = {"weights": str(path), "split": split, "frames": len(frames), "scenes": int(len(np.unique(frames.scene))),
-           "runtime": runtime.describe(), "predict_seconds": seconds, "trained_epoch": facts.get("epoch"),
-           "metrics": metrics}
+    out = {"model": predictor.name, "split": split, "frames": len(frames), "scenes": int(len(np.unique(frames.scene))),
+           "runtime": predictor.runs_on, "predict_seconds": seconds, "metrics": metrics}
     if grid:
         out["grid"] = str(save_grid(grid, frames, pred, cfg.sim.depth_max_m))
     return out

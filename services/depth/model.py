@@ -12,7 +12,7 @@ valid metric depth and the network works in the space the loss and the metrics l
 (relative error).
 
 The contract every model the server loads must meet (the shipped one and a user's
-TorchScript file alike):
+TorchScript or ONNX file alike; `sesa depth export` writes the shipped one in both formats):
 
     input   (N, 3, H, W) float32, RGB in [0, 1], channels first (memory layout may be channels_last)
     output  (N, 1, H, W) or (N, H, W) float32, metric depth in metres along the optical axis
@@ -22,19 +22,24 @@ The server clamps the output to [CAMERA_NEAR_M, sim.depth_max_m] and sends uint1
 
 from __future__ import annotations
 
+import logging
 import math
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from common.config import SimConfig
+from common.config import DepthConfig, SimConfig
 from common.runtime import Runtime
 from common.spec import CAMERA_NEAR_M
-from services.depth.errors import DepthModelError
+from services.depth.errors import EXPORT_FORMATS, DepthModelError
+
+if TYPE_CHECKING:
+    from services.depth.onnx_predictor import OnnxPredictor
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 SHIPPED_WEIGHTS = WEIGHTS_DIR / "depth_64.pt"   # trained on 64x64 frames; other sizes are resized to it
@@ -165,7 +170,7 @@ class Predictor:
 
     def __init__(self, module: torch.nn.Module | torch.jit.ScriptModule, runtime: Runtime, sim: SimConfig,
                  name: str, freeze: bool = True):
-        self.runtime, self.name = runtime, name
+        self.runtime, self.name, self.runs_on = runtime, name, runtime.describe()
         self.size, self.near, self.far = sim.image_size, CAMERA_NEAR_M, sim.depth_max_m
         module = module.to(runtime.device).eval()
         if runtime.memory_format == torch.channels_last:
@@ -195,6 +200,45 @@ class Predictor:
             out = self.module(self._input(rgb))
             d = out.float().reshape(len(rgb), self.size, self.size).clamp_(self.near, self.far)
             return d.cpu().numpy()
+
+
+def export_model(net: nn.Module, sim: SimConfig, fmt: str, out: str | Path) -> Path:
+    """`net` as a file meeting the model contract, for `depth.model=torchscript` or `=onnx` (and for
+    other runtimes): traced TorchScript, or ONNX with a dynamic batch dimension. Written atomically."""
+    from common.durable import atomic_open, atomic_write_bytes
+
+    out, net = Path(out), net.eval()
+    example = torch.rand(2, 3, sim.image_size, sim.image_size)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit: see Predictor
+        if fmt == "torchscript":
+            with atomic_open(out) as f:
+                torch.jit.save(torch.jit.trace(net, example), f)
+        elif fmt == "onnx":
+            warnings.simplefilter("ignore", FutureWarning)  # torch.export's own, about its internals
+            logging.getLogger("torch.onnx._internal.exporter._registration").setLevel(logging.ERROR)  # no torchvision
+            program = torch.onnx.export(net, (example,), input_names=["rgb"], output_names=["depth"],
+                                        dynamic_shapes={"rgb": {0: torch.export.Dim("batch")}}, dynamo=True,
+                                        verbose=False)
+            atomic_write_bytes(out, program.model_proto.SerializeToString())
+        else:
+            raise ValueError(f"export format {fmt!r}: one of {EXPORT_FORMATS}")
+    return out
+
+
+def build_predictor(sim: SimConfig, depth: DepthConfig, runtime: Runtime, threads: int = 0) -> Predictor | OnnxPredictor:
+    """What `depth.model` names: the shipped weights (or `depth.model_path` weights), a TorchScript
+    file, or an ONNX file (run by ONNX Runtime with `threads`, 0 = its default; torch's are the
+    caller's). The oracle is no model: the server handles it."""
+    if depth.model == "torchscript":
+        return torchscript_predictor(sim, runtime, depth.model_path)
+    if depth.model == "onnx":
+        from services.depth.onnx_predictor import OnnxPredictor
+
+        return OnnxPredictor(depth.model_path, sim, cuda=runtime.device.type == "cuda", threads=threads)
+    if depth.model == "shipped":
+        return shipped_predictor(sim, runtime, depth.model_path or None)
+    raise DepthModelError(f"depth.model={depth.model}: not a model (the oracle sends the renderer's depth)")
 
 
 def shipped_predictor(sim: SimConfig, runtime: Runtime, path: str | Path | None = None) -> Predictor:

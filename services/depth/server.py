@@ -33,7 +33,7 @@ from typing import Callable
 import numpy as np
 
 from common import metrics as M
-from common.config import Config, ConfigError, validate
+from common.config import Config, validate
 from common.spec import make_spec, quantize_depth
 from common.transport import Keys, open_session
 from common.wire import RejectLog, WireError, decode, encode, make_schemas
@@ -263,26 +263,21 @@ class DepthServer:
 # ---- what answers requests ------------------------------------------------------------------
 
 def make_predict(cfg: Config) -> tuple[PredictFn, bool, str]:
-    """(predict, needs_truth, description) for depth.model: shipped weights, TorchScript, or oracle."""
+    """(predict, needs_truth, description) for depth.model: shipped weights, TorchScript, ONNX, or oracle."""
     d = cfg.depth
     if d.model == "oracle":
         return (lambda rgb, truth: np.ascontiguousarray(truth, np.uint16)), True, "oracle (renderer depth)"
     import torch
 
     from common.runtime import resolve_runtime
-    from services.depth.model import shipped_predictor, torchscript_predictor
+    from services.depth.model import build_predictor
 
     torch.set_flush_denormal(True)
     if d.server_threads:
         torch.set_num_threads(d.server_threads)
     runtime = resolve_runtime(d.device, d.precision, d.memory_format, what="depth")
-    if d.model == "torchscript":
-        if not d.model_path:
-            raise ConfigError("depth.model=torchscript needs depth.model_path (a TorchScript file)")
-        predictor = torchscript_predictor(cfg.sim, runtime, d.model_path)
-    else:
-        predictor = shipped_predictor(cfg.sim, runtime, d.model_path or None)
-    return (lambda rgb, truth: quantize_depth(predictor(rgb))), False, f"{predictor.name} on {runtime.describe()}"
+    predictor = build_predictor(cfg.sim, d, runtime, d.server_threads)
+    return (lambda rgb, truth: quantize_depth(predictor(rgb))), False, f"{predictor.name} on {predictor.runs_on}"
 
 
 def build_server(cfg: Config, metrics: M.Metrics | None = None) -> DepthServer:

@@ -9,8 +9,9 @@ from common.runtime import resolve_runtime
 from services.depth import data as D
 from services.depth.accuracy import depth_metrics
 from services.depth.errors import DepthModelError
-from services.depth.model import (SHIPPED_WEIGHTS, WEIGHTS_DIR, DepthNet, load_net, shipped_predictor,
-                                  shipped_weights, torchscript_predictor)
+from services.depth.model import (SHIPPED_WEIGHTS, WEIGHTS_DIR, DepthNet, export_model, load_net,
+                                  shipped_predictor, shipped_weights, torchscript_predictor)
+from services.depth.onnx_predictor import OnnxPredictor
 from services.depth.train import depth_loss
 
 SIM = SimConfig()
@@ -83,6 +84,33 @@ def test_user_torchscript_model_meets_the_same_contract(tmp_path, predictor, hel
     (tmp_path / "junk.pt").write_bytes(b"not a model")
     with pytest.raises(DepthModelError):
         torchscript_predictor(SIM, FP32, tmp_path / "junk.pt")
+
+
+@pytest.mark.filterwarnings("ignore::FutureWarning")  # torch.export's own, raised by the fixed-batch export
+def test_user_onnx_model_meets_the_same_contract(tmp_path, predictor, held_out):
+    net, _ = load_net(SHIPPED_WEIGHTS, SIM)
+    user = OnnxPredictor(export_model(net, SIM, "onnx", tmp_path / "user.onnx"), SIM, threads=1)
+    rgb = held_out.rgb[:9]
+    got = user(rgb)
+    assert got.shape == (9, 64, 64) and got.dtype == np.float32
+    np.testing.assert_allclose(got, predictor(rgb), atol=2e-3)
+    np.testing.assert_allclose(got[4:5], user(rgb[4:5]), atol=1e-5)  # a batch of one, as the batcher sends
+
+    class Wrong(torch.nn.Module):  # returns a half-resolution map: breaks the contract
+        def forward(self, rgb):
+            return rgb[:, :1, ::2, ::2]
+
+    export_model(Wrong(), SIM, "onnx", tmp_path / "wrong.onnx")
+    with pytest.raises(DepthModelError, match="output shape"):
+        OnnxPredictor(tmp_path / "wrong.onnx", SIM)
+    torch.onnx.export(net, (torch.rand(1, 3, 64, 64),), str(tmp_path / "batch1.onnx"), dynamo=True, verbose=False)
+    with pytest.raises(DepthModelError, match="dynamic N"):  # a batch fixed at 1: the batcher's batches fail
+        OnnxPredictor(tmp_path / "batch1.onnx", SIM)
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    with pytest.raises(DepthModelError, match="not a loadable ONNX model"):
+        OnnxPredictor(tmp_path / "junk.onnx", SIM)
+    with pytest.raises(DepthModelError, match="not a loadable ONNX model"):
+        OnnxPredictor(tmp_path / "missing.onnx", SIM)
 
 
 def test_weights_for_another_camera_are_refused(tmp_path):

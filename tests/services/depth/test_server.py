@@ -300,3 +300,29 @@ def test_client_times_out_and_retries_when_no_server_answers(zenoh_router, frame
             c.predict(frames.rgb[:1])
         assert c.counts["timeouts"] == 3 and c.counts["retries"] == 2
         assert time.perf_counter() - t0 < 3.0
+
+
+def test_a_user_onnx_model_serves_what_the_shipped_model_would(zenoh_router, frames, tmp_path):
+    from common.runtime import resolve_runtime
+    from services.depth.model import export_model, load_net, shipped_predictor, shipped_weights
+
+    sim = load_config(None).sim
+    path = export_model(load_net(shipped_weights(sim), sim)[0], sim, "onnx", tmp_path / "user.onnx")
+    cfg = config(zenoh_router, model="onnx", model_path=path, max_wait_ms=300, max_batch=64)
+    server = build_server(cfg).start()
+    z = ZenohDepth(server, Keys("t"))
+    sessions = [open_session(zenoh_router) for _ in range(2)]
+    try:
+        time.sleep(0.3)
+        parts = [frames.rgb[0:3], frames.rgb[3:8]]
+        got = in_parallel([lambda k=k: client(sessions[k], cfg).predict_mm(parts[k]) for k in range(2)])
+        assert server.stats()["multi_request_batches"] >= 1  # both requests in one ONNX Runtime batch
+    finally:
+        for s in sessions:
+            s.close()
+        server.close()
+        z.close()
+    shipped = shipped_predictor(sim, resolve_runtime("cpu", "fp32", "contiguous", what="depth"))
+    for k in range(2):
+        want = quantize_depth(shipped(parts[k])).astype(np.int32)
+        assert np.abs(got[k].astype(np.int32) - want).max() <= 1, f"client {k}"  # within the 1 mm quantum
