@@ -1,8 +1,9 @@
 """Metric names (defined once, here) and the `/metrics` endpoint helper.
 
 Names follow Prometheus conventions: `sesa_` prefix, base units (`_seconds`, `_bytes`),
-`_total` for counters. Every metric carries `service` and `instance` labels so one
-Prometheus configuration tells the processes apart.
+`_total` for counters. Every metric carries `run`, `service` and `instance` labels so one
+Prometheus (and one dashboard, with its run picker) tells the processes, and the runs sharing
+a Prometheus or a Ray cluster, apart.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import prometheus_client as pc
 from common.config import MetricsConfig
 from common.durable import atomic_write_bytes
 
-BASE_LABELS = ("service", "instance")
+BASE_LABELS = ("run", "service", "instance")
 LATENCY_BUCKETS = (1e-4, 2.5e-4, 5e-4, 1e-3, 2.5e-3, 5e-3, 1e-2, 2.5e-2, 5e-2, 0.1, 0.25, 0.5, 1.0, 2.5)
 
 
@@ -121,9 +122,9 @@ ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR_DEPTH_SECONDS,
 class Metrics:
     """The metrics of one process, in their own registry (no global state for tests to reset)."""
 
-    def __init__(self, service: str, instance: str, defs: tuple[MetricDef, ...] = ALL):
+    def __init__(self, service: str, instance: str, *, run: str, defs: tuple[MetricDef, ...] = ALL):
         self.registry = pc.CollectorRegistry()
-        self.base = {"service": service, "instance": instance}
+        self.base = {"run": run, "service": service, "instance": instance}
         self._m: dict[str, object] = {}
         for d in defs:
             labels = BASE_LABELS + d.labels
@@ -152,9 +153,10 @@ class Metrics:
 class MetricsServer:
     """Serves one registry's /metrics on cfg.host:cfg.port (127.0.0.1 unless configured).
 
-    With `cfg.sd_dir` it also writes a Prometheus file_sd target file there, named by service
-    and instance: Prometheus (deploy/prometheus/ray.yml) finds the process on its own, a
-    restarted process overwrites its file with its new port, and a clean stop removes it.
+    With `cfg.sd_dir` it also writes a Prometheus file_sd target file there, named by run,
+    service and instance: Prometheus (deploy/prometheus/ray.yml) finds the process on its own,
+    a restarted process overwrites its file with its new port, a clean stop removes it, and two
+    runs sharing the folder (runs/prometheus) keep their own files.
     """
 
     def __init__(self, metrics: Metrics, cfg: MetricsConfig):
@@ -162,7 +164,7 @@ class MetricsServer:
         self.host, self.port = self._server.server_address[:2]
         self.sd_file: Path | None = None
         if cfg.sd_dir:
-            self.sd_file = Path(cfg.sd_dir) / f"{metrics.base['service']}-{metrics.base['instance']}.json"
+            self.sd_file = Path(cfg.sd_dir) / target_file_name(**metrics.base)
             target = [{"targets": [f"{advertised_host(self.host)}:{self.port}"], "labels": metrics.base}]
             atomic_write_bytes(self.sd_file, json.dumps(target).encode())  # Prometheus never reads half a file
 
@@ -175,6 +177,11 @@ class MetricsServer:
         self._server.server_close()
         if self.sd_file is not None:
             self.sd_file.unlink(missing_ok=True)
+
+
+def target_file_name(run: str, service: str, instance: str) -> str:
+    """The file_sd file of one process: `<run>--<service>--<instance>.json` (`--`: run names may hold `-`)."""
+    return f"{run}--{service}--{instance}.json"
 
 
 def advertised_host(host: str) -> str:

@@ -6,18 +6,18 @@ global:
 
 scrape_configs:
   - job_name: sesa
-    # The processes label their own series with service and instance (common/metrics.py); keep those.
+    # The processes label their own series with run, service and instance (common/metrics.py); keep those.
     honor_labels: true
     static_configs:
       - targets: ["replay:9400"]
-        labels: {service: replay, instance: default}
+        labels: {run: default, service: replay, instance: default}
       - targets: ["learner:9400"]
-        labels: {service: learner, instance: default}
+        labels: {run: default, service: learner, instance: default}
       - targets: ["depth:9400"]
-        labels: {service: depth, instance: default}
+        labels: {run: default, service: depth, instance: default}
       - targets: ["evaluator:9400"]
-        labels: {service: evaluator, instance: default}
+        labels: {run: default, service: evaluator, instance: default}
       - targets: ["actor-0:9400"]
-        labels: {service: actor, instance: actor-0}
+        labels: {run: default, service: actor, instance: actor-0}
       - targets: ["actor-1:9400"]
-        labels: {service: actor, instance: actor-1}
+        labels: {run: default, service: actor, instance: actor-1}

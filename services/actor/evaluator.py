@@ -51,7 +51,7 @@ class Evaluator:
                  metrics: M.Metrics | None = None):
         self.cfg, self.depth, self.weights = cfg, depth, weights
         self.spec = make_spec(cfg.sim)
-        self.metrics = metrics or M.Metrics("evaluator", cfg.run.name)
+        self.metrics = metrics or M.Metrics("evaluator", cfg.run.name, run=cfg.run.name)
         torch.set_num_threads(1)
         self.policy = make_policy(self.spec, cfg.learner).eval()
         self.version = -1

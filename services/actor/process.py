@@ -37,7 +37,7 @@ class Rollout:
         # Continue after what the replay server already stored: no duplicate, no skipped seq.
         next_seq = ReplayClient(self.session, keys, spec).watermark(self.actor_id) + 1
         writer = TransitionWriter(self.session, keys, spec, self.actor_id, next_seq=next_seq)
-        metrics = Metrics("actor", self.actor_id)
+        metrics = Metrics("actor", self.actor_id, run=cfg.run.name)
         self.http = metrics.serve(cfg.metrics)
         if episode_log:
             Path(episode_log).parent.mkdir(parents=True, exist_ok=True)
@@ -68,7 +68,7 @@ class EvaluatorProcess:
     def __init__(self, cfg: Config, csv_path: str | Path | None):
         self.cfg = cfg
         self.session = open_session(cfg.transport)
-        metrics = Metrics("evaluator", cfg.run.name)
+        metrics = Metrics("evaluator", cfg.run.name, run=cfg.run.name)
         self.http = metrics.serve(cfg.metrics)
         self.evaluator = Evaluator(cfg, make_depth_source(cfg, self.session), None, csv_path, metrics)
         self.evaluator.weights = WeightsListener(self.session, Keys(cfg.run.name), make_spec(cfg.sim),

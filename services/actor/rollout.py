@@ -58,7 +58,7 @@ class RolloutWorker:
     def __init__(self, cfg: Config, actor_id: str, index: int, depth: DepthSource, writer, weights=None,
                  metrics: M.Metrics | None = None, episode_log: str | Path | None = None):
         self.cfg, self.actor_id, self.depth, self.writer, self.weights = cfg, actor_id, depth, writer, weights
-        self.metrics = metrics or M.Metrics("actor", actor_id)
+        self.metrics = metrics or M.Metrics("actor", actor_id, run=cfg.run.name)
         self.spec = make_spec(cfg.sim)
         torch.set_num_threads(1)  # one core per actor process: many small forwards
         self.policy = make_policy(self.spec, cfg.learner).eval()

@@ -67,7 +67,7 @@ class DepthServer:
         validate(cfg.depth, "depth")  # refuses a queue that could never take the largest request
         self.cfg, self.d, self.predict, self.needs_truth = cfg, cfg.depth, predict, needs_truth
         self.schemas = make_schemas(make_spec(cfg.sim))
-        self.metrics = metrics or M.Metrics("depth", "0")
+        self.metrics = metrics or M.Metrics("depth", "0", run=cfg.run.name)
         m = self.metrics  # the hot path's children, looked up once (a lookup costs more than the update)
         self._m = {"bytes": m(M.WIRE_BYTES, endpoint="depth"), "queue": m(M.DEPTH_QUEUE),
                    "frames": m(M.DEPTH_FRAMES), "batch": m(M.DEPTH_BATCH_FRAMES),
@@ -223,11 +223,12 @@ class DepthServer:
             self._m["frames"].inc(len(r.rgb))
             self._m["ok"].inc()
             raw = encode(self.schemas["depth_reply"], {"id": r.id, "depth_mm": r.out})
+        # observed before the reply goes: a requester that reads /metrics once answered sees its request counted
+        self._m["latency"].observe(time.perf_counter() - r.arrived)
         try:
             r.reply(raw)
         except Exception:  # the requester went away; nothing to answer
             log.warning("could not deliver the reply to request %d", r.id, exc_info=True)
-        self._m["latency"].observe(time.perf_counter() - r.arrived)
 
     def _run(self) -> None:
         while self.step():
@@ -325,7 +326,7 @@ class DepthService:
         # Zenoh callbacks (one per request) wait for the interpreter lock while the batcher holds it;
         # Python's default 5 ms hand-over turns a burst of requests into a convoy. 0.5 ms does not.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
-        self.metrics = M.Metrics("depth", cfg.run.name)
+        self.metrics = M.Metrics("depth", cfg.run.name, run=cfg.run.name)
         self.server = build_server(cfg, self.metrics).start()
         self.http = self.metrics.serve(cfg.metrics)
         log.info("metrics at %s; serving %s", self.http.url, Keys(cfg.run.name).depth)

@@ -70,7 +70,7 @@ class Learner:
 
     def __init__(self, cfg: Config, source: BatchSource, publish, metrics: M.Metrics | None = None):
         self.cfg, self.source, self.publish = cfg, source, publish
-        self.metrics = metrics or M.Metrics("learner", cfg.run.name)
+        self.metrics = metrics or M.Metrics("learner", cfg.run.name, run=cfg.run.name)
         if cfg.learner.threads:
             torch.set_num_threads(cfg.learner.threads)
         self.state = make_learner_state(make_spec(cfg.sim), cfg.learner, seed=cfg.run.seed)
@@ -132,7 +132,7 @@ class LearnerService:
     """The whole service: Zenoh session, replay client with prefetching, learner, /metrics."""
 
     def __init__(self, cfg: Config):
-        self.metrics = M.Metrics("learner", cfg.run.name)
+        self.metrics = M.Metrics("learner", cfg.run.name, run=cfg.run.name)
         self.http = self.metrics.serve(cfg.metrics)
         log.info("metrics at %s", self.http.url)
         self.session = open_session(cfg.transport)

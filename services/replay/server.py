@@ -51,7 +51,7 @@ class ReplayServer:
                  wal: WriteAheadLog | None = None):
         self.cfg, self.table, self.wal = cfg, table, wal
         self.schemas = make_schemas(table.spec)
-        self.metrics = metrics or M.Metrics("replay", "0")
+        self.metrics = metrics or M.Metrics("replay", "0", run=cfg.run.name)
         r = cfg.replay
         self.limiter = RateLimiter(r.min_size, r.samples_per_insert, r.error_buffer)
         self.rng = np.random.default_rng(cfg.run.seed + 7)
@@ -367,7 +367,7 @@ class ReplayService:
 
     def __init__(self, cfg: Config):
         self.cfg = cfg
-        self.metrics = M.Metrics("replay", cfg.run.name)
+        self.metrics = M.Metrics("replay", cfg.run.name, run=cfg.run.name)
         self.server = build_server(cfg, self.metrics)
         self.http = self.metrics.serve(cfg.metrics)
         log.info("metrics at %s", self.http.url)

@@ -7,15 +7,15 @@ from common.metrics import ENV_STEPS, WIRE_REJECTS, MetricDef, Metrics
 
 
 def test_metrics_served_on_loopback_with_base_labels():
-    m = Metrics("actor", "a0")
+    m = Metrics("actor", "a0", run="r1")
     m(ENV_STEPS).inc(3)
     m(WIRE_REJECTS, endpoint="insert", reason="shape").inc()
     server = m.serve(MetricsConfig(port=0))
     try:
         assert server.host == "127.0.0.1"
         body = urllib.request.urlopen(server.url, timeout=5).read().decode()
-        assert 'sesa_env_steps_total{instance="a0",service="actor"} 3.0' in body
-        assert 'sesa_wire_rejects_total{endpoint="insert",instance="a0",reason="shape",service="actor"} 1.0' in body
+        assert 'sesa_env_steps_total{instance="a0",run="r1",service="actor"} 3.0' in body
+        assert 'sesa_wire_rejects_total{endpoint="insert",instance="a0",reason="shape",run="r1",service="actor"} 1.0' in body
     finally:
         server.close()
 
@@ -30,13 +30,16 @@ def test_naming_rules_are_enforced(name, kind):
 def test_target_file_written_atomically_and_removed_on_close(tmp_path):
     import json
 
-    m = Metrics("actor", "actor-3")
+    m = Metrics("actor", "actor-3", run="cpu-sac")
     server = m.serve(MetricsConfig(port=0, sd_dir=str(tmp_path)))
+    other_run = Metrics("actor", "actor-3", run="cpu-sac-norm").serve(MetricsConfig(port=0, sd_dir=str(tmp_path)))
     try:
-        (f,) = tmp_path.iterdir()  # no temp file left beside it
-        assert f.name == "actor-actor-3.json"
+        f = tmp_path / "cpu-sac--actor--actor-3.json"  # the other run's actor-3 keeps its own file
+        assert sorted(p.name for p in tmp_path.iterdir()) == [f.name, "cpu-sac-norm--actor--actor-3.json"]
         assert json.loads(f.read_text()) == [{"targets": [f"127.0.0.1:{server.port}"],
-                                              "labels": {"service": "actor", "instance": "actor-3"}}]
+                                              "labels": {"run": "cpu-sac", "service": "actor", "instance": "actor-3"}}]
+        other_run.close()  # removes its own file only
+        assert [p.name for p in tmp_path.iterdir()] == [f.name]
         again = m.serve(MetricsConfig(port=0, sd_dir=str(tmp_path)))  # a restarted process: same file, new port
         assert json.loads(f.read_text())[0]["targets"] == [f"127.0.0.1:{again.port}"]
         again.close()

@@ -18,6 +18,7 @@ from pathlib import Path
 import yaml
 
 from common.config import Config, TransportConfig, load_config, to_dict
+from common.metrics import target_file_name
 from common.service import service_parser
 from common.transport import free_port, open_session
 from services.actor.__main__ import build_parser as actor_parser
@@ -49,13 +50,13 @@ def command_config(cmd: list[str], extra: list[str] = ()) -> Config:
 
 
 def labels_of(cmd: list[str], cfg: Config) -> dict:
-    """The service/instance labels the process puts on its series (common/metrics.py)."""
+    """The run/service/instance labels the process puts on its series (common/metrics.py)."""
     module = cmd[2]
     if module == "services.actor":
         args = command_args(cmd)
-        return {"service": "evaluator", "instance": cfg.run.name} if args.role == "eval" else \
-            {"service": "actor", "instance": f"actor-{args.index}"}
-    return {"service": module.split(".")[1], "instance": cfg.run.name}
+        return {"run": cfg.run.name, "service": "evaluator", "instance": cfg.run.name} if args.role == "eval" else \
+            {"run": cfg.run.name, "service": "actor", "instance": f"actor-{args.index}"}
+    return {"run": cfg.run.name, "service": module.split(".")[1], "instance": cfg.run.name}
 
 
 def paths_used(name: str, cmd: list[str], cfg: Config) -> list[str]:
@@ -222,7 +223,7 @@ def test_every_service_command_starts_locally(tmp_path):
     def url(name: str) -> str:
         cmd = services[name]["command"]
         labels = labels_of(cmd, command_config(cmd))
-        f = sd / f"{labels['service']}-{labels['instance']}.json"
+        f = sd / target_file_name(**labels)
         return f"http://{json.loads(f.read_text())[0]['targets'][0]}/metrics" if f.exists() else ""
 
     def wait(what: str, ok, timeout_s: float = 120.0) -> None:

@@ -6,9 +6,11 @@ The config file is copied unchanged into a temporary tree with the layout of the
 
 import json
 import math
+import re
 import shutil
 import time
 
+from common.metrics import target_file_name
 from services.launcher import finish, prepare, running
 from tests.deploy.helpers import ROOT, dashboard_exprs, get_text, prometheus, promtool
 
@@ -37,7 +39,7 @@ def test_prometheus_finds_every_process_and_the_dashboard_has_data(tmp_path):
                            "sim.image_size=32", "sim.depth_source=model", "train.total_env_steps=0"], resume=None)
     sd_dir = tmp_path / "runs" / "prometheus"
     assert cfg.metrics.sd_dir == str(sd_dir)
-    exprs = [e.replace("$__rate_interval", RATE_INTERVAL) for e in dashboard_exprs()]
+    exprs = [e.replace("$__rate_interval", RATE_INTERVAL).replace("$run", "tiny") for e in dashboard_exprs()]
     t0 = time.monotonic()
     with prometheus(config, tmp_path / "tsdb") as prom, running(cfg) as run:
         deadline, evaluated, missing = time.monotonic() + 150, False, exprs
@@ -52,6 +54,7 @@ def test_prometheus_finds_every_process_and_the_dashboard_has_data(tmp_path):
 
         targets = prom.targets()
         assert {(t["labels"]["service"], t["labels"]["instance"]) for t in targets} == EXPECTED
+        assert {t["labels"]["run"] for t in targets} == {"tiny"}
         assert all(t["health"] == "up" for t in targets), [(t["scrapeUrl"], t["lastError"]) for t in targets]
         # The metric series carry the processes' own service/instance labels (honor_labels), not renamed ones.
         assert {r["metric"]["instance"] for r in prom.query('sesa_env_steps_total{service="actor"}')} == \
@@ -59,10 +62,24 @@ def test_prometheus_finds_every_process_and_the_dashboard_has_data(tmp_path):
         assert not prom.query('{exported_instance!=""}')
 
         files = sorted(sd_dir.glob("*.json"))
-        assert {f.name for f in files} == {f"{s}-{i}.json" for s, i in EXPECTED}
+        assert {f.name for f in files} == {target_file_name("tiny", s, i) for s, i in EXPECTED}
         for f in files:
             url = f"http://{json.loads(f.read_text())[0]['targets'][0]}/metrics"
             out = promtool("check", "metrics", stdin=get_text(url))
             assert out.returncode == 0, (f.name, out.stdout + out.stderr)
         finish(run, t0)
     assert not list(sd_dir.glob("*.json"))  # a clean stop removes every target file
+
+
+def test_every_dashboard_query_is_per_run():
+    """Runs sharing a Prometheus (a Ray cluster, runs/prometheus) are told apart by the run label: every
+    series a panel reads is filtered by the dashboard's run picker, and every aggregation keeps the run."""
+    dash = json.loads((ROOT / "deploy" / "grafana" / "dashboards" / "sesa.json").read_text())
+    (picker,) = dash["templating"]["list"]
+    assert picker["name"] == "run" and picker["query"]["query"] == "label_values(sesa_env_steps_total, run)"
+    assert picker["includeAll"] and picker["multi"]
+    for e in dashboard_exprs():
+        for m in re.finditer(r"\b(sesa_[a-z_]+)(\{[^}]*\})?", e):
+            assert m.group(2) and 'run=~"$run"' in m.group(2), (m.group(0), e)
+        for m in re.finditer(r"\b(sum|max|min|avg)\b\s*(by\s*\(([^)]*)\))?", e):
+            assert m.group(3) and "run" in m.group(3).replace(" ", "").split(","), (m.group(0), e)

@@ -12,12 +12,14 @@ import time
 from pathlib import Path
 
 from common.config import load_config
+from common.metrics import target_file_name
 from services.actor.process import actor_id
 from tests.processes import session_pids, stop_session
 
 ROOT = Path(__file__).resolve().parents[2]
-PROCESSES = ["replay", "learner", "depth", "evaluator"] + [f"actor-{actor_id(i)}"
-                                                           for i in range(load_config("tiny").actor.actors)]
+TINY = load_config("tiny")
+TARGETS = [target_file_name(TINY.run.name, s, TINY.run.name) for s in ("replay", "learner", "depth", "evaluator")] + \
+    [target_file_name(TINY.run.name, "actor", actor_id(i)) for i in range(TINY.actor.actors)]
 
 
 def _address(hex_addr: str) -> str:
@@ -63,8 +65,7 @@ def test_a_default_embedded_run_listens_only_on_loopback(tmp_path):
         cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 180
-        # every process serving: a target file each, `<service>-<instance>.json` (common/metrics.py)
-        while not all(any(targets.glob(f"{name}*.json")) for name in PROCESSES):
+        while not all((targets / name).exists() for name in TARGETS):  # every process serving
             assert proc.poll() is None, proc.stderr.read().decode()[-3000:]
             assert time.monotonic() < deadline, "the run's services did not all start"
             time.sleep(0.5)

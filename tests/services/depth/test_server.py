@@ -284,12 +284,12 @@ def test_metrics_count_frames_batches_and_latency(served, frames):
     c.predict_mm(frames.rgb[:6], truth_for(0, 6))
     c.predict_mm(frames.rgb[:1], truth_for(0, 1))
     text = server.metrics.expose().decode()
-    assert 'sesa_depth_frames_total{instance="0",service="depth"} 7.0' in text
-    assert 'sesa_depth_requests_total{instance="0",outcome="ok",service="depth"} 2.0' in text
-    assert 'sesa_depth_batch_frames_count{instance="0",service="depth"} 3.0' in text  # 4 + 2, then 1
-    assert 'sesa_depth_batch_frames_sum{instance="0",service="depth"} 7.0' in text
-    assert 'sesa_depth_request_seconds_count{instance="0",service="depth"} 2.0' in text
-    assert 'sesa_depth_queue_wait_seconds_count{instance="0",service="depth"} 3.0' in text  # one per slice
+    assert 'sesa_depth_frames_total{instance="0",run="t",service="depth"} 7.0' in text
+    assert 'sesa_depth_requests_total{instance="0",outcome="ok",run="t",service="depth"} 2.0' in text
+    assert 'sesa_depth_batch_frames_count{instance="0",run="t",service="depth"} 3.0' in text  # 4 + 2, then 1
+    assert 'sesa_depth_batch_frames_sum{instance="0",run="t",service="depth"} 7.0' in text
+    assert 'sesa_depth_request_seconds_count{instance="0",run="t",service="depth"} 2.0' in text
+    assert 'sesa_depth_queue_wait_seconds_count{instance="0",run="t",service="depth"} 3.0' in text  # one per slice
 
 
 def test_client_times_out_and_retries_when_no_server_answers(zenoh_router, frames):
