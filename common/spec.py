@@ -29,6 +29,8 @@ LIDAR = "lidar"      # (beams,) float32 metres; max range where there is no echo
 STACK = "stack"      # (K, H, W) float32 metres: S_t, the K most recent depth maps, oldest first
 ACTION = "action"    # (2,) float32 in [-1, 1]: scaled to (v, w)
 
+EXPORT_FORMATS = ("onnx", "torchscript")  # files a trained network is exported to: the depth model, the policy
+
 POS_FIELDS = ("d_t", "theta_t", "v_prev", "w_prev")
 
 

@@ -1,7 +1,8 @@
 """`sesa`: the one command-line entry point.
 
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
-    sesa eval           --checkpoint PATH [--episodes N] [--preset NAME] [section.key=value ...]
+    sesa eval           --checkpoint PATH | --policy FILE [--episodes N] [--preset NAME] [section.key=value ...]
+    sesa export-policy  --checkpoint PATH --format onnx|torchscript --out FILE [--preset NAME] [k=v ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
     sesa bench collect  [--seconds S] [--preset NAME] [section.key=value ...]
@@ -31,7 +32,8 @@ import sys
 from common.config import Config, ConfigError, describe, dump_yaml, load_config
 from common.durable import CorruptFileError
 from common.episodes import EpisodeFormatError
-from services.depth.errors import EXPORT_FORMATS, DepthDataError, DepthModelError
+from common.spec import EXPORT_FORMATS
+from services.depth.errors import DepthDataError, DepthModelError
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:
@@ -57,9 +59,30 @@ def _cmd_train(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
-    from services.actor.evaluate_checkpoint import evaluate_checkpoint
+    from services.actor.deploy import PolicyExportError
+    from services.actor.evaluate_checkpoint import evaluate_checkpoint, evaluate_exported
+    from services.learner.checkpoint import CheckpointError
 
-    print(json.dumps(evaluate_checkpoint(cfg, args.checkpoint, args.episodes)))
+    try:
+        if args.policy:
+            print(json.dumps(evaluate_exported(cfg, args.policy, args.episodes)))
+        else:
+            print(json.dumps(evaluate_checkpoint(cfg, args.checkpoint, args.episodes)))
+    except (CheckpointError, PolicyExportError) as e:
+        print(f"sesa eval: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _cmd_export_policy(args: argparse.Namespace, cfg: Config) -> int:
+    from services.actor.deploy import PolicyExportError, export_policy
+    from services.learner.checkpoint import CheckpointError
+
+    try:
+        print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out)))
+    except (CheckpointError, PolicyExportError) as e:
+        print(f"sesa export-policy: {e}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -189,10 +212,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("eval", help="evaluate a learner checkpoint's deterministic policy on the evaluation seeds")
-    p.add_argument("--checkpoint", required=True, help="a ckpt-*.sesa file written by the learner")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", help="a ckpt-*.sesa file written by the learner")
+    which.add_argument("--policy", help="a policy file written by `sesa export-policy` (its .json card beside it)")
     p.add_argument("--episodes", type=int, help="episodes (default: actor.eval_episodes)")
     _config_args(p)
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("export-policy", help="a checkpoint's deterministic policy as an ONNX or TorchScript file "
+                       "(depth stack + P_t -> action and twist) with a JSON card, for a robot")
+    p.add_argument("--checkpoint", required=True, help="a ckpt-*.sesa file written by the learner")
+    p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
+    p.add_argument("--out", required=True, help="file to write (atomically); the card goes to OUT.json")
+    _config_args(p)
+    p.set_defaults(func=_cmd_export_policy)
 
     p = sub.add_parser("collect-expert", help="roll out the privileged expert and write its episodes to disk")
     p.add_argument("--episodes", type=int, help="episodes to collect (default: expert.episodes)")

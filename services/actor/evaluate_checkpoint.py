@@ -1,4 +1,5 @@
-"""`sesa eval --checkpoint PATH`: a saved learner's deterministic policy on the evaluation seeds."""
+"""`sesa eval`: a saved learner's deterministic policy on the evaluation seeds, from its checkpoint
+(`--checkpoint`) or from the file `sesa export-policy` made of it (`--policy`)."""
 
 from __future__ import annotations
 
@@ -6,20 +7,13 @@ import dataclasses
 from pathlib import Path
 
 from common.config import Config
-from common.networks import load_policy_params, policy_params
 from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import make_spec
+from services.actor.deploy import ExportedPolicy, checkpoint_policy
 from services.actor.evaluator import Evaluator
-from services.learner.checkpoint import SHAPE_FIELDS, read_checkpoint
-from services.learner.sac import make_learner_state
 
 
-def evaluate_checkpoint(cfg: Config, path: str | Path, episodes: int | None = None) -> dict:
-    body = read_checkpoint(path)
-    # the network is the checkpoint's, whatever the preset says
-    learner_cfg = dataclasses.replace(cfg.learner, **{k: body["config"][k] for k in SHAPE_FIELDS})
-    state = make_learner_state(make_spec(cfg.sim), dataclasses.replace(learner_cfg, device="cpu"))
-    state.nets.load_state_dict(body["nets"])
+def _evaluate(cfg: Config, policy, episodes: int | None, facts: dict, updates: int) -> dict:
     if episodes:
         cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, eval_episodes=episodes))
     server = None
@@ -31,13 +25,22 @@ def evaluate_checkpoint(cfg: Config, path: str | Path, episodes: int | None = No
 
         server = build_server(cfg).start()
         depth = ServedDepth(LocalDepthClient(server, make_spec(cfg.sim), cfg.depth.timeout_s, cfg.depth.retries))
-    ev = Evaluator(cfg, depth)
-    load_policy_params(ev.policy, policy_params(state.nets.policy))
+    ev = Evaluator(cfg, depth, policy=policy)
     try:
-        return {"checkpoint": str(path), "step": int(body["step"]), "depth_source": cfg.sim.depth_source,
-                **ev.evaluate(env_steps=-1, updates=int(body["step"]))}
+        return {**facts, "depth_source": cfg.sim.depth_source, **ev.evaluate(env_steps=-1, updates=updates)}
     finally:
         ev.close()
         if server is not None:
             server.close()
 
+
+def evaluate_checkpoint(cfg: Config, path: str | Path, episodes: int | None = None) -> dict:
+    policy, body = checkpoint_policy(cfg, path)  # the network is the checkpoint's, whatever the preset says
+    step = int(body["step"])
+    return _evaluate(cfg, policy, episodes, {"checkpoint": str(path), "step": step}, step)
+
+
+def evaluate_exported(cfg: Config, path: str | Path, episodes: int | None = None) -> dict:
+    policy = ExportedPolicy(path, cfg)
+    step = int(policy.card["learner_step"])
+    return _evaluate(cfg, policy, episodes, {"policy": str(path), "step": step}, step)

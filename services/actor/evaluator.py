@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -22,11 +23,14 @@ from common.sim.wrappers import DepthSource
 from common.spec import DEPTH, POS, RGB, make_spec
 from services.actor.rollout import env_seeds
 
+if TYPE_CHECKING:
+    from services.actor.deploy import ExportedPolicy
+
 EVAL_FIELDS = ("env_steps", "updates", "weight_version", "mean_return", "success_rate", "collision_rate",
                "mean_path_length_m", "spl", "wall_s")
 
 
-def run_episode(env: NavEnv, depth: DepthSource, policy: Policy, k: int, seed: int) -> dict:
+def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy, k: int, seed: int) -> dict:
     """One deterministic episode from `seed`; returns its return, outcome, path length and SPL."""
     obs, _ = env.reset(seed=seed)
     d = depth.predict(obs[RGB][None], obs[DEPTH][None])[0]
@@ -48,12 +52,14 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy, k: int, seed: i
 
 class Evaluator:
     def __init__(self, cfg: Config, depth: DepthSource, weights=None, csv_path: str | Path | None = None,
-                 metrics: M.Metrics | None = None):
+                 metrics: M.Metrics | None = None, policy=None):
+        """`policy`: anything with Policy.act (an exported one for `sesa eval --policy`); else a fresh
+        network that `weights` (a WeightsListener) keeps up to date."""
         self.cfg, self.depth, self.weights = cfg, depth, weights
         self.spec = make_spec(cfg.sim)
         self.metrics = metrics or M.Metrics("evaluator", cfg.run.name, run=cfg.run.name)
         torch.set_num_threads(1)
-        self.policy = make_policy(self.spec, cfg.learner).eval()
+        self.policy = policy if policy is not None else make_policy(self.spec, cfg.learner).eval()
         self.version = -1
         self.env = NavEnv(cfg.sim)
         self.seeds = env_seeds(cfg.run.seed, "eval", 0, cfg.actor.eval_episodes)

@@ -1,6 +1,4 @@
-"""Errors of the depth service and the names the CLI offers, importable without torch or PyBullet."""
-
-EXPORT_FORMATS = ("onnx", "torchscript")  # what `sesa depth export` writes (model.export_model)
+"""Errors of the depth service, importable without torch or PyBullet (the CLI catches them)."""
 
 
 class DepthDataError(ValueError):

@@ -35,8 +35,8 @@ import torch.nn.functional as F
 
 from common.config import DepthConfig, SimConfig
 from common.runtime import Runtime
-from common.spec import CAMERA_NEAR_M
-from services.depth.errors import EXPORT_FORMATS, DepthModelError
+from common.spec import CAMERA_NEAR_M, EXPORT_FORMATS
+from services.depth.errors import DepthModelError
 
 if TYPE_CHECKING:
     from services.depth.onnx_predictor import OnnxPredictor

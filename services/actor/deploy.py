@@ -1,0 +1,159 @@
+"""The trained policy as a file a robot runs: `sesa export-policy`, and `sesa eval --policy` of it.
+
+A checkpoint holds the learner's whole state (critics, targets, optimizers) and needs this code
+base to read. The exported policy is the deterministic actor alone, in ONNX (for ONNX Runtime,
+TensorRT, ...) or TorchScript, with a JSON card beside it (`<file>.json`) that says what goes
+in and what comes out:
+
+    inputs   stack (N, K, H, W) float32  the K most recent depth maps in metres, oldest first
+             pos   (N, 4) float32        P_t = (goal distance m, goal angle rad, last v m/s, last w rad/s)
+    outputs  action (N, 2) float32       tanh(mean) in [-1, 1]^2, the evaluation action
+             twist  (N, 2) float32       (v m/s in [0, 0.22], w rad/s in [-2.84, 2.84]): `spec.scale_action`
+
+`sesa eval --policy FILE` drives the simulator's evaluation episodes with the file itself, so
+the exported artifact, not the checkpoint it came from, is what gets measured.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from common.config import Config
+from common.durable import atomic_open, atomic_write_bytes, sha256_file
+from common.networks import Policy, make_policy
+from common.spec import EXPORT_FORMATS, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, STACK, Spec, make_spec
+
+CARD_FORMAT, CARD_VERSION = "sesa-policy", 1
+
+
+class PolicyExportError(ValueError):
+    """An exported policy file or its card is missing, corrupt, or does not fit the configured sim."""
+
+
+class DeployedPolicy(nn.Module):
+    """The deterministic policy with the env's action scaling: (stack, pos) -> (action, twist)."""
+
+    def __init__(self, policy: Policy):
+        super().__init__()
+        self.policy = policy
+        self.register_buffer("half_v", torch.tensor(0.5 * MAX_LINEAR_MPS))
+        self.register_buffer("max_w", torch.tensor(MAX_ANGULAR_RPS))
+
+    def forward(self, stack: torch.Tensor, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        action = torch.tanh(self.policy(stack, pos)[0])
+        twist = torch.stack([(action[:, 0] + 1.0) * self.half_v, action[:, 1] * self.max_w], dim=1)
+        return action, twist
+
+
+def checkpoint_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
+    """The deterministic policy of a learner checkpoint, on CPU, with the checkpoint's network shape."""
+    from services.learner.checkpoint import SHAPE_FIELDS, read_checkpoint
+    from services.learner.sac import make_learner_state
+
+    body = read_checkpoint(path)
+    learner_cfg = dataclasses.replace(cfg.learner, **{k: body["config"][k] for k in SHAPE_FIELDS}, device="cpu")
+    state = make_learner_state(make_spec(cfg.sim), learner_cfg)
+    state.nets.load_state_dict(body["nets"])
+    policy = make_policy(make_spec(cfg.sim), learner_cfg)
+    policy.load_state_dict(state.nets.policy.state_dict())
+    return policy.eval(), body
+
+
+def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict) -> dict:
+    return {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": fmt,
+            "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
+            "learner_step": int(body["step"]), "variant": body["config"]["variant"],
+            "inputs": {STACK: [None, spec.frame_stack, spec.image_size, spec.image_size], POS: [None, 4]},
+            "outputs": {"action": [None, 2], "twist": [None, 2]},
+            "sim": {"image_size": cfg.sim.image_size, "frame_stack": cfg.sim.frame_stack,
+                    "depth_max_m": cfg.sim.depth_max_m, "fov_deg": cfg.sim.fov_deg,
+                    "camera_height_m": cfg.sim.camera_height_m, "control_period_s": cfg.sim.control_period_s},
+            "twist_limits": {"v_mps": [0.0, MAX_LINEAR_MPS], "w_rps": [-MAX_ANGULAR_RPS, MAX_ANGULAR_RPS]}}
+
+
+def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path) -> dict:
+    """Write the checkpoint's deterministic policy to `out` (atomically) and its card to `out`.json."""
+    if fmt not in EXPORT_FORMATS:
+        raise PolicyExportError(f"policy format {fmt!r}: one of {EXPORT_FORMATS}")
+    checkpoint, out = Path(checkpoint), Path(out)
+    policy, body = checkpoint_policy(cfg, checkpoint)
+    spec, net = make_spec(cfg.sim), DeployedPolicy(policy).eval()
+    example = (torch.rand(2, spec.frame_stack, spec.image_size, spec.image_size) * cfg.sim.depth_max_m,
+               torch.rand(2, 4))
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit is deprecated, still the file format here
+        if fmt == "torchscript":
+            with atomic_open(out) as f:
+                torch.jit.save(torch.jit.trace(net, example), f)
+        else:
+            warnings.simplefilter("ignore", FutureWarning)  # torch.export's own, about its internals
+            warnings.filterwarnings("ignore", "# The axis name")  # both inputs share one batch Dim, as meant
+            logging.getLogger("torch.onnx._internal.exporter._registration").setLevel(logging.ERROR)
+            batch = torch.export.Dim("batch")
+            program = torch.onnx.export(net, example, input_names=[STACK, POS], output_names=["action", "twist"],
+                                        dynamic_shapes={STACK: {0: batch}, "pos": {0: batch}}, dynamo=True,
+                                        verbose=False)
+            atomic_write_bytes(out, program.model_proto.SerializeToString())
+    card = _card(cfg, spec, fmt, checkpoint, body)
+    atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
+    return {"out": str(out), "card": str(card_path(out)), "bytes": out.stat().st_size, **{
+        k: card[k] for k in ("file_format", "variant", "learner_step")}}
+
+
+def card_path(policy_file: str | Path) -> Path:
+    return Path(f"{policy_file}.json")
+
+
+class ExportedPolicy:
+    """An exported policy file run as the evaluator's policy: `act(stack, pos, deterministic=True)`."""
+
+    def __init__(self, path: str | Path, cfg: Config):
+        path = Path(path)
+        try:
+            card = json.loads(card_path(path).read_text())
+        except (OSError, ValueError) as e:
+            raise PolicyExportError(f"{card_path(path)}: no readable policy card beside {path.name} ({e})") from None
+        if card.get("format") != CARD_FORMAT or card.get("version") != CARD_VERSION:
+            raise PolicyExportError(f"{card_path(path)}: not a {CARD_FORMAT} v{CARD_VERSION} card")
+        spec = make_spec(cfg.sim)
+        want = [None, spec.frame_stack, spec.image_size, spec.image_size]
+        if card["inputs"][STACK] != want:
+            raise PolicyExportError(f"{path}: exported for depth stacks {card['inputs'][STACK][1:]}, "
+                                    f"the configured sim gives {want[1:]}")
+        self.card, self.name = card, f"{card['file_format']}:{path}"
+        if card["file_format"] == "onnx":
+            import onnxruntime as ort
+
+            opts = ort.SessionOptions()
+            opts.intra_op_num_threads, opts.log_severity_level = 1, 3
+            try:
+                session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+            except Exception as e:  # its NoSuchFile, InvalidProtobuf... derive from Exception only
+                raise PolicyExportError(f"{path}: not a loadable ONNX policy ({e})") from None
+            self._run = lambda s, p: session.run(["action"], {STACK: s, POS: p})[0]
+        else:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    module = torch.jit.load(str(path), map_location="cpu").eval()
+            except (RuntimeError, ValueError) as e:
+                raise PolicyExportError(f"{path}: not a loadable TorchScript policy ({e})") from None
+
+            def run(s: np.ndarray, p: np.ndarray) -> np.ndarray:
+                with torch.no_grad():
+                    return module(torch.from_numpy(s), torch.from_numpy(p))[0].numpy()
+
+            self._run = run
+
+    def act(self, stack: torch.Tensor, pos: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        if not deterministic:
+            raise ValueError("an exported policy is the deterministic one")
+        return torch.from_numpy(np.asarray(self._run(stack.numpy(), pos.numpy()), np.float32))

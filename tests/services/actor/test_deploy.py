@@ -1,0 +1,93 @@
+"""`sesa export-policy` and `sesa eval --policy`: the exported file acts as the checkpoint's policy,
+open loop (the same actions and twists) and closed loop (the same evaluation episodes)."""
+
+import dataclasses
+import json
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+from common.config import load_config
+from common.spec import POS, STACK, make_spec, scale_action
+from services.actor.deploy import checkpoint_policy
+from services.cli import main
+from services.learner.checkpoint import save_checkpoint
+from services.learner.sac import make_learner_state
+
+CFG = load_config("tiny", ["sim.depth_source=oracle", "learner.device=cpu"])
+SPEC = make_spec(CFG.sim)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    state = make_learner_state(SPEC, dataclasses.replace(CFG.learner, variant="sesa"), seed=3)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt"), state)
+
+
+@pytest.fixture(scope="module")
+def exported(checkpoint, tmp_path_factory):
+    out = tmp_path_factory.mktemp("policy")
+    files = {fmt: out / f"policy.{fmt}" for fmt in ("onnx", "torchscript")}
+    for fmt, f in files.items():
+        assert main(["export-policy", "--checkpoint", str(checkpoint), "--format", fmt, "--out", str(f),
+                     "--preset", "tiny"]) == 0
+    return files
+
+
+def _inputs(n):
+    r = np.random.default_rng(n)
+    stack = r.uniform(0.05, CFG.sim.depth_max_m, (n, SPEC.frame_stack, SPEC.image_size, SPEC.image_size))
+    pos = np.stack([r.uniform(0, 4, n), r.uniform(-np.pi, np.pi, n), r.uniform(0, 0.22, n), r.uniform(-2.8, 2.8, n)], 1)
+    return stack.astype(np.float32), pos.astype(np.float32)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # torch.jit.load: the TorchScript file is the contract
+def test_the_exported_files_give_the_checkpoints_actions_and_twists(checkpoint, exported):
+    policy, _ = checkpoint_policy(CFG, checkpoint)
+    onnx = ort.InferenceSession(str(exported["onnx"]), providers=["CPUExecutionProvider"])
+    script = torch.jit.load(str(exported["torchscript"]))
+    card = json.loads(exported["onnx"].with_name("policy.onnx.json").read_text())
+    assert card["inputs"] == {STACK: [None, 4, 16, 16], POS: [None, 4]} and card["variant"] == "sesa"
+    for n in (1, 5):
+        stack, pos = _inputs(n)
+        want = policy.act(torch.from_numpy(stack), torch.from_numpy(pos), deterministic=True).numpy()
+        want_twist = np.array([scale_action(a) for a in want], np.float32)
+        action, twist = onnx.run(["action", "twist"], {STACK: stack, POS: pos})
+        np.testing.assert_allclose(action, want, atol=1e-5)
+        np.testing.assert_allclose(twist, want_twist, atol=1e-5)
+        with torch.no_grad():
+            s_action, s_twist = script(torch.from_numpy(stack), torch.from_numpy(pos))
+        np.testing.assert_allclose(s_action.numpy(), want, atol=1e-5)
+        np.testing.assert_allclose(s_twist.numpy(), want_twist, atol=1e-5)
+
+
+def _eval(capsys, *args):
+    assert main(["eval", *args, "--episodes", "2", "--preset", "tiny", "sim.depth_source=oracle"]) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_eval_of_the_exported_policy_drives_the_same_episodes(checkpoint, exported, capsys):
+    ref = _eval(capsys, "--checkpoint", str(checkpoint))
+    for f in exported.values():
+        got = _eval(capsys, "--policy", str(f))
+        assert got["policy"] == str(f) and got["step"] == ref["step"]
+        for k in ("success_rate", "collision_rate"):
+            assert got[k] == ref[k], (f.name, k)
+        for k in ("mean_return", "mean_path_length_m"):
+            assert got[k] == pytest.approx(ref[k], abs=1e-3), (f.name, k)
+
+
+def test_a_policy_without_its_card_or_for_another_camera_is_refused(exported, tmp_path, capsys):
+    bare = tmp_path / "bare.onnx"
+    bare.write_bytes(exported["onnx"].read_bytes())  # no card beside it
+    assert main(["eval", "--policy", str(bare), "--preset", "tiny"]) == 1
+    assert "no readable policy card" in capsys.readouterr().err
+    assert main(["eval", "--policy", str(exported["onnx"]), "--preset", "tiny", "sim.image_size=32"]) == 1
+    assert "exported for depth stacks [4, 16, 16]" in capsys.readouterr().err
+    torn = tmp_path / "torn.sesa"
+    torn.write_bytes(b"SESA")
+    assert main(["export-policy", "--checkpoint", str(torn), "--format", "onnx", "--out", str(tmp_path / "x.onnx"),
+                 "--preset", "tiny"]) == 1
+    assert "truncated" in capsys.readouterr().err and not (tmp_path / "x.onnx").exists()
