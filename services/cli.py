@@ -6,6 +6,7 @@
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
     sesa bench collect  [--seconds S] [--preset NAME] [section.key=value ...]
+    sesa bench policy   --checkpoint PATH [--policy FILE ...] [--seconds S] [--repeats R] [k=v ...]
     sesa bench replay   [--repeats R] [--seconds S] [--preset NAME] [section.key=value ...]
     sesa bench learner  [--updates N] [--repeats R] [--variants ...] [--modes ...] [--profile V:M]
     sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--frames F] [--image-size 64] [k=v ...]
@@ -71,6 +72,13 @@ def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
     except (CheckpointError, PolicyExportError) as e:
         print(f"sesa eval: {e}", file=sys.stderr)
         return 1
+    return 0
+
+
+def _cmd_bench_policy(args: argparse.Namespace, cfg: Config) -> int:
+    from services.actor.deploy import bench_policy
+
+    print(json.dumps(bench_policy(cfg, args.checkpoint, args.policy, args.seconds, args.repeats)))
     return 0
 
 
@@ -246,6 +254,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=20.0, help="measured seconds for each side")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_collect)
+
+    p = bsub.add_parser("policy", help="batch-1 decisions/s of a checkpoint's torch policy against its exported files")
+    p.add_argument("--checkpoint", required=True, help="a ckpt-*.sesa file written by the learner")
+    p.add_argument("--policy", action="append", default=[], help="a `sesa export-policy` file (repeatable)")
+    p.add_argument("--seconds", type=float, default=2.0, help="seconds per measurement")
+    p.add_argument("--repeats", type=int, default=5, help="round-robin rounds (medians are reported)")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_policy)
 
     p = bsub.add_parser("replay", help="replay in-process vs cpprb (pip install cpprb), then over Zenoh")
     p.add_argument("--repeats", type=int, default=15,

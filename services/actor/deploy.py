@@ -157,3 +157,32 @@ class ExportedPolicy:
         if not deterministic:
             raise ValueError("an exported policy is the deterministic one")
         return torch.from_numpy(np.asarray(self._run(stack.numpy(), pos.numpy()), np.float32))
+
+
+def bench_policy(cfg: Config, checkpoint: str | Path, files: list[str | Path], seconds: float = 2.0,
+                 repeats: int = 5) -> dict:
+    """Batch-1 decisions/s (a robot's control loop) of the checkpoint's torch policy and of each
+    exported file, one thread each, round-robin over `repeats` rounds: medians and the ratio to torch."""
+    import time
+
+    torch.set_num_threads(1)
+    policy, _ = checkpoint_policy(cfg, checkpoint)
+    runners = {"torch (checkpoint)": policy, **{str(f): ExportedPolicy(f, cfg) for f in files}}
+    spec, r = make_spec(cfg.sim), np.random.default_rng(0)
+    stack = torch.from_numpy(r.uniform(0.05, cfg.sim.depth_max_m, (1, spec.frame_stack, spec.image_size,
+                                                                   spec.image_size)).astype(np.float32))
+    pos = torch.from_numpy(r.uniform(-1, 1, (1, 4)).astype(np.float32))
+    rates: dict[str, list[float]] = {k: [] for k in runners}
+    for _ in range(repeats):
+        for name, runner in runners.items():
+            for _ in range(20):  # warm-up: first calls allocate
+                runner.act(stack, pos, deterministic=True)
+            n, t0 = 0, time.perf_counter()
+            while (elapsed := time.perf_counter() - t0) < seconds:
+                runner.act(stack, pos, deterministic=True)
+                n += 1
+            rates[name].append(n / elapsed)
+    base = float(np.median(rates["torch (checkpoint)"]))
+    return {"image_size": spec.image_size, "frame_stack": spec.frame_stack, "repeats": repeats,
+            "decisions_per_s": {k: round(float(np.median(v)), 1) for k, v in rates.items()},
+            "ratio_to_torch": {k: round(float(np.median(v)) / base, 3) for k, v in rates.items()}}

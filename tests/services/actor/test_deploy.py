@@ -91,3 +91,12 @@ def test_a_policy_without_its_card_or_for_another_camera_is_refused(exported, tm
     assert main(["export-policy", "--checkpoint", str(torn), "--format", "onnx", "--out", str(tmp_path / "x.onnx"),
                  "--preset", "tiny"]) == 1
     assert "truncated" in capsys.readouterr().err and not (tmp_path / "x.onnx").exists()
+
+
+def test_bench_policy_times_the_checkpoint_and_each_file(checkpoint, exported, capsys):
+    files = [str(f) for f in exported.values()]
+    args = ["bench", "policy", "--checkpoint", str(checkpoint), "--seconds", "0.05", "--repeats", "1", "--preset", "tiny"]
+    assert main(args + [a for f in files for a in ("--policy", f)]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(res["decisions_per_s"]) == {"torch (checkpoint)", *files}
+    assert all(v > 0 for v in res["decisions_per_s"].values()) and res["ratio_to_torch"]["torch (checkpoint)"] == 1.0
