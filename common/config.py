@@ -288,6 +288,10 @@ class TransportConfig:
     weights_publishers: list = opt([], "user names (of auth_dictionary_file) allowed to publish policy weights: a "
                                    "router then drops weights from every other session, so an actor's "
                                    "credentials cannot push a policy (Zenoh access control; [] = any session)")
+    weights_key_file: str = opt("", "file holding a secret shared by the learner and the actors (16 bytes or "
+                                "more): the learner signs every weights message with HMAC-SHA256 and actors "
+                                "drop any that does not verify, whoever sent it and whatever path it took "
+                                "('' = unsigned)")
 
     def check(self) -> None:
         if bool(self.tls_cert) != bool(self.tls_key):

@@ -107,6 +107,23 @@ def _password(path: str) -> str:
     return password
 
 
+WEIGHTS_KEY_MIN_BYTES = 16
+
+
+def weights_key(t: TransportConfig) -> bytes | None:
+    """The secret weights messages are signed with (`transport.weights_key_file`), or None: unsigned."""
+    if not t.weights_key_file:
+        return None
+    try:
+        key = Path(t.weights_key_file).read_bytes().strip()
+    except OSError as e:
+        raise ConfigError(f"transport.weights_key_file={t.weights_key_file!r}: cannot read it ({e})") from None
+    if len(key) < WEIGHTS_KEY_MIN_BYTES:
+        raise ConfigError(f"transport.weights_key_file={t.weights_key_file!r}: {len(key)} bytes, a key needs "
+                          f"{WEIGHTS_KEY_MIN_BYTES} or more (e.g. `openssl rand -hex 32 > FILE`)")
+    return key
+
+
 def open_session(t: TransportConfig) -> zenoh.Session:
     """A Zenoh session with the project's safe defaults. Close it (or use `with`) when done."""
     return zenoh.open(make_zenoh_config(t))

@@ -28,6 +28,8 @@ share K-1 of them: s = frames[:, :K], s' = frames[:, 1:] (uint16 mm, `spec.dequa
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import logging
 import threading
 import time
@@ -45,7 +47,7 @@ DEFAULT_MAX_BYTES = 64 * 2**20
 STEP_FIRST, STEP_MID, STEP_LAST = 0, 1, 2
 
 # Reasons a message is rejected (the label values of the reject counters).
-REASONS = ("size", "msgpack", "version", "kind", "fields", "dtype", "shape", "nonfinite", "range")
+REASONS = ("size", "msgpack", "version", "kind", "fields", "dtype", "shape", "nonfinite", "range", "signature")
 
 
 class WireError(ValueError):
@@ -54,6 +56,26 @@ class WireError(ValueError):
     def __init__(self, reason: str, message: str):
         super().__init__(f"{reason}: {message}")
         self.reason = reason
+
+
+# ---- signed messages (transport.weights_key_file) -------------------------------------------
+
+MAC_BYTES = 32  # HMAC-SHA256
+
+
+def seal(raw: bytes, key: bytes) -> bytes:
+    """`raw` followed by its HMAC-SHA256 under `key`: who lacks the key cannot make a message verify."""
+    return raw + hmac.new(key, raw, hashlib.sha256).digest()
+
+
+def unseal(raw: bytes, key: bytes) -> bytes:
+    """The message `seal` signed; WireError("signature") for an unsigned, altered or foreign-key one."""
+    if len(raw) < MAC_BYTES:
+        raise WireError("signature", f"{len(raw)} bytes: shorter than a signature")
+    body, mac = raw[:-MAC_BYTES], raw[-MAC_BYTES:]
+    if not hmac.compare_digest(mac, hmac.new(key, body, hashlib.sha256).digest()):
+        raise WireError("signature", "not signed with this run's weights key")
+    return body
 
 
 class RejectLog:

@@ -24,7 +24,7 @@ from tqdm import tqdm
 import zenoh
 
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
-from common.transport import free_port, open_session
+from common.transport import free_port, open_session, weights_key
 
 log = logging.getLogger("sesa.launcher")
 
@@ -43,8 +43,15 @@ def resolve_paths(cfg: Config) -> Config:
     # Every process of the run writes its /metrics target here (deploy/prometheus/ray.yml reads it).
     sd_dir = Path(cfg.metrics.sd_dir or rd.parent / "prometheus").resolve()
     metrics = dataclasses.replace(cfg.metrics, sd_dir=str(sd_dir))
+    transport = dataclasses.replace(cfg.transport, **{
+        k: str(Path(getattr(cfg.transport, k)).resolve()) for k in TRANSPORT_FILES if getattr(cfg.transport, k)})
     return dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, dir=str(Path(cfg.run.dir).resolve())),
-                               replay=replay, learner=learner, metrics=metrics)
+                               replay=replay, learner=learner, metrics=metrics, transport=transport)
+
+
+# The transport's files (certificates, keys, passwords, the weights key): absolute for Ray's workers too.
+TRANSPORT_FILES = ("tls_root_ca", "tls_cert", "tls_key", "auth_password_file", "auth_dictionary_file",
+                   "weights_key_file")
 
 
 def prepare(preset: str, overrides: list[str], resume: str | None) -> Config:
@@ -60,6 +67,7 @@ def prepare(preset: str, overrides: list[str], resume: str | None) -> Config:
             raise ConfigError(f"{run_dir(cfg)} already holds a run; pass --resume {run_dir(cfg)} to continue "
                               "it, or choose another run.name")
     cfg = resolve_paths(cfg)
+    weights_key(cfg.transport)  # a missing or short key fails here, not in a Ray worker
     if cfg.replay.expert_dir:  # before the run directory exists: a refusal here leaves nothing behind
         from services.actor.collect import collect_expert
 

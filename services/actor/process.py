@@ -13,7 +13,7 @@ from pathlib import Path
 from common.config import Config
 from common.metrics import Metrics
 from common.spec import make_spec
-from common.transport import Keys, open_session
+from common.transport import Keys, open_session, weights_key
 from services.actor.depth_source import make_depth_source
 from services.actor.evaluator import Evaluator
 from services.actor.rollout import RolloutWorker
@@ -44,7 +44,7 @@ class Rollout:
         self.worker = RolloutWorker(cfg, self.actor_id, index, make_depth_source(cfg, self.session), writer,
                                     None, metrics, episode_log)
         self.worker.weights = WeightsListener(self.session, keys, spec, self.worker.policy, cfg.learner.variant,
-                                              cfg.transport.max_message_bytes, metrics)
+                                              cfg.transport.max_message_bytes, metrics, weights_key(cfg.transport))
         log.info("%s: metrics at %s, continuing at seq %d", self.actor_id, self.http.url, next_seq)
 
     def run(self, stop: threading.Event) -> None:
@@ -73,7 +73,8 @@ class EvaluatorProcess:
         self.evaluator = Evaluator(cfg, make_depth_source(cfg, self.session), None, csv_path, metrics)
         self.evaluator.weights = WeightsListener(self.session, Keys(cfg.run.name), make_spec(cfg.sim),
                                                  self.evaluator.policy, cfg.learner.variant,
-                                                 cfg.transport.max_message_bytes, metrics)
+                                                 cfg.transport.max_message_bytes, metrics,
+                                                 weights_key(cfg.transport))
 
     def evaluate(self, env_steps: int, updates: int) -> dict:
         return self.evaluator.evaluate(env_steps, updates)

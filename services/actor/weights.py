@@ -13,7 +13,7 @@ from common.networks import Policy, load_policy_params
 from common.spec import Spec
 from common.transport import Keys
 from common import metrics as M
-from common.wire import RejectLog, WireError, decode, make_schemas
+from common.wire import MAC_BYTES, RejectLog, WireError, decode, make_schemas, unseal
 
 log = logging.getLogger("sesa.actor")
 QUEUE = 256  # weights messages Zenoh holds for the actor between two reads (then the oldest go)
@@ -23,8 +23,9 @@ POLL_S = 0.01  # the reader's pause when the ring is empty
 class WeightsListener:
     """Keeps the newest `weights` message whose variant, names and shapes fit our policy.
 
-    Anything else (wrong variant or shapes, older version, bad bytes) is counted and ignored:
-    an actor keeps acting with the last good weights.
+    Anything else (wrong variant or shapes, older version, bad bytes, and with a `key`
+    (transport.weights_key_file) a missing or wrong signature) is counted and ignored: an actor
+    keeps acting with the last good weights.
 
     Messages wait in Zenoh's own ring buffer and are read by a thread of ours, not in a Zenoh
     callback: a Python callback needs the interpreter lock, which the env loop holds, so a flood of
@@ -37,9 +38,9 @@ class WeightsListener:
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, policy: Policy, variant: str,
-                 max_bytes: int, metrics: M.Metrics | None = None):
+                 max_bytes: int, metrics: M.Metrics | None = None, key: bytes | None = None):
         self.schema = make_schemas(spec)["weights"]
-        self.variant, self.max_bytes, self.metrics = variant, max_bytes, metrics
+        self.variant, self.max_bytes, self.metrics, self.key = variant, max_bytes, metrics, key
         self.shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
         self.rejects = RejectLog(log, "weights")
         self.overflows = 0
@@ -67,6 +68,10 @@ class WeightsListener:
 
     def _take(self, raw: bytes) -> None:
         try:
+            if self.key is not None:
+                if len(raw) > self.max_bytes + MAC_BYTES:  # before hashing it
+                    raise WireError("size", f"{len(raw)} bytes > {self.max_bytes} (+ signature)")
+                raw = unseal(raw, self.key)
             msg = decode(self.schema, raw, self.max_bytes)
             if msg["variant"] != self.variant:
                 raise WireError("fields", f"variant {msg['variant']!r}, this actor runs {self.variant!r}")

@@ -23,8 +23,8 @@ import zenoh
 from common import metrics as M
 from common.config import Config
 from common.spec import make_spec
-from common.transport import Keys, open_session, reliable_publisher
-from common.wire import encode, make_schemas
+from common.transport import Keys, open_session, reliable_publisher, weights_key
+from common.wire import encode, make_schemas, seal
 from services.learner.checkpoint import restore_latest, save_checkpoint
 from services.learner.sac import LearnerState, StageTimer, batch_from_wire, export_policy, make_learner_state, update
 from services.replay.client import Prefetcher, ReplayClient
@@ -52,12 +52,12 @@ class BatchSource:
 class WeightPublisher:
     def __init__(self, session: zenoh.Session, cfg: Config):
         self.schema = make_schemas(make_spec(cfg.sim))["weights"]
-        self.variant = cfg.learner.variant
+        self.variant, self.key = cfg.learner.variant, weights_key(cfg.transport)
         self.pub = reliable_publisher(session, Keys(cfg.run.name).weights)
 
     def publish(self, state: LearnerState) -> int:
-        self.pub.put(encode(self.schema, {"version": state.step, "variant": self.variant,
-                                          "params": export_policy(state)}))
+        raw = encode(self.schema, {"version": state.step, "variant": self.variant, "params": export_policy(state)})
+        self.pub.put(raw if self.key is None else seal(raw, self.key))  # signed: actors drop what does not verify
         return state.step
 
 

@@ -117,3 +117,15 @@ def test_stats_numbers_only():
         raw = msgpack.packb({"v": SCHEMA_VERSION, "k": "stats", "service": "r", "values": bad})
         with pytest.raises(WireError):
             decode(st, raw)
+
+
+def test_a_sealed_message_verifies_only_whole_and_under_its_key():
+    from common.wire import MAC_BYTES, seal, unseal
+
+    key, raw = b"k" * 32, b"\x93some message bytes"
+    sealed = seal(raw, key)
+    assert len(sealed) == len(raw) + MAC_BYTES and unseal(sealed, key) == raw
+    for bad in (raw, sealed[:-1], sealed[:5], bytes([sealed[0] ^ 1]) + sealed[1:], seal(raw, b"j" * 32)):
+        with pytest.raises(WireError) as e:
+            unseal(bad, key)
+        assert e.value.reason == "signature"

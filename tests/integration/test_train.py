@@ -2,7 +2,9 @@
 
 import csv
 
-from common.config import load_config
+import pytest
+
+from common.config import ConfigError, load_config
 from services.actor.evaluate_checkpoint import evaluate_checkpoint
 from services.launcher import prepare, train
 
@@ -23,9 +25,16 @@ def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
     assert (run / "train_curve.png").stat().st_size > 1000 and (run / "eval_curve.png").exists()
     assert list((run / "learner").glob("ckpt-*.sesa")) and list((run / "replay").glob("snapshot-*.json"))
 
-    resumed = train(prepare("tiny", ["train.total_env_steps=3000"], resume=str(run)))
+    # Resumed with signed weights (transport.weights_key_file): the actors take the learner's signed ones.
+    key = tmp_path / "weights.key"
+    key.write_text("3a9c0e51b7d24f68a1c3e5f7092b4d6f\n")
+    with pytest.raises(ConfigError, match="weights_key_file"):  # refused before anything starts
+        prepare("tiny", [f"transport.weights_key_file={tmp_path / 'missing.key'}"], resume=str(run))
+    resumed = train(prepare("tiny", ["train.total_env_steps=3000", f"transport.weights_key_file={key}"],
+                            resume=str(run)))
     assert resumed["env_steps"] >= 3000 and resumed["updates"] > out["updates"]  # the learner went on
     assert resumed["rows_stored"] == resumed["rows_sent"] + out["rows_sent"]  # replay restored its snapshot
+    assert resumed["last_eval"]["weight_version"] > out["last_eval"]["weight_version"]
 
     # `sesa eval` on the saved policy, with the renderer's depth and with the depth model in-process
     ckpt = max((run / "learner").glob("ckpt-*.sesa"))

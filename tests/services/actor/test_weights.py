@@ -63,3 +63,48 @@ def test_a_full_ring_is_counted_as_an_overflow(zenoh_router, monkeypatch):
     finally:
         listener.close()
         session.close()
+
+
+def test_with_a_weights_key_only_the_learners_signed_weights_are_taken(zenoh_router, tmp_path):
+    import dataclasses
+
+    import pytest
+
+    from common.config import ConfigError, load_config
+    from common.transport import weights_key
+    from common.wire import seal
+    from services.learner.sac import make_learner_state
+    from services.learner.service import WeightPublisher
+
+    key_file = tmp_path / "weights.key"
+    key_file.write_text("8f2b4c6d1e0a9f7b3c5d2e4f6a8b0c1d\n")
+    cfg = load_config("tiny", ["run.name=w", "learner.device=cpu", f"transport.weights_key_file={key_file}"])
+    cfg.transport = dataclasses.replace(zenoh_router, weights_key_file=str(key_file))
+    spec = make_spec(cfg.sim)
+    state = make_learner_state(spec, cfg.learner, seed=1)
+    session = open_session(cfg.transport)
+    listener = W.WeightsListener(session, Keys("w"), spec, make_policy(spec, cfg.learner), cfg.learner.variant,
+                                 1 << 24, key=weights_key(cfg.transport))
+    pub = reliable_publisher(session, Keys("w").weights)
+    time.sleep(0.2)
+    try:
+        params = policy_params(state.nets.policy)
+        forged = encode(make_schemas(spec)["weights"], {"version": 10**6, "variant": cfg.learner.variant,
+                                                         "params": params})
+        pub.put(forged)                               # well formed, unsigned: a stranger's
+        pub.put(seal(forged, b"another run's key 0123456789"))  # signed, with the wrong key
+        signed = bytearray(seal(forged, weights_key(cfg.transport)))
+        signed[100] ^= 0xFF
+        pub.put(bytes(signed))                        # the right key, one byte altered in transit
+        WeightPublisher(session, cfg).publish(state)  # the learner's own
+        _until(lambda: listener.rejects.total == 3 and listener._latest is not None)
+        assert listener.rejects.counts == {"signature": 3}
+        assert listener.apply_newer(make_policy(spec, cfg.learner), -1)[0] == state.step  # not 10**6
+    finally:
+        listener.close()
+        session.close()
+    key_file.write_text("short\n")
+    with pytest.raises(ConfigError, match="16 or more"):
+        weights_key(cfg.transport)
+    with pytest.raises(ConfigError, match="cannot read"):
+        weights_key(dataclasses.replace(cfg.transport, weights_key_file=str(tmp_path / "missing")))
