@@ -163,7 +163,8 @@ def run_depth_bench(cfg: Config, clients: tuple[int, ...] = (1, 2, 4), seconds: 
     res: dict = {"image_size": image_size, "frames_per_request": frames, "inflight_per_client": inflight,
                  "max_batch": cfg.depth.max_batch, "max_wait_ms": cfg.depth.max_wait_ms, "model": cfg.depth.model,
                  "threads": cfg.depth.server_threads, "on": {}, "off": {},
-                 "runtime": resolve_runtime(cfg.depth.device, cfg.depth.precision, cfg.depth.memory_format).describe()}
+                 "runtime": "ONNX Runtime" if cfg.depth.model == "onnx" else
+                 resolve_runtime(cfg.depth.device, cfg.depth.precision, cfg.depth.memory_format).describe()}
     res["bare"] = _bare_rates(cfg, sorted({1, frames, cfg.depth.max_batch}), min(seconds, 3.0))
     log("bare model: " + ", ".join(f"{k} {v:.0f} frames/s" for k, v in res["bare"].items()))
     rgb = _frames(cfg, frames)
