@@ -30,9 +30,11 @@ def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
     key.write_text("3a9c0e51b7d24f68a1c3e5f7092b4d6f\n")
     with pytest.raises(ConfigError, match="weights_key_file"):  # refused before anything starts
         prepare("tiny", [f"transport.weights_key_file={tmp_path / 'missing.key'}"], resume=str(run))
-    resumed = train(prepare("tiny", ["train.total_env_steps=3000", f"transport.weights_key_file={key}"],
+    # as long as the first run: time for the resumed learner to publish (the env step count goes on from it)
+    target = out["env_steps"] + 3000
+    resumed = train(prepare("tiny", [f"train.total_env_steps={target}", f"transport.weights_key_file={key}"],
                             resume=str(run)))
-    assert resumed["env_steps"] >= 3000 and resumed["updates"] > out["updates"]  # the learner went on
+    assert resumed["env_steps"] >= target and resumed["updates"] > out["updates"]  # the learner went on
     assert resumed["rows_stored"] == resumed["rows_sent"] + out["rows_sent"]  # replay restored its snapshot
     assert resumed["last_eval"]["weight_version"] > out["last_eval"]["weight_version"]
 
