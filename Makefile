@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus variants variants-seed
+.PHONY: setup run test prometheus variants variants-seed depth-runtime
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -60,3 +60,17 @@ variants-seed: setup
 	$(call train_variant,cpu-sac-norm-s$(SEED),learner.variant=sac_norm $(SEED_ARGS))
 	$(VENV)/bin/sesa compare docs/training/cpu-sesa-s$(SEED) docs/training/cpu-sac-s$(SEED) \
 		docs/training/cpu-sac-norm-s$(SEED) --out docs/training/variants-s$(SEED)
+
+# The depth model on ONNX Runtime against torch in a whole training run: ROUNDS x (shipped, onnx),
+# alternating, THROUGHPUT_MINUTES each, default preset, runs under /tmp/sesa-depth-runtime; each
+# run's last JSON line (env steps, updates, wall time) goes to docs/training/depth-runtime/.
+ROUNDS ?= 2
+THROUGHPUT_MINUTES ?= 5
+depth-runtime: setup
+	set -e; d=/tmp/sesa-depth-runtime; mkdir -p $$d docs/training/depth-runtime; \
+	$(VENV)/bin/sesa depth export --format onnx --out $$d/depth.onnx > /dev/null; \
+	for r in $$(seq $(ROUNDS)); do for m in shipped onnx; do \
+		x=$$([ $$m = onnx ] && echo "depth.model=onnx depth.model_path=$$d/depth.onnx" || true); \
+		$(VENV)/bin/sesa train run.dir=$$d run.name=$$m-$$r-$$$$ train.max_minutes=$(THROUGHPUT_MINUTES) $$x \
+			| tail -1 > docs/training/depth-runtime/$$m-$$r.json; \
+	done; done
