@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import warnings
 from pathlib import Path
 
@@ -27,7 +26,8 @@ import torch
 import torch.nn as nn
 
 from common.config import Config
-from common.durable import atomic_open, atomic_write_bytes, sha256_file
+from common.durable import atomic_write_bytes, sha256_file
+from common.export import export_network, onnx_session
 from common.networks import Policy, make_policy
 from common.spec import EXPORT_FORMATS, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, STACK, Spec, make_spec
 
@@ -88,20 +88,7 @@ def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path
     spec, net = make_spec(cfg.sim), DeployedPolicy(policy).eval()
     example = (torch.rand(2, spec.frame_stack, spec.image_size, spec.image_size) * cfg.sim.depth_max_m,
                torch.rand(2, 4))
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit is deprecated, still the file format here
-        if fmt == "torchscript":
-            with atomic_open(out) as f:
-                torch.jit.save(torch.jit.trace(net, example), f)
-        else:
-            warnings.simplefilter("ignore", FutureWarning)  # torch.export's own, about its internals
-            warnings.filterwarnings("ignore", "# The axis name")  # both inputs share one batch Dim, as meant
-            logging.getLogger("torch.onnx._internal.exporter._registration").setLevel(logging.ERROR)
-            batch = torch.export.Dim("batch")
-            program = torch.onnx.export(net, example, input_names=[STACK, POS], output_names=["action", "twist"],
-                                        dynamic_shapes={STACK: {0: batch}, "pos": {0: batch}}, dynamo=True,
-                                        verbose=False)
-            atomic_write_bytes(out, program.model_proto.SerializeToString())
+    export_network(net, example, fmt, out, [STACK, POS], ["action", "twist"])
     card = _card(cfg, spec, fmt, checkpoint, body)
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
     return {"out": str(out), "card": str(card_path(out)), "bytes": out.stat().st_size, **{
@@ -130,13 +117,9 @@ class ExportedPolicy:
                                     f"the configured sim gives {want[1:]}")
         self.card, self.name = card, f"{card['file_format']}:{path}"
         if card["file_format"] == "onnx":
-            import onnxruntime as ort
-
-            opts = ort.SessionOptions()
-            opts.intra_op_num_threads, opts.log_severity_level = 1, 3
             try:
-                session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-            except Exception as e:  # its NoSuchFile, InvalidProtobuf... derive from Exception only
+                session, _ = onnx_session(path, threads=1)
+            except ValueError as e:
                 raise PolicyExportError(f"{path}: not a loadable ONNX policy ({e})") from None
             self._run = lambda s, p: session.run(["action"], {STACK: s, POS: p})[0]
         else:

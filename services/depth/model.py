@@ -22,7 +22,6 @@ The server clamps the output to [CAMERA_NEAR_M, sim.depth_max_m] and sends uint1
 
 from __future__ import annotations
 
-import logging
 import math
 import warnings
 from pathlib import Path
@@ -35,7 +34,7 @@ import torch.nn.functional as F
 
 from common.config import DepthConfig, SimConfig
 from common.runtime import Runtime
-from common.spec import CAMERA_NEAR_M, EXPORT_FORMATS
+from common.spec import CAMERA_NEAR_M
 from services.depth.errors import DepthModelError
 
 if TYPE_CHECKING:
@@ -205,25 +204,10 @@ class Predictor:
 def export_model(net: nn.Module, sim: SimConfig, fmt: str, out: str | Path) -> Path:
     """`net` as a file meeting the model contract, for `depth.model=torchscript` or `=onnx` (and for
     other runtimes): traced TorchScript, or ONNX with a dynamic batch dimension. Written atomically."""
-    from common.durable import atomic_open, atomic_write_bytes
+    from common.export import export_network
 
-    out, net = Path(out), net.eval()
-    example = torch.rand(2, 3, sim.image_size, sim.image_size)
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit: see Predictor
-        if fmt == "torchscript":
-            with atomic_open(out) as f:
-                torch.jit.save(torch.jit.trace(net, example), f)
-        elif fmt == "onnx":
-            warnings.simplefilter("ignore", FutureWarning)  # torch.export's own, about its internals
-            logging.getLogger("torch.onnx._internal.exporter._registration").setLevel(logging.ERROR)  # no torchvision
-            program = torch.onnx.export(net, (example,), input_names=["rgb"], output_names=["depth"],
-                                        dynamic_shapes={"rgb": {0: torch.export.Dim("batch")}}, dynamo=True,
-                                        verbose=False)
-            atomic_write_bytes(out, program.model_proto.SerializeToString())
-        else:
-            raise ValueError(f"export format {fmt!r}: one of {EXPORT_FORMATS}")
-    return out
+    example = (torch.rand(2, 3, sim.image_size, sim.image_size),)
+    return export_network(net, example, fmt, out, ["rgb"], ["depth"])
 
 
 def build_predictor(sim: SimConfig, depth: DepthConfig, runtime: Runtime, threads: int = 0) -> Predictor | OnnxPredictor:

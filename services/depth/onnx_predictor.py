@@ -23,16 +23,12 @@ class OnnxPredictor:
     def __init__(self, path: str | Path, sim: SimConfig, cuda: bool = False, threads: int = 0):
         import onnxruntime as ort
 
+        from common.export import onnx_session
+
         self.size, self.near, self.far = sim.image_size, CAMERA_NEAR_M, sim.depth_max_m
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads  # 0: ONNX Runtime's default (every core)
-        opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3  # errors only: its warnings about unused initializers are not ours
-        cuda = cuda and "CUDAExecutionProvider" in ort.get_available_providers()
-        providers = (["CUDAExecutionProvider"] if cuda else []) + ["CPUExecutionProvider"]
         try:
-            self.session = ort.InferenceSession(str(path), opts, providers=providers)
-        except Exception as e:  # its NoSuchFile, InvalidProtobuf, InvalidGraph... derive from Exception only
+            self.session, cuda = onnx_session(path, threads, cuda)
+        except ValueError as e:
             raise DepthModelError(f"{path}: not a loadable ONNX model ({e})") from None
         self.name = f"ONNX({path})"
         self.runs_on = f"ONNX Runtime {ort.__version__}, {'CUDA' if cuda else 'CPU'}, {threads or 'default'} threads"
