@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import re
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,12 +141,25 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
 # set: zenoh 1.10 ignores `Query.reply(congestion_control=...)`, deprecated.)
 def request(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: float) -> bytes | None:
     """One query out, blocking; the first reply's bytes, or None when none came in `timeout_s`
-    (Zenoh's own "Timeout" error reply is not an answer)."""
-    for reply in session.get(key, payload=payload, timeout=timeout_s,
-                             congestion_control=zenoh.CongestionControl.BLOCK):
-        if reply.ok is not None:
-            return reply.ok.payload.to_bytes()
-    return None
+    (Zenoh's own "Timeout" error reply is not an answer).
+
+    A query that no queryable takes ends at once with no reply: Zenoh routes it by what it has
+    heard of, and for a moment after a responder (re)declares it may not have heard yet
+    (eclipse-zenoh/zenoh#2767). Our queryables answer every query they take, so an empty end
+    means nobody took it: it goes again after a short pause until `timeout_s` is spent (the
+    timeout is how long to wait for an answer, whoever is up at the time).
+    """
+    deadline, pause = time.monotonic() + timeout_s, 0.005
+    while True:
+        left = deadline - time.monotonic()
+        for reply in session.get(key, payload=payload, timeout=max(left, 1e-3),
+                                 congestion_control=zenoh.CongestionControl.BLOCK):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        if deadline - time.monotonic() <= pause:
+            return None
+        time.sleep(pause)
+        pause = min(2 * pause, 0.1)
 
 
 def free_port(host: str = "127.0.0.1") -> int:

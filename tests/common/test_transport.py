@@ -6,7 +6,7 @@ import pytest
 import zenoh
 
 from common.config import ConfigError, TransportConfig
-from common.transport import Keys, free_port, make_zenoh_config, open_session, reliable_publisher
+from common.transport import Keys, free_port, make_zenoh_config, open_session, reliable_publisher, request
 
 
 def test_safe_defaults():
@@ -58,6 +58,26 @@ def test_reliable_pub_sub_and_query_over_loopback():
         assert [r.ok.payload.to_bytes() for r in replies] == [b"batch:8"]
         sub.undeclare()
         qbl.undeclare()
+
+
+def test_a_request_waits_for_a_responder_that_is_not_up_yet():
+    # Zenoh ends a query nobody has declared for at once, with no reply, also in the moments after
+    # a responder comes back in a new session (eclipse-zenoh/zenoh#2767: the CI failure of the
+    # depth bench's first stats query after its server restarted). `request` asks again until its
+    # timeout is spent, so a responder that appears within it answers.
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    t = TransportConfig(mode="client", connect=[ep])
+    with open_session(TransportConfig(mode="router", listen=[ep])), open_session(t) as asker:
+        assert request(asker, "t/late", b"?", 0.3) is None  # nobody up: None, after the timeout
+        for round_ in range(3):  # each round a new responder session, as a restarted server
+            with open_session(t) as responder:
+                up = threading.Timer(0.3, lambda: responder.declare_queryable(
+                    "t/late", lambda q: q.reply(q.key_expr, b"round %d" % round_)))
+                up.start()
+                try:
+                    assert request(asker, "t/late", b"?", 10.0) == b"round %d" % round_
+                finally:
+                    up.join()
 
 
 def _stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: int = 300) -> int:
