@@ -3,6 +3,7 @@
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
     sesa eval           --checkpoint PATH | --policy FILE [--episodes N] [--preset NAME] [section.key=value ...]
     sesa export-policy  --checkpoint PATH --format onnx|torchscript --out FILE [--preset NAME] [k=v ...]
+    sesa sensors        [--episodes N] [--checkpoint CKPT ...] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
     sesa bench collect  [--seconds S] [--preset NAME] [section.key=value ...]
@@ -60,18 +61,12 @@ def _cmd_train(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
-    from services.actor.deploy import PolicyExportError
     from services.actor.evaluate_checkpoint import evaluate_checkpoint, evaluate_exported
-    from services.learner.checkpoint import CheckpointError
 
-    try:
-        if args.policy:
-            print(json.dumps(evaluate_exported(cfg, args.policy, args.episodes)))
-        else:
-            print(json.dumps(evaluate_checkpoint(cfg, args.checkpoint, args.episodes)))
-    except (CheckpointError, PolicyExportError) as e:
-        print(f"sesa eval: {e}", file=sys.stderr)
-        return 1
+    if args.policy:
+        print(json.dumps(evaluate_exported(cfg, args.policy, args.episodes)))
+    else:
+        print(json.dumps(evaluate_checkpoint(cfg, args.checkpoint, args.episodes)))
     return 0
 
 
@@ -83,14 +78,23 @@ def _cmd_bench_policy(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_export_policy(args: argparse.Namespace, cfg: Config) -> int:
-    from services.actor.deploy import PolicyExportError, export_policy
-    from services.learner.checkpoint import CheckpointError
+    from services.actor.deploy import export_policy
 
-    try:
-        print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out)))
-    except (CheckpointError, PolicyExportError) as e:
-        print(f"sesa export-policy: {e}", file=sys.stderr)
-        return 1
+    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out)))
+    return 0
+
+
+def _cmd_sensors(args: argparse.Namespace, cfg: Config) -> int:
+    from tqdm import tqdm
+
+    from services.actor.sensor_study import run_sensor_study, write_study
+
+    rows = run_sensor_study(cfg, args.episodes, args.checkpoint, progress=tqdm.write)
+    command = " ".join([f"sesa sensors --episodes {args.episodes} --out {args.out} --preset {args.preset}",
+                        *(f"--checkpoint {c}" for c in args.checkpoint), *args.overrides])
+    for path in write_study(rows, args.out, command):
+        print(f"wrote {path}", file=sys.stderr)
+    print(json.dumps(rows))
     return 0
 
 
@@ -235,6 +239,15 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_export_policy)
 
+    p = sub.add_parser("sensors", help="does the camera see what the LiDAR misses? a reactive controller on each "
+                       "sensor, and trained policies, in worlds of all-matte, all-black, all-mirror obstacles")
+    p.add_argument("--episodes", type=int, default=50, help="episodes per driver and material (the eval seeds)")
+    p.add_argument("--checkpoint", action="append", default=[], help="a ckpt-*.sesa whose policy drives too "
+                   "(repeatable); it sees the depth model's maps, as in training")
+    p.add_argument("--out", default="docs/sensors", help="directory for sensors.csv, sensors.json, sensors.png")
+    _config_args(p)
+    p.set_defaults(func=_cmd_sensors)
+
     p = sub.add_parser("collect-expert", help="roll out the privileged expert and write its episodes to disk")
     p.add_argument("--episodes", type=int, help="episodes to collect (default: expert.episodes)")
     p.add_argument("--out", help="output directory (default: expert.out)")
@@ -369,10 +382,19 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args.func(args, cfg)
-    except (ConfigError, FileExistsError, EpisodeFormatError, CorruptFileError, DepthDataError,
-            DepthModelError) as e:
+    except Exception as e:
+        if not isinstance(e, _input_errors()):
+            raise
         print(f"sesa {args.command}: {e}", file=sys.stderr)
         return 1
+
+
+def _input_errors() -> tuple[type[Exception], ...]:
+    """Errors that mean bad input (a file, a value), reported in one line rather than a traceback.
+    Those of the torch-heavy modules count once their module is loaded: only then can they be raised."""
+    lazy = {"services.learner.checkpoint": "CheckpointError", "services.actor.deploy": "PolicyExportError"}
+    return (ConfigError, FileExistsError, EpisodeFormatError, CorruptFileError, DepthDataError, DepthModelError,
+            *(getattr(sys.modules[m], n) for m, n in lazy.items() if m in sys.modules))
 
 
 if __name__ == "__main__":

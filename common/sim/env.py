@@ -8,7 +8,8 @@ Observation (shapes and bounds from `common.spec.make_spec`):
   lidar (beams,) float32  cheap 2D LiDAR, max range where black/mirror surfaces give no echo
 Action: Box([-1, 1]^2) -> `spec.scale_action` -> (v in [0, 0.22] m/s, w in [-2.84, 2.84] rad/s).
 Reward (sparse by default): +sim.reward_goal on reaching the goal (terminated),
-sim.reward_collision on touching an obstacle or wall (terminated), else 0; plus the optional
+sim.reward_collision on touching an obstacle or wall (terminated; info["hit"] names what was
+touched: "wall", "matte", "black" or "mirror"), else 0; plus the optional
 shaping sim.shaping_progress per metre of straight-line progress to the goal and
 sim.shaping_step per step (both 0 by default). Truncated after sim.max_episode_steps.
 Every reset draws a new robot pose, obstacle set and goal from the env's seeded generator.
@@ -33,7 +34,7 @@ from common.sim.arena import draw_layout, shortest_path_m
 from common.sim.grid import ClearanceGrid
 from common.sim.layout import Layout
 from common.sim.robot import executed_twist, integrate
-from common.sim.scene import Scene, build_scene, place_robot
+from common.sim.scene import N_WALLS, Scene, build_scene, place_robot
 from common.sim.sensors import Camera, Lidar
 from common.spec import DEPTH, LIDAR, POS, RGB, make_spec, scale_action
 
@@ -145,7 +146,13 @@ class NavEnv(gym.Env):
         """Gap (m) between the robot's footprint and the nearest surface; <= 0 is a collision."""
         pts = p.getClosestPoints(self._scene.robot, self._scene.scene, CLOSEST_QUERY_M,
                                  physicsClientId=self.client)
-        return min((pt[8] for pt in pts), default=CLOSEST_QUERY_M)
+        near = min(pts, key=lambda pt: pt[8], default=None)
+        self._near_link = -1 if near is None else near[4]  # the scene body's link: 4 walls, then the obstacles
+        return CLOSEST_QUERY_M if near is None else near[8]
+
+    def _hit(self) -> str:
+        """What the robot touches: 'wall' or the obstacle's material."""
+        return "wall" if self._near_link < N_WALLS else self._layout.obstacles[self._near_link - N_WALLS].material
 
     def _observe(self) -> dict[str, np.ndarray]:
         gx, gy = self._layout.goal
@@ -162,4 +169,4 @@ class NavEnv(gym.Env):
     def _info(self, success: bool, collision: bool, closest: float) -> dict[str, Any]:
         return {"success": success, "collision": collision, "steps": self._steps,
                 "path_length_m": self._path_m, "closest_obstacle_m": float(closest),
-                "optimal_path_m": self._layout.optimal_path_m}
+                "optimal_path_m": self._layout.optimal_path_m, "hit": self._hit() if collision else None}

@@ -57,12 +57,15 @@ def _floor(client: int, arena_size_m: float) -> int:
     return body
 
 
+N_WALLS = 4  # the scene body's first links; the obstacles follow in layout order
+
+
 def _walls(arena_size_m: float) -> list[tuple[tuple[float, float, float], tuple[float, float, float]]]:
     """(position, half extents) of the four walls; their inner faces are at +-arena/2."""
     a, t, h = 0.5 * arena_size_m, 0.5 * WALL_THICKNESS_M, 0.5 * WALL_HEIGHT_M
     long = a + 2 * t
     return [((a + t, 0.0, h), (t, long, h)), ((-a - t, 0.0, h), (t, long, h)),
-            ((0.0, a + t, h), (long, t, h)), ((0.0, -a - t, h), (long, t, h))]
+            ((0.0, a + t, h), (long, t, h)), ((0.0, -a - t, h), (long, t, h))]  # N_WALLS
 
 
 def _scene_body(client: int, layout: Layout, arena_size_m: float) -> tuple[int, np.ndarray]:

@@ -13,18 +13,22 @@ from services.actor.deploy import ExportedPolicy, checkpoint_policy
 from services.actor.evaluator import Evaluator
 
 
+def local_depth(cfg: Config, source: str) -> tuple[DepthSource, object | None]:
+    """(depth source, its in-process depth server or None): the renderer's depth ('oracle'), or the
+    depth model ('model') in this process, so an evaluation needs no depth service started."""
+    if source == "oracle":
+        return OracleDepth(), None
+    from services.depth.client import LocalDepthClient, ServedDepth
+    from services.depth.server import build_server
+
+    server = build_server(cfg).start()
+    return ServedDepth(LocalDepthClient(server, make_spec(cfg.sim), cfg.depth.timeout_s, cfg.depth.retries)), server
+
+
 def _evaluate(cfg: Config, policy, episodes: int | None, facts: dict, updates: int) -> dict:
     if episodes:
         cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, eval_episodes=episodes))
-    server = None
-    if cfg.sim.depth_source == "oracle":
-        depth: DepthSource = OracleDepth()
-    else:  # the depth model in this process: no depth service to start for one evaluation
-        from services.depth.client import LocalDepthClient, ServedDepth
-        from services.depth.server import build_server
-
-        server = build_server(cfg).start()
-        depth = ServedDepth(LocalDepthClient(server, make_spec(cfg.sim), cfg.depth.timeout_s, cfg.depth.retries))
+    depth, server = local_depth(cfg, cfg.sim.depth_source)
     ev = Evaluator(cfg, depth, policy=policy)
     try:
         return {**facts, "depth_source": cfg.sim.depth_source, **ev.evaluate(env_steps=-1, updates=updates)}

@@ -47,7 +47,7 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
     shortest, taken = info["optimal_path_m"], info["path_length_m"]
     spl = float(info["success"]) * shortest / max(taken, shortest, 1e-9)
     return {"return": total, "success": bool(info["success"]), "collision": bool(info["collision"]),
-            "path_length_m": taken, "spl": spl}
+            "path_length_m": taken, "spl": spl, "hit": info["hit"], "steps": info["steps"]}
 
 
 class Evaluator:

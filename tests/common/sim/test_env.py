@@ -116,6 +116,21 @@ def test_collision_terminates_with_the_collision_reward():
     env.close()
 
 
+@pytest.mark.parametrize("material", [MATTE, BLACK, MIRROR, "wall"])
+def test_a_collision_names_what_was_hit(material):
+    env = NavEnv(SimConfig(image_size=16))
+    _, info = env.reset(options={"layout": _empty(goal=(-2.0, 0.0)) if material == "wall" else
+                                 _box_ahead(material, 0.4)})
+    assert info["hit"] is None
+    while True:  # straight ahead: into the box, or 2.5 m on to the arena's wall
+        _, _, terminated, truncated, info = env.step(FORWARD)
+        if terminated or truncated:
+            break
+        assert info["hit"] is None
+    assert info["collision"] and info["hit"] == material
+    env.close()
+
+
 def test_reaching_the_goal_terminates_with_the_goal_reward_and_shaping_adds_up():
     cfg = SimConfig(reward_goal=50.0, shaping_progress=2.0, shaping_step=-0.01)
     env = NavEnv(cfg)

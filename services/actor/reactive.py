@@ -1,0 +1,115 @@
+"""A range-based reactive controller, the classical baseline of a cheap-LiDAR robot, fed by either sensor.
+
+The paper's premise is that a cheap 2D LiDAR misses black and mirror-like obstacles and a camera
+with a depth model does not. `sesa sensors` (services/actor/sensor_study.py) tests it in closed
+loop: this one controller drives on ranges from the LiDAR or from the camera's depth map (the
+depth model's, or the renderer's), in worlds whose obstacles are all matte, all black or all
+mirror-like, so what changes its outcome is what the sensor sees, not how it is used.
+
+Both sensors become points in the robot frame (x ahead, y left, metres from the axle centre):
+the LiDAR's echoes, or the depth map turned into a scan (each image column's nearest pixel at
+obstacle height, as ROS's depthimage_to_laserscan does). The controller then drives the heading
+nearest the goal whose straight corridor, the robot's width plus a margin, is free for
+`reactive.lookahead_m`; when none is, it turns in place (safe: the footprint's circumscribed disc
+turns about the axle) until one is, and drives it a little before seeking the goal again.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.config import ReactiveConfig, SimConfig
+from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M, integrate
+from common.spec import MAX_ANGULAR_RPS, MAX_LINEAR_MPS, ROBOT_RADIUS_M, unscale_action
+
+MIN_SPEED = 0.2  # fraction of the top linear speed kept however short the free corridor (it is free)
+
+
+def lidar_points(scan: np.ndarray, sim: SimConfig) -> np.ndarray:
+    """(beams,) ranges -> (N, 2) echo points; a beam at max range heard nothing."""
+    a = 2.0 * np.pi * np.arange(len(scan)) / len(scan)
+    echo = scan < 0.999 * sim.lidar_range_m
+    r = scan[echo].astype(np.float64)
+    return np.stack([LIDAR_XYZ_M[0] + r * np.cos(a[echo]), LIDAR_XYZ_M[1] + r * np.sin(a[echo])], 1)
+
+
+def depth_points(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
+    """(H, W) depth along the optical axis -> (N, 2): per column, the nearest pixel whose point lies
+    between rc.floor_m and rc.top_m above the floor (background, at the far clip, is no point)."""
+    n = depth.shape[1]
+    f = 0.5 * n / math.tan(math.radians(sim.fov_deg) / 2)
+    slope = (0.5 * n - (np.arange(n) + 0.5)) / f  # per row: up; per column: left (square pixels)
+    height = sim.camera_height_m + depth * slope[:, None]
+    obstacle = (height > rc.floor_m) & (height < rc.top_m) & (depth < 0.99 * sim.depth_max_m)
+    near = np.where(obstacle, depth, np.inf).min(axis=0)
+    seen = np.isfinite(near)
+    z = near[seen].astype(np.float64)
+    return np.stack([CAMERA_X_M + z, z * slope[seen]], 1)
+
+
+def free_run(points: np.ndarray, headings: np.ndarray, half_width: float) -> np.ndarray:
+    """How far the axle centre can drive straight along each heading before a corridor of
+    `half_width` either side touches a point (inf: nothing in the way)."""
+    u = np.stack([np.cos(headings), np.sin(headings)], 1)  # (K, 2)
+    along = points @ u.T  # (N, K)
+    across = np.abs(points[:, :1] * u[:, 1] - points[:, 1:] * u[:, 0])
+    inside = (across < half_width) & (along > 0)  # behind the axle: driving on does not come nearer
+    reach = along - np.sqrt(np.maximum(half_width ** 2 - across ** 2, 0.0))  # where the front meets it
+    return np.where(inside, reach, np.inf).min(axis=0, initial=np.inf)
+
+
+class ReactiveController:
+    """points + P_t -> action in [-1, 1]^2, one call per env step; `reset()` between episodes.
+
+    Three moves: drive the free heading nearest the goal; face the goal when it lies outside the
+    heading fan; boxed in, turn in place (always one way in an episode, so it works round an
+    obstacle rather than dithering) until a heading opens, then drive the free heading nearest
+    straight ahead for `reactive.commit_m` before looking for the goal again.
+    """
+
+    def __init__(self, rc: ReactiveConfig, sim: SimConfig):
+        self.rc, self.dt = rc, sim.control_period_s
+        h = math.radians(rc.max_heading_deg)
+        self.headings = np.linspace(-h, h, rc.headings)
+        self.half_width = ROBOT_RADIUS_M + rc.margin_m
+        self.reset()
+
+    def reset(self) -> None:
+        self._turn, self._commit, self._escaping = 0.0, 0.0, False
+        self._pose = (0.0, 0.0, 0.0)  # dead-reckoned from P_t's executed twist, in the episode's start frame
+        self._memory: list[np.ndarray] = []
+
+    def _remember(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """The last `reactive.memory_steps` scans, in today's robot frame: what has left a forward
+        camera's view (an obstacle beside the robot) still blocks a corridor."""
+        x, y, yaw = self._pose = integrate(*self._pose, float(pos[2]), float(pos[3]), self.dt)
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = np.array([[c, s], [-s, c]])  # rows: world -> robot axes
+        self._memory.append(points @ rot + (x, y))
+        del self._memory[:-self.rc.memory_steps]
+        return (np.concatenate(self._memory) - (x, y)) @ rot.T
+
+    def _drive(self, run: np.ndarray, i: int, goal_m: float) -> np.ndarray:
+        v = MAX_LINEAR_MPS * float(np.clip(min(run[i], goal_m) / self.rc.slow_m, MIN_SPEED, 1.0))
+        w = float(np.clip(self.rc.turn_gain * self.headings[i], -MAX_ANGULAR_RPS, MAX_ANGULAR_RPS))
+        self._commit = max(0.0, self._commit - v * self.dt)
+        return unscale_action(v, w)
+
+    def act(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        goal_m, bearing = float(pos[0]), float(pos[1])
+        run = free_run(self._remember(points, pos), self.headings, self.half_width)
+        ok = run >= min(goal_m, self.rc.lookahead_m)
+        if ok.any() and self._commit > 0:  # after an escape: away from the obstacle first
+            self._escaping = False
+            return self._drive(run, int(np.argmin(np.where(ok, np.abs(self.headings), np.inf))), goal_m)
+        if not self._escaping and abs(bearing) > self.headings[-1]:  # the goal is outside the fan: face it
+            return unscale_action(0.0, math.copysign(0.5 * MAX_ANGULAR_RPS, bearing))
+        if ok.any():
+            return self._drive(run, int(np.argmin(np.where(ok, np.abs(self.headings - bearing), np.inf))), goal_m)
+        if not self._escaping:  # boxed in: turn until a heading opens, then drive clear
+            self._escaping, self._commit = True, self.rc.commit_m
+            if self._turn == 0.0:  # the first time in an episode: the side with more room
+                self._turn = 1.0 if run[self.headings > 0].max() >= run[self.headings < 0].max() else -1.0
+        return unscale_action(0.0, self._turn * 0.5 * MAX_ANGULAR_RPS)
