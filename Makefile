@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus variants variants-seed depth-runtime
+.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -74,3 +74,11 @@ depth-runtime: setup
 		$(VENV)/bin/sesa train run.dir=$$d run.name=$$m-$$r-$$$$ train.max_minutes=$(THROUGHPUT_MINUTES) $$x \
 			| tail -1 > docs/training/depth-runtime/$$m-$$r.json; \
 	done; done
+
+# Does the camera see what a cheap LiDAR misses? docs/sensors/ (RESULTS.md "Sensors"): the reactive
+# controller on each sensor and the trained policies of these runs, SENSOR_EPISODES per world.
+SENSOR_EPISODES ?= 100
+SENSOR_CHECKPOINTS ?= runs/cpu-default-model runs/cpu-default runs/cpu-sac
+sensors: setup
+	$(VENV)/bin/sesa sensors --episodes $(SENSOR_EPISODES) --out docs/sensors \
+		$$(for r in $(SENSOR_CHECKPOINTS); do echo --checkpoint $$(ls $$r/learner/ckpt-*.sesa | tail -1); done)

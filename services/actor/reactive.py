@@ -82,7 +82,7 @@ class ReactiveController:
         self._memory: list[np.ndarray] = []
 
     def _remember(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """The last `reactive.memory_steps` scans, in today's robot frame: what has left a forward
+        """The last `reactive.memory_steps` scans, in the current robot frame: what has left a forward
         camera's view (an obstacle beside the robot) still blocks a corridor."""
         x, y, yaw = self._pose = integrate(*self._pose, float(pos[2]), float(pos[3]), self.dt)
         c, s = math.cos(yaw), math.sin(yaw)

@@ -140,7 +140,7 @@ def write_study(rows: list[dict], out: str | Path, command: str) -> list[Path]:
     for ax, key, title in ((axes[0], "success_rate", "reached the goal"), (axes[1], "collision_rate", "collided")):
         for j, (d, s) in enumerate(drivers):
             xs = np.arange(len(materials)) + (j - (len(drivers) - 1) / 2) * width
-            ax.bar(xs, [by[(d, s, m)][key] for m in materials], width, label=s if d == "reactive" else d)
+            ax.bar(xs, [by[(d, s, m)][key] for m in materials], width, label=f"reactive on {s}" if d == "reactive" else d)
         ax.set(xticks=np.arange(len(materials)), xticklabels=[f"all {m}" for m in materials], title=title,
                ylim=(0, 1))
         ax.grid(axis="y", alpha=0.3)
