@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors
+.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors reactive-demos
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -82,3 +82,10 @@ SENSOR_CHECKPOINTS ?= runs/cpu-default-model runs/cpu-default runs/cpu-sac
 sensors: setup
 	$(VENV)/bin/sesa sensors --episodes $(SENSOR_EPISODES) --out docs/sensors \
 		$$(for r in $(SENSOR_CHECKPOINTS); do echo --checkpoint $$(ls $$r/learner/ckpt-*.sesa | tail -1); done)
+
+# SESA-SAC seeded with demonstrations no map was needed for: the 200 expert episodes driven by the
+# reactive controller on the camera through the depth model (expert.driver=reactive, collected once
+# into data/expert-reactive), VARIANT_MINUTES, against the planner-seeded docs/training/cpu-default.
+reactive-demos: setup
+	$(call train_variant,cpu-sesa-reactive,expert.driver=reactive replay.expert_dir=data/expert-reactive)
+	$(VENV)/bin/sesa compare docs/training/cpu-default docs/training/cpu-sesa-reactive --out docs/training/reactive-demos

@@ -1,5 +1,9 @@
 """Expert data collection (`sesa collect-expert`): the expert drives the real, rendering env.
 
+The expert is the planner on the true map (`expert.driver=planner`, the default), or the reactive
+controller on the camera through the depth model (`reactive`: demonstrations a robot without a map
+could record).
+
 Episode seeds come from the run's master seed (`expert_seeds`), so the same config writes
 the same data. Every episode is kept, successes and failures alike, with its outcome in
 the manifest entry; the stored depth is the camera's ground truth (quantised to mm), the
@@ -19,15 +23,16 @@ from common.episodes import MANIFEST, Episode, EpisodeWriter, read_manifest
 from common.sim.env import NavEnv
 from common.spec import DEPTH, POS, RGB, make_spec, quantize_depth
 from services.actor.expert import Expert, ExpertStats, expert_seeds
+from services.actor.reactive import CameraDriver
 
 
-def record_episode(env: NavEnv, expert: Expert, seed: int, store_rgb: bool) -> tuple[Episode, dict]:
+def record_episode(env: NavEnv, expert: Expert | CameraDriver, seed: int, store_rgb: bool) -> tuple[Episode, dict]:
     obs, _ = env.reset(seed=seed)
     expert.reset(env)
     depth, pos, rgb = [quantize_depth(obs[DEPTH])], [obs[POS]], [obs[RGB]]
     actions, rewards, terms, truncs = [], [], [], []
     while True:
-        action = expert.act(env)
+        action = expert.act(env, obs)
         obs, reward, terminated, truncated, info = env.step(action)
         depth.append(quantize_depth(obs[DEPTH]))
         pos.append(obs[POS])
@@ -66,6 +71,10 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
     t0 = time.perf_counter()
     meta = {"source": "expert", "run_seed": cfg.run.seed, "sim": to_dict(cfg.sim), "expert": to_dict(cfg.expert)}
     meta["expert"].pop("out")  # where it is written is not what it is
+    if cfg.expert.driver == "reactive":  # what drove them is part of what they are
+        meta["reactive"], meta["depth_model"] = to_dict(cfg.reactive), cfg.depth.model_path or cfg.depth.model
+    else:
+        meta["expert"].pop("driver")  # data sets written before there was a choice stay valid
     meta["sim"].pop("depth_source")  # the stored depth is ground truth, whichever source the policy will see
     if (Path(out) / MANIFEST).exists() and not overwrite:
         manifest = read_manifest(out, make_spec(cfg.sim))
@@ -75,7 +84,14 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
         raise FileExistsError(f"{out} holds {manifest['episode_count']} episodes that are not these "
                               f"{episodes} (other count or config); pass --overwrite to replace them "
                               "or --out to write elsewhere")
-    env, expert = NavEnv(cfg.sim), Expert(cfg.expert)
+    env, server = NavEnv(cfg.sim), None
+    if cfg.expert.driver == "reactive":
+        from services.actor.evaluate_checkpoint import local_depth
+
+        depth, server = local_depth(cfg, "model")
+        expert: Expert | CameraDriver = CameraDriver(cfg.reactive, cfg.sim, depth)
+    else:
+        expert = Expert(cfg.expert)
     stats = ExpertStats(0, 0, 0, 0, 0)
     try:
         with EpisodeWriter(out, make_spec(cfg.sim), cfg.expert.store_rgb, meta, overwrite=overwrite) as writer, \
@@ -92,4 +108,6 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
                 bar.set_postfix(success=f"{stats.successes / stats.episodes:.0%}")
     finally:
         env.close()
+        if server is not None:
+            server.close()
     return {**stats.rates(), "seconds": round(time.perf_counter() - t0, 2)}

@@ -51,7 +51,8 @@ class Expert:
         self._moves = descent_moves(self._field, weights)
         self._grid = grid
 
-    def act(self, env: NavEnv) -> np.ndarray:
+    def act(self, env: NavEnv, obs: dict | None = None) -> np.ndarray:
+        """The next action; `obs` is not read (the planner knows the true pose and map)."""
         if self._grid is None:
             raise RuntimeError("Expert.act before Expert.reset: plan the episode first")
         x, y, yaw = env.pose

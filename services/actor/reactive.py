@@ -22,7 +22,7 @@ import numpy as np
 
 from common.config import ReactiveConfig, SimConfig
 from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M, integrate
-from common.spec import MAX_ANGULAR_RPS, MAX_LINEAR_MPS, ROBOT_RADIUS_M, unscale_action
+from common.spec import DEPTH, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, ROBOT_RADIUS_M, unscale_action
 
 MIN_SPEED = 0.2  # fraction of the top linear speed kept however short the free corridor (it is free)
 
@@ -113,3 +113,18 @@ class ReactiveController:
             if self._turn == 0.0:  # the first time in an episode: the side with more room
                 self._turn = 1.0 if run[self.headings > 0].max() >= run[self.headings < 0].max() else -1.0
         return unscale_action(0.0, self._turn * 0.5 * MAX_ANGULAR_RPS)
+
+
+class CameraDriver:
+    """The reactive controller on the camera through a depth source, behind the expert's interface
+    (`reset(env)`, `act(env, obs)`): demonstrations recorded without the map (`expert.driver=reactive`)."""
+
+    def __init__(self, rc: ReactiveConfig, sim: SimConfig, depth):
+        self.controller, self.depth, self.sim, self.rc = ReactiveController(rc, sim), depth, sim, rc
+
+    def reset(self, env) -> None:
+        self.controller.reset()
+
+    def act(self, env, obs: dict) -> np.ndarray:
+        depth = self.depth.predict(obs[RGB][None], obs[DEPTH][None])[0]
+        return self.controller.act(depth_points(depth, self.sim, self.rc), obs[POS])
