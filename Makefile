@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors reactive-demos
+.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -89,3 +89,10 @@ sensors: setup
 reactive-demos: setup
 	$(call train_variant,cpu-sesa-reactive,expert.driver=reactive replay.expert_dir=data/expert-reactive)
 	$(VENV)/bin/sesa compare docs/training/cpu-default docs/training/cpu-sesa-reactive --out docs/training/reactive-demos
+
+# The trained policies bare and behind the reactive controller's safety layer (sesa sensors --shield),
+# with the reactive rows beside them, into docs/sensors-shield/.
+SHIELD_CHECKPOINTS ?= runs/cpu-default-model runs/cpu-sesa-reactive
+sensors-shield: setup
+	$(VENV)/bin/sesa sensors --episodes $(SENSOR_EPISODES) --out docs/sensors-shield --shield \
+		$$(for r in $(SHIELD_CHECKPOINTS); do echo --checkpoint $$(ls $$r/learner/ckpt-*.sesa | tail -1); done)

@@ -116,6 +116,8 @@ class ReactiveConfig:
                             "1 = the current scan alone", lo=1, hi=1000)
     commit_m: float = opt(0.3, "after turning away from a blocked fan, metres driven clear before facing the "
                           "goal again", lo=0.0, hi=3.0)
+    shield_horizon_s: float = opt(0.5, "shield (sesa sensors --shield): seconds of a policy's commanded arc "
+                                  "checked against the scan before it is let through", lo=0.1, hi=10.0)
     floor_m: float = opt(0.05, "camera scan: depth pixels below this height are floor, not obstacle", lo=0.0,
                          hi=1.0)
     top_m: float = opt(0.30, "camera scan: depth pixels above this height are ignored (a robot 0.19 m tall "

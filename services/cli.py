@@ -1,9 +1,9 @@
 """`sesa`: the one command-line entry point.
 
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
-    sesa eval           --checkpoint PATH | --policy FILE [--episodes N] [--preset NAME] [section.key=value ...]
+    sesa eval           --checkpoint PATH | --policy FILE [--episodes N] [--shield] [--preset NAME] [section.key=value ...]
     sesa export-policy  --checkpoint PATH --format onnx|torchscript --out FILE [--preset NAME] [k=v ...]
-    sesa sensors        [--episodes N] [--checkpoint CKPT ...] [--out DIR] [--preset NAME] [section.key=value ...]
+    sesa sensors        [--episodes N] [--checkpoint CKPT ...] [--shield] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
     sesa bench collect  [--seconds S] [--preset NAME] [section.key=value ...]
@@ -64,9 +64,9 @@ def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
     from services.actor.evaluate_checkpoint import evaluate_checkpoint, evaluate_exported
 
     if args.policy:
-        print(json.dumps(evaluate_exported(cfg, args.policy, args.episodes)))
+        print(json.dumps(evaluate_exported(cfg, args.policy, args.episodes, args.shield)))
     else:
-        print(json.dumps(evaluate_checkpoint(cfg, args.checkpoint, args.episodes)))
+        print(json.dumps(evaluate_checkpoint(cfg, args.checkpoint, args.episodes, args.shield)))
     return 0
 
 
@@ -89,9 +89,10 @@ def _cmd_sensors(args: argparse.Namespace, cfg: Config) -> int:
 
     from services.actor.sensor_study import run_sensor_study, write_study
 
-    rows = run_sensor_study(cfg, args.episodes, args.checkpoint, progress=tqdm.write)
+    rows = run_sensor_study(cfg, args.episodes, args.checkpoint, shield=args.shield, progress=tqdm.write)
     command = " ".join([f"sesa sensors --episodes {args.episodes} --out {args.out} --preset {args.preset}",
-                        *(f"--checkpoint {c}" for c in args.checkpoint), *args.overrides])
+                        *(f"--checkpoint {c}" for c in args.checkpoint), *(["--shield"] if args.shield else []),
+                        *args.overrides])
     for path in write_study(rows, args.out, command):
         print(f"wrote {path}", file=sys.stderr)
     print(json.dumps(rows))
@@ -228,6 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     which.add_argument("--checkpoint", help="a ckpt-*.sesa file written by the learner")
     which.add_argument("--policy", help="a policy file written by `sesa export-policy` (its .json card beside it)")
     p.add_argument("--episodes", type=int, help="episodes (default: actor.eval_episodes)")
+    p.add_argument("--shield", action="store_true", help="every action passes the reactive controller's safety "
+                   "layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
     _config_args(p)
     p.set_defaults(func=_cmd_eval)
 
@@ -244,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=50, help="episodes per driver and material (the eval seeds)")
     p.add_argument("--checkpoint", action="append", default=[], help="a ckpt-*.sesa whose policy drives too "
                    "(repeatable); it sees the depth model's maps, as in training")
+    p.add_argument("--shield", action="store_true", help="each checkpoint's policy drives a second time behind "
+                   "the reactive controller's safety layer (it replaces an action whose arc would hit the scan)")
     p.add_argument("--out", default="docs/sensors", help="directory for sensors.csv, sensors.json, sensors.png")
     _config_args(p)
     p.set_defaults(func=_cmd_sensors)

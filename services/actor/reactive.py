@@ -22,7 +22,8 @@ import numpy as np
 
 from common.config import ReactiveConfig, SimConfig
 from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M, integrate
-from common.spec import DEPTH, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, ROBOT_RADIUS_M, unscale_action
+from common.spec import (DEPTH, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, ROBOT_RADIUS_M, scale_action,
+                         unscale_action)
 
 MIN_SPEED = 0.2  # fraction of the top linear speed kept however short the free corridor (it is free)
 
@@ -99,7 +100,8 @@ class ReactiveController:
 
     def act(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
         goal_m, bearing = float(pos[0]), float(pos[1])
-        run = free_run(self._remember(points, pos), self.headings, self.half_width)
+        self.points = self._remember(points, pos)
+        run = free_run(self.points, self.headings, self.half_width)
         ok = run >= min(goal_m, self.rc.lookahead_m)
         if ok.any() and self._commit > 0:  # after an escape: away from the obstacle first
             self._escaping = False
@@ -128,3 +130,35 @@ class CameraDriver:
     def act(self, env, obs: dict) -> np.ndarray:
         depth = self.depth.predict(obs[RGB][None], obs[DEPTH][None])[0]
         return self.controller.act(depth_points(depth, self.sim, self.rc), obs[POS])
+
+
+def arc_clear(points: np.ndarray, v: float, w: float, horizon_s: float, radius: float) -> bool:
+    """Does the arc that twist (v, w) drives over `horizon_s` keep the footprint's disc of `radius`
+    off every point? Poses every 5 cm of travel (at least 4), the start pose left out."""
+    n = max(4, math.ceil(v * horizon_s / 0.05))
+    poses = np.array([integrate(0.0, 0.0, 0.0, v, w, horizon_s * k / n)[:2] for k in range(1, n + 1)])
+    if not len(points):
+        return True
+    return bool((((points[:, None, :] - poses[None]) ** 2).sum(-1) >= radius ** 2).all())
+
+
+class Shield:
+    """A safety layer for a learned policy, on the camera's depth map: the policy's action passes
+    unless the arc it commands would bring the robot within `reactive.margin_m` of a point of the
+    scan in the next `reactive.shield_horizon_s`; then the reactive controller's action replaces it.
+    The controller sees every scan, driving or not, so its memory and odometry stay current."""
+
+    def __init__(self, rc: ReactiveConfig, sim: SimConfig):
+        self.controller, self.sim, self.rc = ReactiveController(rc, sim), sim, rc
+        self.radius = ROBOT_RADIUS_M + rc.margin_m
+        self.overrides = 0
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def filter(self, action: np.ndarray, depth: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        fallback = self.controller.act(depth_points(depth, self.sim, self.rc), pos)
+        if arc_clear(self.controller.points, *scale_action(action), self.rc.shield_horizon_s, self.radius):
+            return action
+        self.overrides += 1
+        return fallback

@@ -103,3 +103,10 @@ def test_bench_policy_times_the_checkpoint_and_each_file(checkpoint, exported, c
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(res["decisions_per_s"]) == {"torch (checkpoint)", *files}
     assert all(v > 0 for v in res["decisions_per_s"].values()) and res["ratio_to_torch"]["torch (checkpoint)"] == 1.0
+
+
+def test_sesa_eval_shield_reports_how_often_it_took_over(checkpoint, capsys):
+    assert main(["eval", "--checkpoint", str(checkpoint), "--episodes", "2", "--shield", "--preset", "tiny",
+                 "sim.depth_source=oracle", "sim.max_episode_steps=50"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert 0.0 <= row["shield_override_rate"] <= 1.0 and row["collision_rate"] == 0.0  # an untrained policy, shielded

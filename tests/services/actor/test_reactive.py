@@ -11,7 +11,8 @@ from common.sim.env import NavEnv
 from common.sim.layout import BLACK, BOX, MATTE, MIRROR, Layout, Obstacle
 from common.sim.wrappers import OracleDepth
 from common.spec import DEPTH, LIDAR, POS
-from services.actor.reactive import ReactiveController, depth_points, free_run, lidar_points
+from services.actor.evaluator import run_episode
+from services.actor.reactive import ReactiveController, Shield, arc_clear, depth_points, free_run, lidar_points
 from services.actor.sensor_study import reactive_episode, run_sensor_study, with_material, write_study
 from services.cli import main
 
@@ -112,7 +113,8 @@ def test_the_study_writes_a_row_per_driver_and_material(tmp_path):
         assert r["episodes"] == 2 and r["success_rate"] + r["collision_rate"] + r["timeout_rate"] == pytest.approx(1)
         assert r["obstacle_hits"] + r["wall_hits"] == round(2 * r["collision_rate"])
     paths = write_study(rows, tmp_path, "sesa sensors --test")
-    assert [p.name for p in paths] == ["sensors.csv", "sensors.json", "sensors.png"] and all(p.stat().st_size for p in paths)
+    assert [p.name for p in paths] == ["sensors.csv", "sensors.json", "sensors.png"]
+    assert all(p.stat().st_size for p in paths)
     assert json.loads(paths[1].read_text())["command"] == "sesa sensors --test"
 
 
@@ -126,14 +128,45 @@ def test_sesa_sensors_runs_the_depth_model_and_a_checkpoint(tmp_path, capsys):
     cfg = load_config("default", ["learner.device=cpu"])
     ckpt = save_checkpoint(tmp_path / "run" / "learner", make_learner_state(
         make_spec(cfg.sim), dataclasses.replace(cfg.learner, variant="sesa"), seed=1))
-    assert main(["sensors", "--episodes", "1", "--checkpoint", str(ckpt), "--out", str(tmp_path / "out"),
+    assert main(["sensors", "--episodes", "1", "--checkpoint", str(ckpt), "--shield", "--out", str(tmp_path / "out"),
                  "sim.max_episode_steps=40", "learner.device=cpu"]) == 0
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert len(rows) == 3 * 4  # 3 materials x (3 reactive sensors + the checkpoint's policy)
-    assert {r["driver"] for r in rows} == {"reactive", "policy:run"}
+    assert len(rows) == 3 * 5  # 3 materials x (3 reactive sensors + the checkpoint's policy, bare and shielded)
+    assert {r["driver"] for r in rows} == {"reactive", "policy:run", "policy+shield:run"}
+    assert all(("override_rate" in r) == (r["driver"] == "policy+shield:run") for r in rows)
     assert (tmp_path / "out" / "sensors.png").exists()
+    assert "--shield" in json.loads((tmp_path / "out" / "sensors.json").read_text())["command"]
 
 
 def test_bad_camera_band_is_refused():
     with pytest.raises(ConfigError, match="reactive.floor_m"):
         load_config(None, ["reactive.floor_m=0.5", "reactive.top_m=0.4"])
+
+
+def test_arc_clear_checks_the_swept_disc():
+    ahead, beside = np.array([[0.3, 0.0]]), np.array([[0.0, 0.3]])
+    assert not arc_clear(ahead, 0.22, 0.0, 1.0, 0.155)  # 0.22 m on, the disc reaches 0.375 > 0.3
+    assert arc_clear(ahead, 0.22, 0.0, 0.3, 0.155)      # 0.066 m on: still clear
+    assert arc_clear(ahead, 0.0, 2.0, 1.0, 0.155)       # turning in place never moves the disc
+    assert arc_clear(beside, 0.22, 0.0, 1.0, 0.155) and arc_clear(np.zeros((0, 2)), 0.22, 0.0, 1.0, 0.155)
+
+
+class _Straight:
+    """A 'policy' that drives straight at full speed, whatever it sees."""
+
+    def act(self, stack, pos, deterministic=True):
+        import torch
+
+        return torch.tensor([[1.0, 0.0]])
+
+
+def test_the_shield_stops_a_policy_driving_into_what_the_camera_sees():
+    env, depth = NavEnv(SIM), OracleDepth()
+    try:
+        bare = run_episode(env, depth, _Straight(), SIM.frame_stack, seed=3)
+        shield = Shield(RC, SIM)
+        guarded = run_episode(env, depth, _Straight(), SIM.frame_stack, seed=3, shield=shield)
+    finally:
+        env.close()
+    assert bare["collision"] and "overrides" not in bare
+    assert not guarded["collision"] and guarded["overrides"] > 0 and shield.overrides == guarded["overrides"]
