@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos
+.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos shield-training
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -96,3 +96,11 @@ SHIELD_CHECKPOINTS ?= runs/cpu-default-model runs/cpu-sesa-reactive
 sensors-shield: setup
 	$(VENV)/bin/sesa sensors --episodes $(SENSOR_EPISODES) --out docs/sensors-shield --shield \
 		$$(for r in $(SHIELD_CHECKPOINTS); do echo --checkpoint $$(ls $$r/learner/ckpt-*.sesa | tail -1); done)
+
+# SESA-SAC exploring behind the safety layer (actor.shield=true), VARIANT_MINUTES, against the bare
+# docs/training/cpu-default; its checkpoint then evaluated bare and shielded.
+shield-training: setup
+	$(call train_variant,cpu-sesa-shield,actor.shield=true)
+	$(VENV)/bin/sesa compare docs/training/cpu-default docs/training/cpu-sesa-shield --out docs/training/shield-training
+	for s in "" --shield; do $(VENV)/bin/sesa eval --episodes 100 $$s \
+		--checkpoint $$(ls runs/cpu-sesa-shield/learner/ckpt-*.sesa | tail -1); done > docs/training/shield-training-eval.jsonl

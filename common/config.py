@@ -227,6 +227,9 @@ class ActorConfig:
                         "that offer it ('' = anywhere)")
     eval_every_steps: int = opt(5000, "env steps (all actors) between evaluations (paper: 5,000)", lo=1, hi=10**12)
     eval_episodes: int = opt(10, "episodes per evaluation, deterministic policy (paper: 10)", lo=1, hi=10**6)
+    shield: bool = opt(False, "pass every exploration action through the reactive controller's safety layer "
+                       "(reactive.*): one that would hit the camera's scan is replaced, and the executed action "
+                       "is the one stored")
 
 
 @dataclass

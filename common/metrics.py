@@ -50,6 +50,8 @@ ACTOR_WEIGHT_AGE = MetricDef("sesa_actor_weight_age_seconds", "gauge",
                              "policy lag: seconds since the weights the actor acts with arrived")
 ACTOR_RESENT = MetricDef("sesa_actor_resent_chunks_total", "counter",
                          "chunks sent again because the replay server had not stored them (restart, loss)")
+ACTOR_SHIELD_OVERRIDES = MetricDef("sesa_actor_shield_overrides_total", "counter",
+                                   "exploration actions the safety layer replaced (actor.shield)")
 ACTOR_ACK_WAIT = MetricDef("sesa_actor_ack_wait_seconds", "histogram",
                            "time an actor waited for acknowledgements (replay backpressure)", buckets=LATENCY_BUCKETS)
 # The evaluator.
@@ -110,7 +112,7 @@ DEPTH_REQUEST_SECONDS = MetricDef("sesa_depth_request_seconds", "histogram",
 DEPTH_QUEUE = MetricDef("sesa_depth_queue_frames", "gauge", "frames waiting for a forward pass")
 
 ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR_DEPTH_SECONDS, ACTOR_WEIGHT_VERSION,
-       ACTOR_WEIGHT_AGE, ACTOR_RESENT, ACTOR_ACK_WAIT, EVAL_VALUE, WIRE_REJECTS, WIRE_BYTES,
+       ACTOR_WEIGHT_AGE, ACTOR_RESENT, ACTOR_SHIELD_OVERRIDES, ACTOR_ACK_WAIT, EVAL_VALUE, WIRE_REJECTS, WIRE_BYTES,
        REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_OUT_OF_ORDER,
        REPLAY_PRIORITY_UPDATES, REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS,
        LEARNER_UPDATES, LEARNER_SKIPPED, LEARNER_BATCH_WAIT, LEARNER_LOSS, LEARNER_ALPHA, LEARNER_ENTROPY,

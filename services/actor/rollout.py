@@ -28,6 +28,7 @@ from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource
 from common.spec import DEPTH, POS, RGB, make_spec, quantize_depth
 from common.wire import STEP_FIRST, STEP_LAST, STEP_MID
+from services.actor.reactive import Shield
 
 log = logging.getLogger("sesa.actor")
 EPISODE_FIELDS = ("actor", "env", "episode", "env_steps", "return", "length", "success", "collision",
@@ -52,6 +53,7 @@ class EnvSlot:
     ep_return: float = 0.0
     ep_len: int = 0
     episode: int = 0
+    shield: Shield | None = None      # actor.shield: this episode's safety layer
 
 
 class RolloutWorker:
@@ -67,6 +69,7 @@ class RolloutWorker:
         self.generator = torch.Generator().manual_seed(env_seeds(cfg.run.seed, "policy", index, 1, epoch)[0])
         self.env_steps = 0
         self.rows_sent = 0
+        self.shield_overrides = 0
         self.outcomes = {"success": 0, "collision": 0, "timeout": 0}
         seeds = env_seeds(cfg.run.seed, "train", index, cfg.actor.envs_per_actor, epoch)
         self.slots = [self._start(NavEnv(cfg.sim), seed) for seed in seeds]
@@ -89,7 +92,8 @@ class RolloutWorker:
     def _start(self, env: NavEnv, seed: int | None) -> EnvSlot:
         obs, _ = env.reset(seed=seed)
         d = self._depth([obs])[0]
-        return EnvSlot(env, np.repeat(d[None], self.spec.frame_stack, 0), obs[POS].copy(), quantize_depth(d))
+        return EnvSlot(env, np.repeat(d[None], self.spec.frame_stack, 0), obs[POS].copy(), quantize_depth(d),
+                       shield=Shield(self.cfg.reactive, self.cfg.sim) if self.cfg.actor.shield else None)
 
     # ---- acting ------------------------------------------------------------------------
     def _refresh_weights(self) -> None:
@@ -111,6 +115,13 @@ class RolloutWorker:
         self._refresh_weights()
         t0 = time.perf_counter()
         actions = self.act()
+        if self.cfg.actor.shield:  # what is stored is what was executed: SAC learns off-policy from it
+            before = self.shield_overrides
+            for slot, a in zip(self.slots, actions):
+                a[:] = slot.shield.filter(a, slot.stack[-1], slot.pos)
+                self.shield_overrides += slot.shield.overrides
+                slot.shield.overrides = 0
+            self.metrics(M.ACTOR_SHIELD_OVERRIDES).inc(self.shield_overrides - before)
         results = [slot.env.step(a) for slot, a in zip(self.slots, actions)]
         frames = self._depth([r[0] for r in results])
         for i, (slot, a, (obs, reward, term, trunc, info), d) in enumerate(zip(self.slots, actions, results, frames)):
@@ -184,6 +195,7 @@ class RolloutWorker:
                 "next_seq": self.writer.next_seq, "acked": self.writer.acked, "resent": self.writer.resent,
                 "weights_rejected": self.weights.rejects.total if self.weights is not None else 0,
                 "weights_overflows": self.weights.overflows if self.weights is not None else 0,
+                "shield_overrides": self.shield_overrides,
                 **{f"{k}_rate": v / max(1, episodes) for k, v in self.outcomes.items()}}
 
     def close(self) -> None:
