@@ -135,10 +135,10 @@ class CameraDriver:
 def arc_clear(points: np.ndarray, v: float, w: float, horizon_s: float, radius: float) -> bool:
     """Does the arc that twist (v, w) drives over `horizon_s` keep the footprint's disc of `radius`
     off every point? Poses every 5 cm of travel (at least 4), the start pose left out."""
-    n = max(4, math.ceil(v * horizon_s / 0.05))
-    poses = np.array([integrate(0.0, 0.0, 0.0, v, w, horizon_s * k / n)[:2] for k in range(1, n + 1)])
     if not len(points):
         return True
+    n = max(4, math.ceil(v * horizon_s / 0.05))
+    poses = np.array([integrate(0.0, 0.0, 0.0, v, w, horizon_s * k / n)[:2] for k in range(1, n + 1)])
     return bool((((points[:, None, :] - poses[None]) ** 2).sum(-1) >= radius ** 2).all())
 
 
@@ -150,7 +150,6 @@ class Shield:
 
     def __init__(self, rc: ReactiveConfig, sim: SimConfig):
         self.controller, self.sim, self.rc = ReactiveController(rc, sim), sim, rc
-        self.radius = ROBOT_RADIUS_M + rc.margin_m
         self.overrides = 0
 
     def reset(self) -> None:
@@ -158,7 +157,8 @@ class Shield:
 
     def filter(self, action: np.ndarray, depth: np.ndarray, pos: np.ndarray) -> np.ndarray:
         fallback = self.controller.act(depth_points(depth, self.sim, self.rc), pos)
-        if arc_clear(self.controller.points, *scale_action(action), self.rc.shield_horizon_s, self.radius):
+        if arc_clear(self.controller.points, *scale_action(action), self.rc.shield_horizon_s,
+                     self.controller.half_width):  # the corridor's half width: robot radius + margin
             return action
         self.overrides += 1
         return fallback
