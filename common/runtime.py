@@ -7,15 +7,30 @@ Shared by the learner and the depth server, each of which has its own `device`,
 from __future__ import annotations
 
 import contextlib
+import os
 from dataclasses import dataclass
 
 import torch
 
 
+# What `precision=auto` takes on a CPU: `detect` (bf16 where AMX is), `off` (fp32, as on a CPU without
+# AMX) or `on` (bf16 wherever the CPU has native bf16). The test suite sets it (pytest --cpu-bf16) so
+# one machine runs both paths; a user may set it to pin auto's choice across a mixed fleet.
+CPU_BF16_ENV = "SESA_CPU_BF16"
+CPU_BF16_CHOICES = ("detect", "off", "on")
+
+
 def cpu_bf16_is_fast() -> bool:
     """AMX tiles make oneDNN's bf16 convs several times faster than fp32. AVX512-BF16 alone
     measured slower than fp32 here (docs/LEARNER.md), so auto picks bf16 only with AMX."""
-    return bool(torch.backends.mkldnn.is_available() and torch.cpu._is_amx_tile_supported())
+    choice = os.environ.get(CPU_BF16_ENV, "detect")
+    if choice not in CPU_BF16_CHOICES:
+        raise RuntimeError(f"{CPU_BF16_ENV}={choice!r}: one of {', '.join(CPU_BF16_CHOICES)}")
+    if choice == "off" or not torch.backends.mkldnn.is_available():
+        return False
+    if choice == "on":
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    return bool(torch.cpu._is_amx_tile_supported())
 
 
 @dataclass(frozen=True)

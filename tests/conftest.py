@@ -1,8 +1,31 @@
+import os
+
 import pytest
 
 from common.config import TransportConfig
+from common.runtime import CPU_BF16_CHOICES, CPU_BF16_ENV
 from common.transport import open_session
 from common.transport import free_port
+
+
+def pytest_addoption(parser):
+    parser.addoption("--cpu-bf16", choices=CPU_BF16_CHOICES, default=None,
+                     help=f"what precision=auto takes on this CPU for the whole run (sets {CPU_BF16_ENV}, which "
+                          "the services the tests start inherit): detect = bf16 where AMX is, off = fp32 as on "
+                          "a CPU without AMX, on = bf16 wherever the CPU has native bf16")
+
+
+def pytest_configure(config):
+    choice = config.getoption("--cpu-bf16")
+    if choice:
+        os.environ[CPU_BF16_ENV] = choice
+
+
+def pytest_report_header(config):
+    from common.runtime import cpu_bf16_is_fast
+
+    return f"precision=auto on this CPU: {'bf16' if cpu_bf16_is_fast() else 'fp32'} " \
+           f"({CPU_BF16_ENV}={os.environ.get(CPU_BF16_ENV, 'detect')})"
 
 
 @pytest.fixture

@@ -4,6 +4,7 @@ TorchScript model on the held-out scenes is the shipped model's, through the who
 import json
 
 import pytest
+import torch
 
 from common.config import DepthConfig, SimConfig
 from services.cli import main
@@ -24,18 +25,31 @@ def _eval(capsys, data_dir, *args) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
 
 
-@pytest.mark.parametrize("fmt", ["onnx", "torchscript"])
-def test_an_exported_model_reports_the_shipped_accuracy(tmp_path, capsys, data_dir, fmt):
+# ONNX Runtime runs the file at its own precision (fp32): compare it with the shipped model at fp32.
+# TorchScript runs under the same autocast as the shipped model: compare at fp32 and at what auto takes
+# on this CPU (bf16 where AMX is, unless pytest --cpu-bf16 says otherwise).
+@pytest.mark.parametrize("fmt,precision", [("onnx", "fp32"), ("torchscript", "fp32"), ("torchscript", "auto")])
+def test_an_exported_model_reports_the_shipped_accuracy(tmp_path, capsys, data_dir, fmt, precision):
     out = tmp_path / f"model.{fmt}"
     assert main(["depth", "export", "--format", fmt, "--out", str(out), "sim.image_size=64"]) == 0
     written = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert written["out"] == str(out) and 0 < out.stat().st_size < 5_000_000
-    shipped = _eval(capsys, data_dir)
-    user = _eval(capsys, data_dir, f"depth.model={fmt}", f"depth.model_path={out}")
+    shipped = _eval(capsys, data_dir, f"depth.precision={precision}")
+    user = _eval(capsys, data_dir, f"depth.precision={precision}", f"depth.model={fmt}", f"depth.model_path={out}")
     assert user["frames"] == shipped["frames"] == 12 and str(out) in user["model"]
     for part, m in shipped["metrics"].items():
         for k, v in m.items():
             assert user["metrics"][part][k] == pytest.approx(v, rel=1e-3, abs=1e-4, nan_ok=True), (part, k)
+
+
+@pytest.mark.skipif(not (torch.backends.mkldnn.is_available() and torch.cpu._is_avx512_bf16_supported()),
+                    reason="this CPU has no native bf16")
+def test_the_shipped_model_in_bf16_keeps_its_fp32_accuracy(capsys, data_dir):
+    """The bf16 path that auto takes where AMX is: within a few percent of fp32, not bit-equal."""
+    fp32 = _eval(capsys, data_dir, "depth.precision=fp32")["metrics"]
+    bf16 = _eval(capsys, data_dir, "depth.precision=bf16")["metrics"]
+    assert bf16["overall"]["abs_rel"] == pytest.approx(fp32["overall"]["abs_rel"], rel=0.15)
+    assert bf16["overall"]["delta1"] == pytest.approx(fp32["overall"]["delta1"], abs=0.02)
 
 
 def test_eval_and_export_refuse_what_they_cannot_use(tmp_path, capsys, data_dir):

@@ -194,3 +194,16 @@ def test_export_policy_is_the_policy_state():
     params = sac.export_policy(state)
     assert set(params) == set(state.nets.policy.state_dict())
     assert len(params) <= 512  # the wire `weights` map's limit
+
+
+@pytest.mark.parametrize("choice", ["off", "on", "detect"])
+def test_auto_precision_follows_the_cpu_bf16_switch(monkeypatch, choice):
+    """SESA_CPU_BF16 pins what auto takes, so one machine can run the suite down either path."""
+    monkeypatch.setenv("SESA_CPU_BF16", choice)
+    native = torch.backends.mkldnn.is_available() and torch.cpu._is_avx512_bf16_supported()
+    expect = {"off": False, "on": native, "detect": native and torch.cpu._is_amx_tile_supported()}[choice]
+    auto = sac.resolve_runtime(LearnerConfig(device="cpu"))
+    assert auto.amp_dtype == (torch.bfloat16 if expect else None)
+    monkeypatch.setenv("SESA_CPU_BF16", "sometimes")
+    with pytest.raises(RuntimeError, match="SESA_CPU_BF16='sometimes'"):
+        sac.resolve_runtime(LearnerConfig(device="cpu"))
