@@ -4,6 +4,10 @@ A snapshot is two files: `snapshot-<n>.npz` (arrays, written with numpy's savez;
 allow_pickle=False, so it can carry no code) and `snapshot-<n>.json` (its sha256, size and a
 summary), written after the data file. A snapshot counts only when its JSON exists and the
 data file matches the checksum; a truncated or corrupted one is reported and skipped.
+
+Format 3 holds only the used slots (the filled expert rows, the live ring slots) and the
+priority tree's leaves (Table.state_dict); format 2, which held every preallocated row and
+both whole tree arrays, is still read, so a run resumed with newer code restores its old one.
 """
 
 from __future__ import annotations
@@ -18,9 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from common.durable import CorruptFileError, atomic_open, atomic_write_bytes, sha256_file
+from services.replay.table import STATE_ARRAYS, used_slots
 
 log = logging.getLogger("sesa.replay")
-FORMAT = "sesa-replay-snapshot/2"  # 2: one priority tree over both regions
+FORMAT = "sesa-replay-snapshot/3"  # 3: only the used slots and the tree leaves
+FORMAT_V2 = "sesa-replay-snapshot/2"  # every preallocated row and the whole tree; read, not written
 
 
 def save_snapshot(directory: str | Path, state: dict, server_meta: dict, keep: int = 2) -> Path:
@@ -49,7 +55,7 @@ def load_snapshot_file(info_path: Path) -> tuple[dict, dict]:
     try:
         info = json.loads(info_path.read_text())
         data_path = info_path.parent / info["data"]
-        if info.get("format") != FORMAT:
+        if info.get("format") not in (FORMAT, FORMAT_V2):
             raise CorruptFileError(f"{info_path}: unknown format {info.get('format')!r}")
         if not data_path.exists() or data_path.stat().st_size != info["bytes"]:
             raise CorruptFileError(f"{data_path}: missing or truncated")
@@ -58,12 +64,26 @@ def load_snapshot_file(info_path: Path) -> tuple[dict, dict]:
         with np.load(io.BytesIO(data_path.read_bytes()), allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
         meta = json.loads(arrays.pop("meta_json").tobytes())
+        if info["format"] == FORMAT_V2:
+            arrays = _from_v2(arrays, meta["table"])
     except CorruptFileError:
         raise
     except Exception as e:  # bad JSON, bad zip, missing keys: all mean "not a good snapshot"
         raise CorruptFileError(f"{info_path}: unreadable snapshot ({type(e).__name__}: {e})") from None
     arrays["meta"] = meta["table"]
     return arrays, meta["server"]
+
+
+def _from_v2(arrays: dict, table: dict) -> dict:
+    """A format-2 state (whole arrays, tree_sum/tree_min over 2*cap nodes) as a format-3 one: the
+    used slots of each array and the tree's leaves; the inner nodes are rebuilt from those on load."""
+    leaves = arrays["tree_sum"][len(arrays["tree_sum"]) // 2:]  # leaf i sits at node cap + i
+    out = {}
+    for region, s in used_slots(table["E"], table["C"], table["expert_filled"], table["agent_total"]).items():
+        for name in STATE_ARRAYS:
+            out[f"{region}_{name}"] = arrays[name][s]
+        out[f"{region}_leaf"] = leaves[s]
+    return out
 
 
 @dataclass

@@ -30,6 +30,13 @@ STATE_ARRAYS = ROW_FIELDS + ("prev", "next", "priority")
 STATE_SCALARS = ("expert_filled", "agent_total", "sample_calls", "max_priority")
 
 
+def used_slots(expert_rows: int, capacity: int, expert_filled: int, agent_total: int) -> dict[str, slice]:
+    """The filled slots of each region, what a snapshot stores: expert [0, expert_filled) and the
+    ring's first min(agent_total, capacity) slots (the ring fills from its start, then wraps)."""
+    return {"expert": slice(0, expert_filled),
+            "agent": slice(expert_rows, expert_rows + min(agent_total, capacity))}
+
+
 class Table:
     def __init__(self, spec: Spec, cfg: ReplayConfig, expert_rows: int = 0):
         self.spec, self.cfg = spec, cfg
@@ -262,9 +269,18 @@ class Table:
 
     # ---- snapshots -----------------------------------------------------------------------
     def state_dict(self) -> dict:
-        """Everything needed to continue exactly: arrays, tree leaves, counters, stream links."""
-        state = {name: getattr(self, name) for name in STATE_ARRAYS}
-        state["tree_sum"], state["tree_min"] = self.tree._sum, self.tree._min
+        """Everything needed to continue exactly, over the used slots only (views, no copies).
+
+        Per region (`expert_*`, `agent_*`): the row fields, the id links, the priorities and the
+        tree leaves, in slot order (agent ring position 0 first; the id in each slot follows from
+        `agent_total`, as in sampling). Unused slots hold their initial values and the tree's inner
+        nodes are a function of its leaves, so neither is stored.
+        """
+        state = {}
+        for region, s in used_slots(self.E, self.C, self.expert_filled, self.agent_total).items():
+            for name in STATE_ARRAYS:
+                state[f"{region}_{name}"] = getattr(self, name)[s]
+            state[f"{region}_leaf"] = self.tree.get(np.arange(s.start, s.stop))
         state["meta"] = {
             "E": self.E, "C": self.C, "K": self.K, "image_size": self.spec.image_size,
             **{k: getattr(self, k) for k in STATE_SCALARS},
@@ -274,19 +290,51 @@ class Table:
         return state
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore a state_dict(). Everything is checked before anything is written; then the
+        whole table is reset to its initial values, the used slots filled and the tree rebuilt."""
         meta = state["meta"]
         mine = {"E": self.E, "C": self.C, "K": self.K, "image_size": self.spec.image_size}
         theirs = {k: meta[k] for k in mine}
         if mine != theirs:
             raise ValueError(f"snapshot layout {theirs} does not match this table {mine}")
-        for name in STATE_ARRAYS:
-            getattr(self, name)[...] = state[name]
+        scalars = {k: type(getattr(self, k))(meta[k]) for k in STATE_SCALARS}
+        if not 0 <= scalars["expert_filled"] <= self.E or scalars["agent_total"] < 0:
+            raise ValueError(f"snapshot expert_filled={scalars['expert_filled']} / agent_total="
+                             f"{scalars['agent_total']} out of range for {self.E} expert rows")
+        used = used_slots(self.E, self.C, scalars["expert_filled"], scalars["agent_total"])
+        arrays = self._checked_regions(state, used)
+        self._reset()
+        for (region, name), arr in arrays.items():
+            if name != "leaf":
+                getattr(self, name)[used[region]] = arr
+        for region, s in used.items():
+            self.tree.set(np.arange(s.start, s.stop), arrays[region, "leaf"])  # rebuilds the inner nodes
         for ids, slots in ((self.prev, self.prev_slot), (self.next, self.next_slot)):
             slots[...] = np.where(ids >= 0, self.slot(np.maximum(ids, 0)), -1)
-        tree = self.tree
-        tree._sum[...], tree._min[...] = state["tree_sum"], state["tree_min"]
-        tree.count = tree.count_positive()
-        for k in STATE_SCALARS:
-            setattr(self, k, type(getattr(self, k))(meta[k]))
+        for k, v in scalars.items():
+            setattr(self, k, v)
         self.counters = {k: int(v) for k, v in meta["counters"].items()}
         self.streams = {(str(a), int(e)): int(last) for a, e, last in meta["streams"]}
+
+    def _checked_regions(self, state: dict, used: dict[str, slice]) -> dict[tuple[str, str], np.ndarray]:
+        """{(region, name): array} from `state`, each of the shape its used slots need (else ValueError)."""
+        out = {}
+        for region, s in used.items():
+            for name in STATE_ARRAYS + ("leaf",):
+                arr = np.asarray(state[f"{region}_{name}"])
+                row = () if name == "leaf" else getattr(self, name).shape[1:]
+                want = (s.stop - s.start, *row)
+                if arr.shape != want:
+                    raise ValueError(f"snapshot {region}_{name}: shape {arr.shape}, expected {want}")
+                if name == "leaf" and not (np.all(np.isfinite(arr)) and np.all(arr >= 0)):
+                    raise ValueError(f"snapshot {region}_leaf: tree leaves must be finite and >= 0")
+                out[region, name] = arr
+        return out
+
+    def _reset(self) -> None:
+        """Every array and the tree back to a new table's values (a restore may land on a used table)."""
+        for name in ROW_FIELDS + ("priority",):
+            getattr(self, name)[...] = 0
+        for links in (self.prev, self.next, self.prev_slot, self.next_slot):
+            links[...] = -1
+        self.tree._sum[...], self.tree._min[...], self.tree.count = 0.0, np.inf, 0

@@ -67,7 +67,7 @@ def test_a_server_that_dies_without_a_final_snapshot_restarts_with_everything_it
     st = again.stats()
     assert again.watermarks == {"a0": 5, "a1": 0} and st["restored_agent_rows"] == 30
     assert st["wal_replayed_chunks"] == 4 and st["agent_rows_total"] == 67 and st["gaps"] == 0
-    for name in ("depth_mm", "prev", "next", "tree_sum"):
+    for name in ("agent_depth_mm", "agent_prev", "agent_next", "agent_leaf"):
         np.testing.assert_array_equal(again.table.state_dict()[name], expected[name])
     _send(again, "a0", 5, chunk(60, 10))       # a resend of what was acked: dropped, counted
     assert again.stats()["duplicates"] == 1 and again.stats()["agent_rows_total"] == 67
