@@ -29,12 +29,6 @@ class RateLimiter:
     def _diff(self) -> float:
         return self.inserts * self.spi - self.samples
 
-    def check_batch(self, batch_size: int) -> None:
-        """Refuse, with the reason, a batch size this limiter could never serve."""
-        if self.spi > 0 and 2 * self.error_buffer < batch_size:
-            raise ConfigError(f"batch of {batch_size} needs error_buffer >= {batch_size / 2}, "
-                              f"have {self.error_buffer}: inserts and samples would block each other forever")
-
     def can_insert(self) -> bool:
         if self.spi == 0 or self.inserts < self.min_size:
             return True
