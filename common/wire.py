@@ -336,6 +336,18 @@ def decode(schema: Schema, raw: bytes, max_bytes: int = DEFAULT_MAX_BYTES) -> di
     return _validate(schema, _unpack(raw, max_bytes))
 
 
+def decode_one_of(schemas: tuple[Schema, ...], raw: bytes, max_bytes: int = DEFAULT_MAX_BYTES
+                  ) -> tuple[str, dict[str, Any]]:
+    """(kind, checked fields) of a message that may be any of `schemas` (e.g. a batch or an error
+    reply), unpacked once: a 5 MB batch is not read twice to learn its kind. Raises WireError only."""
+    msg = _unpack(raw, max_bytes)
+    kind = msg.get("k") if isinstance(msg, dict) else None
+    for schema in schemas:
+        if schema.kind == kind:
+            return kind, _validate(schema, msg)
+    raise WireError("kind", f"expected one of {[s.kind for s in schemas]}, got {kind!r}")
+
+
 def peek_kind(raw: bytes, max_bytes: int = DEFAULT_MAX_BYTES) -> str:
     """The kind of a message (for endpoints that accept several); raises WireError."""
     msg = _unpack(raw, max_bytes)

@@ -11,7 +11,7 @@ import zenoh
 
 from common.spec import Spec
 from common.transport import Keys, reliable_publisher, request
-from common.wire import WireError, decode, encode, make_schemas, peek_kind
+from common.wire import WireError, decode, decode_one_of, encode, make_schemas
 
 
 class ReplayNotReady(RuntimeError):
@@ -45,9 +45,10 @@ class ReplayClient:
     def watermark(self, actor: str) -> int:
         """The highest sequence number of `actor` the server has stored (-1: none)."""
         raw = self._query(self.keys.watermark, encode(self.schemas["watermark_request"], {"actor": actor}))
-        if peek_kind(raw) == "error":
-            raise WireError("fields", decode(self.schemas["error"], raw)["message"])
-        return decode(self.schemas["ack"], raw)["seq"]
+        kind, body = decode_one_of((self.schemas["ack"], self.schemas["error"]), raw)
+        if kind == "error":
+            raise WireError("fields", body["message"])
+        return body["seq"]
 
 
 class LocalReplayClient:
@@ -99,12 +100,12 @@ class LocalTransitionWriter:
 
 
 def _batch_or_raise(schemas: dict, raw: bytes) -> dict[str, np.ndarray]:
-    if peek_kind(raw) == "error":
-        err = decode(schemas["error"], raw)
-        if err["reason"] == "not_ready":
-            raise ReplayNotReady(err["message"])
-        raise WireError(err["reason"], f"replay refused the request: {err['message']}")
-    return decode(schemas["batch"], raw)
+    kind, body = decode_one_of((schemas["batch"], schemas["error"]), raw)
+    if kind == "error":
+        if body["reason"] == "not_ready":
+            raise ReplayNotReady(body["message"])
+        raise WireError(body["reason"], f"replay refused the request: {body['message']}")
+    return body
 
 
 class Prefetcher:
@@ -250,9 +251,14 @@ class TransitionWriter:
         """
         raw = request(self.session, self.keys.watermark,
                       encode(self.schemas["watermark_request"], {"actor": self.actor}), timeout_s)
-        if raw is None or peek_kind(raw) != "ack":
+        if raw is None:
             return "down"
-        ack = decode(self.schemas["ack"], raw, 4096)
+        try:
+            _, ack = decode_one_of((self.schemas["ack"],), raw, 4096)
+        except WireError as e:
+            if e.reason == "kind":  # an error reply (or another kind): no watermark to go by
+                return "down"
+            raise
         with self._cond:
             restarted = ack["epoch"] != self.epoch  # or never heard from: resend all it lacks
             self._heard(ack)  # a resend flag (nothing queued at the server) asks for the rest

@@ -129,3 +129,17 @@ def test_a_sealed_message_verifies_only_whole_and_under_its_key():
         with pytest.raises(WireError) as e:
             unseal(bad, key)
         assert e.value.reason == "signature"
+
+
+def test_one_of_several_kinds_is_decoded_in_one_pass():
+    from common.wire import decode_one_of
+
+    ack, err = SCHEMAS["ack"], SCHEMAS["error"]
+    raw = encode(err, {"reason": "not_ready", "message": "filling"})
+    kind, body = decode_one_of((SCHEMAS["batch"], err), raw)
+    assert kind == "error" and body["message"] == "filling"
+    with pytest.raises(WireError) as e:
+        decode_one_of((SCHEMAS["batch"], ack), raw)
+    assert e.value.reason == "kind"
+    with pytest.raises(WireError):
+        decode_one_of((err,), b"\xc1 not msgpack")
