@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos shield-training
+.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos shield-training study
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -47,6 +47,14 @@ variants: setup
 	$(call train_variant,cpu-sac-norm,learner.variant=sac_norm)
 	$(VENV)/bin/sesa compare docs/training/cpu-default docs/training/cpu-sac docs/training/cpu-sac-norm \
 		--out docs/training/variants
+
+# A study (deploy/studies/STUDY.yaml): its runs one after another, each to the study's env-step budget;
+# finished runs are skipped and a partial one resumed, so `make study` again goes on where it stopped.
+# Results: docs/studies/STUDY/ (each run's config, curves, final evaluation; runs.csv; rliable's
+# summary.json and figures). ONLY=VARIANT keeps to one variant's runs.
+STUDY ?= paper-comparison
+study: setup
+	$(VENV)/bin/sesa study run deploy/studies/$(STUDY).yaml $(if $(ONLY),--only $(ONLY))
 
 # Another seed of the same comparison: all three variants, VARIANT_MINUTES each, run.seed=SEED
 # (the sim scenes, the networks' initial weights, replay sampling, and the expert episodes,

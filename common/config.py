@@ -65,8 +65,12 @@ class SimConfig:
     reward_collision: float = opt(-100.0, "reward for a collision (terminal)", lo=-1e6, hi=1e6)
     shaping_progress: float = opt(0.0, "optional dense shaping: reward per metre of progress to the goal (0 = off)",
                                   lo=-1e3, hi=1e3)
-    shaping_step: float = opt(0.0, "optional dense shaping: reward added every step, e.g. -0.01 (0 = off)",
+    shaping_step: float = opt(0.0, "optional dense shaping: reward added every step, e.g. -0.01 (0 = off); "
+                              "negative = a time penalty, so a timeout is no longer free (docs/SIMULATOR.md)",
                               lo=-1e3, hi=1e3)
+    shaping_angular: float = opt(0.0, "optional dense shaping: reward times |w| / w_max of the executed turn rate, "
+                                 "every step, e.g. -0.05 (0 = off); negative = a penalty on turning (spinning in "
+                                 "place, zig-zags)", lo=-1e3, hi=1e3)
     lidar_beams: int = opt(24, "beams of the simulated cheap 2D LiDAR over 360 degrees", lo=1, hi=1440)
     lidar_range_m: float = opt(3.5, "LiDAR max range in metres (returned when there is no echo)", lo=0.2, hi=50.0)
     frame_stack: int = opt(4, "depth maps stacked into the state S_t (paper: 4)", lo=1, hi=16)
@@ -128,6 +132,10 @@ class ReactiveConfig:
             raise ConfigError(f"reactive.floor_m={self.floor_m} must be below reactive.top_m={self.top_m}")
 
 
+# LearnerConfig's SESA-SAC ingredient switches (common/networks.py applies them, docs/LEARNER.md)
+ABLATION_SWITCHES = ("shared_encoder", "cwsa", "output_layernorm", "pos_fc")
+
+
 @dataclass
 class LearnerConfig:
     variant: str = opt("sesa", "network/algorithm variant: SESA-SAC or the paper's two SAC baselines",
@@ -143,6 +151,16 @@ class LearnerConfig:
                            "(paper: unstated; 50 as in SAC-AE)", lo=1, hi=4096)
     pos_features: int = opt(128, "FC(ReLU) width that P_t passes through (paper: 128; raw P_t in variant sac)",
                             lo=1, hi=4096)
+    input_scale: str = opt("metres", "what the encoder's first layer reads: depth in metres (as always), or raw_mm, "
+                           "the stored uint16 millimetres as floats (x1000; tests whether the paper's SAC failure "
+                           "is the input scale). P_t is raw (m, rad, m/s, rad/s) either way",
+                           choices=("metres", "raw_mm"))
+    shared_encoder: bool = opt(True, "sesa ablation: one critic-trained encoder for actor and critics; false = "
+                               "the actor has its own encoder, trained by the actor loss (as in sac)")
+    cwsa: bool = opt(True, "sesa ablation: channel-wise self-attention after the convs; false = none")
+    output_layernorm: bool = opt(True, "sesa ablation: LayerNorm on the encoder's features; false = none")
+    pos_fc: bool = opt(True, "sesa ablation: P_t through FC(pos_features, ReLU) in each head; false = raw P_t "
+                       "concatenated to the features (as in sac)")
     hidden_1: int = opt(800, "first FC(ReLU) width of the actor and critic heads (paper: 800)", lo=1, hi=8192)
     hidden_2: int = opt(600, "second FC(ReLU) width of the actor and critic heads (paper: 600)", lo=1, hi=8192)
     alpha_init: float = opt(0.1, "initial entropy temperature alpha (paper: unstated; 0.1 as in SAC-AE)",
@@ -168,11 +186,21 @@ class LearnerConfig:
     publish_every: int = opt(100, "updates between policy weight broadcasts", lo=1, hi=10**9)
     prefetch: int = opt(2, "sample queries kept in flight so the update rarely waits for a batch", lo=1, hi=64)
     max_updates: int = opt(0, "stop after this many updates in total (0 = run until stopped)", lo=0, hi=10**12)
+    log_every: int = opt(100, "updates per logging interval: a row of <run dir>/learner.csv, a TensorBoard point "
+                         "and the Prometheus learning gauges, each the interval's mean (docs/LEARNER.md)",
+                         lo=1, hi=10**9)
+    tensorboard: bool = opt(True, "also write the diagnostics as TensorBoard event files under <run dir>/tb/learner "
+                            "(`tensorboard --logdir runs/`)")
 
     def check(self) -> None:
         if self.log_std_min >= self.log_std_max:
             raise ConfigError(f"learner.log_std_min={self.log_std_min} must be below "
                               f"learner.log_std_max={self.log_std_max}")
+        # the switches remove one SESA-SAC ingredient each; the baselines have none to remove
+        off = [n for n in ABLATION_SWITCHES if not getattr(self, n)]
+        if off and self.variant != "sesa":
+            raise ConfigError(f"learner.{off[0]}=false applies to variant sesa only; variant {self.variant} "
+                              "has none of the SESA-SAC ingredients to remove")
 
 
 @dataclass
@@ -226,7 +254,12 @@ class ActorConfig:
     resource: str = opt("", "a custom Ray resource each rollout actor needs, to place actors on the nodes "
                         "that offer it ('' = anywhere)")
     eval_every_steps: int = opt(5000, "env steps (all actors) between evaluations (paper: 5,000)", lo=1, hi=10**12)
-    eval_episodes: int = opt(10, "episodes per evaluation, deterministic policy (paper: 10)", lo=1, hi=10**6)
+    eval_episodes: int = opt(10, "episodes per evaluation, deterministic policy (paper: 10), a new window of the "
+                             "standard suite's held-out episodes each time (common/suites.py)",
+                             lo=1, hi=50_000)  # hi: a half of a suite (suites.ROTATION_START)
+    final_eval_episodes: int = opt(100, "episodes of the final evaluation at the end of every run, on the "
+                                   "`standard` suite (final_eval.json in the run directory)",
+                                   lo=1, hi=50_000)  # hi: a half of a suite (suites.ROTATION_START)
     shield: bool = opt(False, "pass every exploration action through the reactive controller's safety layer "
                        "(reactive.*): one that would hit the camera's scan is replaced, and the executed action "
                        "is the one stored")

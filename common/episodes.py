@@ -6,7 +6,9 @@ A directory holds one compressed `.npz` per episode and a `manifest.json`:
     <dir>/episode_000000.npz
     <dir>/episode_000001.npz ...
 
-Each episode file has, for an episode of T actions (T >= 1):
+Each episode file has, for an episode of T actions (T >= 1), the fields of the spec's row
+signature (`Spec.row_signature`): T+1 of each observation field, T of each step field, no
+`step_type` (it follows from the order; `spec.episode_rows` makes the T+1 rows). Today:
 
     depth_mm    (T+1, H, W)    uint16  observed depth in millimetres (`spec.quantize_depth`):
                                        the reset frame, then the frame after every action
@@ -35,7 +37,9 @@ Every file (episode or manifest) is written atomically: a temporary file in the 
 directory, fsync, rename, fsync of the directory; the manifest is rewritten after each
 episode, so a crash leaves a consistent, shorter data set. The reader checks the format
 version, the spec against the caller's, each file's sha256, and every array's dtype and
-shape, and raises `EpisodeFormatError` naming the file and the problem.
+shape, and raises `EpisodeFormatError` naming the file and the problem. The manifest records
+the fields whose shape the spec sets (a scalar's is () in every spec): the same record as
+before the signature existed, so data sets written then read unchanged.
 """
 
 from __future__ import annotations
@@ -43,16 +47,16 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
+from common.config import SimConfig
 from common.durable import atomic_write_bytes
-from common.spec import ACTION, DEPTH, POS, RGB, Spec
+from common.spec import ACTION, OBSERVATION, PLACE, RGB, TERMINATED, TRUNCATED, RowField, Spec, make_spec
 
-DEPTH_MM = "depth_mm"  # the wire's name for depth as uint16 millimetres
 FORMAT = "sesa-episodes"
 VERSION = 1
 MANIFEST = "manifest.json"
@@ -65,60 +69,72 @@ class EpisodeFormatError(ValueError):
 @dataclass
 class Episode:
     depth_mm: np.ndarray       # (T+1, H, W) uint16 mm
-    pos: np.ndarray            # (T+1, 4) float32
-    action: np.ndarray         # (T, 2) float32
+    pos: np.ndarray            # (T+1, POS_DIM) float32
+    action: np.ndarray         # (T, ACTION_DIM) float32
     reward: np.ndarray         # (T,) float32
     terminated: np.ndarray     # (T,) bool
     truncated: np.ndarray      # (T,) bool
     rgb: np.ndarray | None = None  # (T+1, H, W, 3) uint8
+    extra: dict[str, np.ndarray] = field(default_factory=dict)  # fields a signature adds beyond these
 
     @property
     def steps(self) -> int:
         return int(self.action.shape[0])
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {DEPTH_MM: self.depth_mm, POS: self.pos, ACTION: self.action, "reward": self.reward,
-               "terminated": self.terminated, "truncated": self.truncated}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in (RGB, "extra")}
+        out.update(self.extra)
         if self.rgb is not None:
             out[RGB] = self.rgb
         return out
 
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> "Episode":
+        named = {f.name for f in fields(cls)} - {"extra"}
+        return cls(**{k: v for k, v in arrays.items() if k in named},
+                   extra={k: v for k, v in arrays.items() if k not in named})
+
+
+def stored_fields(spec: Spec, has_rgb: bool) -> tuple[RowField, ...]:
+    """The arrays an episode file holds: the row signature's observation and step fields
+    (`step_type` follows from the order) and, when the set keeps it, rgb as an observation."""
+    out = tuple(f for f in spec.row_signature if f.kind != PLACE)
+    if has_rgb:
+        out += (RowField(RGB, spec[RGB].dtype, spec[RGB].shape, OBSERVATION),)
+    return out
+
 
 def spec_fields(spec: Spec, has_rgb: bool) -> dict[str, dict]:
-    """The per-frame fields of the stored format, derived from the observation spec."""
-    fields = {DEPTH_MM: {"shape": list(spec[DEPTH].shape), "dtype": "uint16", "unit": "mm"},
-              POS: {"shape": list(spec[POS].shape), "dtype": str(spec[POS].dtype)},
-              ACTION: {"shape": list(spec[ACTION].shape), "dtype": str(spec[ACTION].dtype)}}
-    if has_rgb:
-        fields[RGB] = {"shape": list(spec[RGB].shape), "dtype": str(spec[RGB].dtype)}
-    return fields
+    """The manifest's record of the stored fields whose shape the spec sets (scalars are () in
+    every spec): depth_mm, pos, action and rgb today."""
+    return {f.name: {"shape": list(f.shape), "dtype": str(f.dtype), **({"unit": f.unit} if f.unit else {})}
+            for f in stored_fields(spec, has_rgb) if f.shape}
 
 
-def _expected(fields: dict[str, dict], steps: int) -> dict[str, tuple[tuple[int, ...], str]]:
-    exp = {key: ((steps + (0 if key == ACTION else 1), *f["shape"]), f["dtype"]) for key, f in fields.items()}
-    exp.update({"reward": ((steps,), "float32"), "terminated": ((steps,), "bool"), "truncated": ((steps,), "bool")})
-    return exp
+def _expected(stored: tuple[RowField, ...], steps: int) -> dict[str, tuple[tuple[int, ...], str]]:
+    return {f.name: ((steps + (f.kind == OBSERVATION), *f.shape), str(f.dtype)) for f in stored}
 
 
-def check_episode(arrays: dict[str, np.ndarray], fields: dict[str, dict], where: str) -> int:
+def check_episode(arrays: dict[str, np.ndarray], stored: tuple[RowField, ...], where: str) -> int:
     """Validate one episode's arrays against the stored fields; returns its step count."""
     if ACTION not in arrays or arrays[ACTION].ndim < 1:
         raise EpisodeFormatError(f"{where}: no '{ACTION}' array")
     steps = int(arrays[ACTION].shape[0])
     if steps < 1:
         raise EpisodeFormatError(f"{where}: an episode needs at least one step")
-    expected = _expected(fields, steps)
+    expected = _expected(stored, steps)
     if set(arrays) != set(expected):
         raise EpisodeFormatError(f"{where}: arrays {sorted(arrays)} != expected {sorted(expected)}")
     for key, (shape, dtype) in expected.items():
         a = arrays[key]
         if a.shape != shape or str(a.dtype) != dtype:
             raise EpisodeFormatError(f"{where}: '{key}' is {a.dtype}{list(a.shape)}, expected {dtype}{list(shape)}")
-    done = arrays["terminated"] | arrays["truncated"]
-    if done[:-1].any() or not done[-1] or (arrays["terminated"][-1] and arrays["truncated"][-1]):
+    done = arrays[TERMINATED] | arrays[TRUNCATED]
+    if done[:-1].any() or not done[-1] or (arrays[TERMINATED][-1] and arrays[TRUNCATED][-1]):
         raise EpisodeFormatError(f"{where}: exactly one of terminated/truncated must be set, at the last step only")
-    if not np.isfinite(arrays["reward"]).all() or not np.isfinite(arrays[POS]).all():
-        raise EpisodeFormatError(f"{where}: reward/pos contain NaN or inf")
+    for key, a in arrays.items():  # as on the wire, every float is finite
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            raise EpisodeFormatError(f"{where}: '{key}' contains NaN or inf")
     return steps
 
 
@@ -135,10 +151,10 @@ class EpisodeWriter:
                                       "pick another directory or pass overwrite=True")
             for old in self.dir.glob("episode_*.npz"):
                 old.unlink()
-        self.fields = spec_fields(spec, store_rgb)
+        self.stored = stored_fields(spec, store_rgb)
         self.manifest = {"format": FORMAT, "version": VERSION,
                          "spec": {"image_size": spec.image_size, "depth_max_m": spec.depth_max_m,
-                                  "fields": self.fields},
+                                  "fields": spec_fields(spec, store_rgb)},
                          "has_rgb": store_rgb, "episode_count": 0, "steps": 0, "episodes": [],
                          "meta": meta or {}}
         self._write_manifest()
@@ -147,7 +163,7 @@ class EpisodeWriter:
         """Validate, write atomically, record in the manifest; `facts` (JSON values) go in its entry."""
         name = f"episode_{self.manifest['episode_count']:06d}.npz"
         arrays = episode.arrays()
-        steps = check_episode(arrays, self.fields, name)
+        steps = check_episode(arrays, self.stored, name)
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         data = buf.getvalue()
@@ -173,7 +189,9 @@ class EpisodeWriter:
 
 
 def read_manifest(path: str | Path, spec: Spec | None = None) -> dict:
-    """The manifest of an episode directory, checked for format, version and (if given) the spec."""
+    """The manifest of an episode directory, checked for format, version and (if given) the spec.
+
+    Without a spec, the set is checked against the default spec of its own image size."""
     file = Path(path) / MANIFEST
     try:
         manifest = json.loads(file.read_text())
@@ -187,15 +205,23 @@ def read_manifest(path: str | Path, spec: Spec | None = None) -> dict:
     if len(manifest["episodes"]) != manifest["episode_count"]:
         raise EpisodeFormatError(f"{file}: episode_count {manifest['episode_count']} but "
                                  f"{len(manifest['episodes'])} entries")
-    if spec is not None:
-        want = spec_fields(spec, manifest["has_rgb"])
-        if manifest["spec"]["fields"] != want:
-            raise EpisodeFormatError(f"{file}: stored fields {manifest['spec']['fields']} do not match "
-                                     f"the configured spec {want}")
+    want = spec_fields(spec or _own_spec(manifest, file), manifest["has_rgb"])
+    if manifest["spec"]["fields"] != want:
+        raise EpisodeFormatError(f"{file}: stored fields {manifest['spec']['fields']} do not match "
+                                 f"the {'configured' if spec else 'default'} spec {want}")
     return manifest
 
 
-def load_episode(path: str | Path, entry: dict, fields: dict[str, dict]) -> Episode:
+def _own_spec(manifest: dict, file: Path) -> Spec:
+    """The default spec of the set's own image size and depth range: what reads it without a config."""
+    try:
+        return make_spec(SimConfig(image_size=manifest["spec"]["image_size"],
+                                   depth_max_m=manifest["spec"]["depth_max_m"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise EpisodeFormatError(f"{file}: no usable spec ({type(e).__name__}: {e})") from None
+
+
+def load_episode(path: str | Path, entry: dict, stored: tuple[RowField, ...]) -> Episode:
     file = Path(path) / entry["file"]
     try:
         data = file.read_bytes()
@@ -208,17 +234,17 @@ def load_episode(path: str | Path, entry: dict, fields: dict[str, dict]) -> Epis
             arrays = {k: npz[k] for k in npz.files}
     except Exception as e:  # a file that hashes right but does not parse was written wrong
         raise EpisodeFormatError(f"{file}: cannot be read as .npz ({e})") from None
-    if check_episode(arrays, fields, str(file)) != entry["steps"]:
+    if check_episode(arrays, stored, str(file)) != entry["steps"]:
         raise EpisodeFormatError(f"{file}: {arrays[ACTION].shape[0]} steps, manifest says {entry['steps']}")
-    return Episode(depth_mm=arrays[DEPTH_MM], pos=arrays[POS], action=arrays[ACTION], reward=arrays["reward"],
-                   terminated=arrays["terminated"], truncated=arrays["truncated"], rgb=arrays.get(RGB))
+    return Episode.from_arrays(arrays)
 
 
 def iter_episodes(path: str | Path, spec: Spec | None = None) -> Iterator[tuple[dict, Episode]]:
     """(manifest entry, episode) for every episode, each verified before it is yielded."""
     manifest = read_manifest(path, spec)
+    stored = stored_fields(spec or _own_spec(manifest, Path(path) / MANIFEST), manifest["has_rgb"])
     for entry in manifest["episodes"]:
-        yield entry, load_episode(path, entry, manifest["spec"]["fields"])
+        yield entry, load_episode(path, entry, stored)
 
 
 def read_episodes(path: str | Path, spec: Spec | None = None) -> list[dict[str, np.ndarray]]:

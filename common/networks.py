@@ -8,6 +8,10 @@ One module tree serves the three variants (`LearnerConfig.variant`):
   LayerNorm, separate encoders for the policy and the critics, P_t concatenated raw.
 - `sac`: the same baseline without any normalization.
 
+On `sesa`, `LearnerConfig.{shared_encoder, cwsa, output_layernorm, pos_fc}` each remove one
+ingredient alone (`variant_def`), for the factorial ablation; `input_scale=raw_mm` makes every
+variant's encoder read depth in millimetres (`Encoder.scale_input`).
+
 The rollout actors need only `Policy` (encoder + actor head) and `policy_params` /
 `load_policy_params`, which move its weights as the name -> float32 array map of the wire
 `weights` message. docs/LEARNER.md lists every interpretation of the paper made here.
@@ -17,7 +21,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -25,7 +29,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from common import spec as S
-from common.config import LearnerConfig
+from common.config import ABLATION_SWITCHES, LearnerConfig, validate
 
 LOG_2PI = math.log(2.0 * math.pi)
 LOG_2 = math.log(2.0)
@@ -45,6 +49,21 @@ VARIANTS = {
     "sac_norm": VariantDef(True, False, False, False, False),
     "sac": VariantDef(False, False, False, False, False),
 }
+
+# each LearnerConfig switch -> the VariantDef field it turns off (ABLATION_SWITCHES order)
+SWITCH_FIELDS = dict(zip(ABLATION_SWITCHES, ("shared_encoder", "attention", "output_norm", "pos_fc")))
+
+# metres -> what the first layer reads; raw_mm is the wire/replay's uint16 millimetres as floats
+INPUT_SCALES = {"metres": None, "raw_mm": 1000.0}
+
+
+def variant_def(cfg: LearnerConfig) -> VariantDef:
+    """The variant's ingredients with the config's ablation switches applied (sesa only: the
+    config refuses a switch set false on a baseline, which has nothing to remove)."""
+    validate(cfg, "learner")  # a LearnerConfig built in code has not been through load_config
+    vd = VARIANTS[cfg.variant]
+    off = {f: False for switch, f in SWITCH_FIELDS.items() if not getattr(cfg, switch)}
+    return replace(vd, **off) if off else vd
 
 
 def conv_out_size(image_size: int) -> int:
@@ -79,7 +98,11 @@ class ChannelAttention(nn.Module):
 
 
 class Encoder(nn.Module):
-    """(B, K, H, W) depth stack in metres -> (B, feature_dim) features."""
+    """(B, K, H, W) depth stack in metres -> (B, feature_dim) features.
+
+    Callers always pass metres (actors, evaluator, learner batches, exported policies); the input
+    scale is applied here, inside the network, so every one of them feeds the same numbers.
+    """
 
     def __init__(self, spec: S.Spec, cfg: LearnerConfig, vd: VariantDef):
         super().__init__()
@@ -92,9 +115,17 @@ class Encoder(nn.Module):
         self.fc = nn.Linear(ch * conv_out_size(side) ** 2, cfg.feature_dim)
         self.output_norm = nn.LayerNorm(cfg.feature_dim) if vd.output_norm else nn.Identity()
         self.memory_format = torch.contiguous_format
+        self.input_scale = INPUT_SCALES[cfg.input_scale]
+
+    def scale_input(self, stack: torch.Tensor) -> torch.Tensor:
+        """metres -> the first layer's input; raw_mm: round(m x 1000), the stored uint16 mm exactly
+        (quantize_depth's float32 product and half-even rounding), so actor and learner agree."""
+        if self.input_scale is None:
+            return stack
+        return torch.round(stack.float() * self.input_scale)
 
     def forward(self, stack: torch.Tensor) -> torch.Tensor:
-        x = self.input_norm(stack).contiguous(memory_format=self.memory_format)
+        x = self.input_norm(self.scale_input(stack)).contiguous(memory_format=self.memory_format)
         for conv in self.convs:
             x = F.relu(conv(x))
         if self.attention is not None:
@@ -225,12 +256,12 @@ class Networks(nn.Module):
 
 def make_policy(spec: S.Spec, cfg: LearnerConfig) -> Policy:
     """The policy alone, as a rollout actor builds it before loading broadcast weights."""
-    vd = VARIANTS[cfg.variant]
+    vd = variant_def(cfg)
     return Policy(Encoder(spec, cfg, vd), ActorHead(spec, cfg, vd))
 
 
 def make_networks(spec: S.Spec, cfg: LearnerConfig) -> Networks:
-    vd = VARIANTS[cfg.variant]
+    vd = variant_def(cfg)
     policy = make_policy(spec, cfg)
     critic_encoder = policy.encoder if vd.shared_encoder else Encoder(spec, cfg, vd)
     critic = Critic(critic_encoder, QHead(spec, cfg, vd), QHead(spec, cfg, vd))

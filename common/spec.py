@@ -2,10 +2,19 @@
 
 The simulator's spaces, the frame stack, the wire schema, the replay storage and the networks
 are all built from `make_spec(sim_config)`; nothing else hard-codes a shape.
+
+The row signature (`Spec.row_signature`, as a Reverb table's signature) is the one definition of
+a transition row: its fields, their dtypes and per-row shapes. The wire `transitions` and
+`batch` schemas, the replay table's storage, chunk building (`make_rows`), the expert episode
+format and the fuzzer's valid messages are all built from it. Row i of an episode holds the
+observation at i (`OBSERVATION` fields), the step i -> i+1 taken from there (`STEP` fields,
+zeros on the episode's LAST row, which holds its final observation) and its place in the
+episode (`PLACE`: `step_type`, FIRST / MID / LAST).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +41,23 @@ ACTION = "action"    # (2,) float32 in [-1, 1]: scaled to (v, w)
 EXPORT_FORMATS = ("onnx", "torchscript")  # files a trained network is exported to: the depth model, the policy
 
 POS_FIELDS = ("d_t", "theta_t", "v_prev", "w_prev")
+POS_DIM = len(POS_FIELDS)
+ACTION_FIELDS = ("v", "w")  # scaled by `scale_action`
+ACTION_DIM = len(ACTION_FIELDS)
+
+# Row field names beyond the observation keys (wire `transitions`, replay storage, episode files).
+DEPTH_MM = "depth_mm"        # depth as uint16 millimetres (`quantize_depth`), how it is stored and sent
+REWARD = "reward"
+TERMINATED = "terminated"    # the step ended the episode (goal or collision): no bootstrap
+TRUNCATED = "truncated"      # the step cut the episode (time limit): still bootstraps
+STEP_TYPE = "step_type"      # the row's place in its episode
+STEP_FIRST, STEP_MID, STEP_LAST = 0, 1, 2  # step_type values
+
+# What a row field belongs to (RowField.kind).
+OBSERVATION = "observation"  # the observation at row i: an episode of T steps has T + 1
+STEP = "step"                # the step i -> i+1: T per episode; zeros on the LAST row
+PLACE = "place"              # the row's place in its episode (FIRST / MID / LAST): follows from the order
+ROW_KINDS = (OBSERVATION, STEP, PLACE)
 
 
 @dataclass(frozen=True)
@@ -46,14 +72,93 @@ class Field:
 
 
 @dataclass(frozen=True)
+class RowField:
+    """One field of a transition row: its name, dtype and per-row shape (a chunk of N rows holds
+    it as (N, *shape)); `kind` says what it belongs to (OBSERVATION, STEP or PLACE) and `unit`
+    is recorded beside it in the episode manifest."""
+    name: str
+    dtype: np.dtype
+    shape: tuple[int, ...]
+    kind: str
+    unit: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dtype", np.dtype(self.dtype))
+        object.__setattr__(self, "shape", tuple(int(d) for d in self.shape))
+        if self.kind not in ROW_KINDS:
+            raise ValueError(f"row field {self.name!r}: kind {self.kind!r} is not one of {ROW_KINDS}")
+        if any(d < 1 for d in self.shape):
+            raise ValueError(f"row field {self.name!r}: shape {self.shape} has an empty dimension")
+
+
+def make_row_signature(fields: Mapping[str, Field]) -> tuple[RowField, ...]:
+    """The transition row, from the observation fields `make_spec` builds: what the wire's
+    `transitions` carries (in this order) and the replay table stores."""
+    return (
+        RowField(STEP_TYPE, np.uint8, (), PLACE),
+        RowField(DEPTH_MM, np.uint16, fields[DEPTH].shape, OBSERVATION, unit="mm"),  # exact to 1 mm, 2 bytes
+        RowField(POS, fields[POS].dtype, fields[POS].shape, OBSERVATION),
+        RowField(ACTION, fields[ACTION].dtype, fields[ACTION].shape, STEP),
+        RowField(REWARD, np.float32, (), STEP),
+        RowField(TERMINATED, np.bool_, (), STEP),
+        RowField(TRUNCATED, np.bool_, (), STEP),
+    )
+
+
+def make_rows(signature: tuple[RowField, ...], n: int) -> dict[str, np.ndarray]:
+    """An empty chunk of `n` rows: {name: zeros (n, *shape) of the field's dtype}, every field of
+    `signature` (what a chunk builder fills row by row, and the replay table's storage)."""
+    return {f.name: np.zeros((n, *f.shape), f.dtype) for f in signature}
+
+
+def step_types(n: int) -> np.ndarray:
+    """The `step_type` column of one whole episode of `n` rows (n >= 2): FIRST, MID..., LAST."""
+    if n < 2:
+        raise ValueError(f"an episode has at least 2 rows (its first and last observation), not {n}")
+    return np.array([STEP_FIRST] + [STEP_MID] * (n - 2) + [STEP_LAST], np.uint8)
+
+
+def episode_rows(signature: tuple[RowField, ...], episode: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A whole episode's arrays (T + 1 of each OBSERVATION field, T of each STEP field; the
+    on-disk expert format) -> its T + 1 rows: the LAST row holds the final observation and a
+    zero step; `step_type` follows from the order."""
+    n = len(episode[ACTION]) + 1
+    rows = make_rows(signature, n)
+    for f in signature:
+        if f.kind == OBSERVATION:
+            rows[f.name][...] = episode[f.name]
+        elif f.kind == STEP:
+            rows[f.name][:-1] = episode[f.name]
+        else:
+            rows[f.name][...] = step_types(n)
+    return rows
+
+
+@dataclass(frozen=True)
 class Spec:
     image_size: int
     frame_stack: int
     depth_max_m: float
     fields: dict[str, Field]
+    row_signature: tuple[RowField, ...]  # make_row_signature(fields); a test may extend it
+
+    def __post_init__(self) -> None:
+        names = [f.name for f in self.row_signature]
+        if len(set(names)) != len(names):
+            raise ValueError(f"row signature names a field twice: {names}")
+        places = [f.name for f in self.row_signature if f.kind == PLACE]
+        if places != [STEP_TYPE]:
+            raise ValueError(f"row signature: exactly one {PLACE} field, {STEP_TYPE!r}; got {places}")
 
     def __getitem__(self, key: str) -> Field:
         return self.fields[key]
+
+    def row(self, name: str) -> RowField:
+        """The row signature's field `name` (KeyError if the signature has none)."""
+        for f in self.row_signature:
+            if f.name == name:
+                return f
+        raise KeyError(f"row signature has no field {name!r}")
 
     @property
     def policy_obs(self) -> tuple[str, str]:
@@ -67,13 +172,13 @@ def make_spec(sim: SimConfig) -> Spec:
     fields = {
         RGB: Field((h, w, 3), np.dtype(np.uint8), 0, 255),
         DEPTH: Field((h, w), np.dtype(np.float32), 0.0, sim.depth_max_m),
-        POS: Field((4,), np.dtype(np.float32), -float(pos_high), float(pos_high)),
+        POS: Field((POS_DIM,), np.dtype(np.float32), -float(pos_high), float(pos_high)),
         LIDAR: Field((sim.lidar_beams,), np.dtype(np.float32), 0.0, sim.lidar_range_m),
         STACK: Field((sim.frame_stack, h, w), np.dtype(np.float32), 0.0, sim.depth_max_m),
-        ACTION: Field((2,), np.dtype(np.float32), -1.0, 1.0),
+        ACTION: Field((ACTION_DIM,), np.dtype(np.float32), -1.0, 1.0),
     }
     return Spec(image_size=sim.image_size, frame_stack=sim.frame_stack,
-                depth_max_m=sim.depth_max_m, fields=fields)
+                depth_max_m=sim.depth_max_m, fields=fields, row_signature=make_row_signature(fields))
 
 
 def scale_action(action: np.ndarray) -> tuple[float, float]:

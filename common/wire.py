@@ -9,7 +9,9 @@ bad input: oversize payload, malformed msgpack, wrong version or kind, missing/e
 wrong dtype or shape, non-finite floats, out-of-range scalars.
 
 Message kinds are built from the observation spec (`make_schemas`), so a change of image size
-or stack depth changes the wire contract in one place.
+or stack depth changes the wire contract in one place; the `transitions` fields are the spec's
+row signature (`Spec.row_signature`) field for field, and the `batch` fields take their dtypes
+and shapes from it.
 
 Transitions (`transitions`): rows of consecutive steps of one environment, in the order the
 actor saw them. Row i holds the observation at i (its new depth frame and P_i), and the action
@@ -44,7 +46,7 @@ from common import spec as S
 SCHEMA_VERSION = 2  # 2: transitions carry held_from; acks carry the server's epoch and a resend flag
 DEFAULT_MAX_BYTES = 64 * 2**20
 
-STEP_FIRST, STEP_MID, STEP_LAST = 0, 1, 2
+STEP_FIRST, STEP_MID, STEP_LAST = S.STEP_FIRST, S.STEP_MID, S.STEP_LAST  # the spec's; senders import them here
 
 # Reasons a message is rejected (the label values of the reject counters).
 REASONS = ("size", "msgpack", "version", "kind", "fields", "dtype", "shape", "nonfinite", "range", "signature")
@@ -147,34 +149,37 @@ class Schema:
     fields: dict = field(default_factory=dict)
 
 
+def _arr(dtype: np.dtype, shape: tuple, *lead: str | int) -> Arr:
+    """An array field of `dtype` (little-endian on the wire) and per-item `shape`, after `lead` dims."""
+    return Arr(np.dtype(dtype).newbyteorder("<").str, (*lead, *shape))
+
+
+def _row(f: S.RowField, *lead: str | int) -> Arr:
+    return _arr(f.dtype, f.shape, *lead)
+
+
 def make_schemas(spec: S.Spec) -> dict[str, Schema]:
     """Every message kind of the data plane, with shapes taken from the observation spec."""
-    h = w = spec.image_size
     k = spec.frame_stack
+    depth, pos = spec.row(S.DEPTH_MM), spec.row(S.POS)
     i64 = Num(int, 0, 2**63 - 1)
     schemas = [
         Schema("transitions", {
             "actor": Str(), "seq": i64, "held_from": i64, "env": Num(int, 0, 2**31 - 1),
-            "step_type": Arr("|u1", ("N",)),
-            "depth_mm": Arr("<u2", ("N", h, w)),
-            "pos": Arr("<f4", ("N", 4)),
-            "action": Arr("<f4", ("N", 2)),
-            "reward": Arr("<f4", ("N",)),
-            "terminated": Arr("|b1", ("N",)),
-            "truncated": Arr("|b1", ("N",)),
+            **{f.name: _row(f, "N") for f in spec.row_signature},
         }),
         Schema("ack", {"actor": Str(), "seq": Num(int, -1, 2**63 - 1), "epoch": i64, "resend": Num(int, 0, 1)}),
         Schema("watermark_request", {"actor": Str()}),
         # truth_mm: M = 0 frames, or M = N ground-truth maps for the server's oracle mode (ablation)
-        Schema("depth_request", {"id": i64, "rgb": Arr("|u1", ("N", h, w, 3)),
-                                 "truth_mm": Arr("<u2", ("M", h, w))}),
-        Schema("depth_reply", {"id": i64, "depth_mm": Arr("<u2", ("N", h, w))}),
+        Schema("depth_request", {"id": i64, "rgb": _arr(spec[S.RGB].dtype, spec[S.RGB].shape, "N"),
+                                 "truth_mm": _row(depth, "M")}),
+        Schema("depth_reply", {"id": i64, "depth_mm": _row(depth, "N")}),
         Schema("sample_request", {"batch_size": Num(int, 1, 1 << 16)}),
         Schema("batch", {
             "key": Arr("<i8", ("B",)), "prob": Arr("<f8", ("B",)), "weight": Arr("<f4", ("B",)),
-            "frames": Arr("<u2", ("B", k + 1, h, w)), "pos": Arr("<f4", ("B", 4)),
-            "action": Arr("<f4", ("B", 2)), "reward": Arr("<f4", ("B",)),
-            "done": Arr("|b1", ("B",)), "next_pos": Arr("<f4", ("B", 4)),
+            "frames": _row(depth, "B", k + 1), "pos": _row(pos, "B"),
+            "action": _row(spec.row(S.ACTION), "B"), "reward": _row(spec.row(S.REWARD), "B"),
+            "done": _row(spec.row(S.TERMINATED), "B"), "next_pos": _row(pos, "B"),
         }),
         Schema("priorities", {"key": Arr("<i8", ("B",)), "priority": Arr("<f8", ("B",))}),
         Schema("weights", {"version": i64, "variant": Str(32), "params": ArrMap("<f4")}),

@@ -1,7 +1,8 @@
 """`sesa`: the one command-line entry point.
 
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
-    sesa eval           --checkpoint PATH | --policy FILE [--episodes N] [--shield] [--preset NAME] [section.key=value ...]
+    sesa eval           --checkpoint PATH | --policy FILE | --driver reactive [--against CKPT|FILE|reactive]
+                        [--suite standard|hard] [--episodes N] [--shield] [--out CSV] [--preset NAME] [k=v ...]
     sesa export-policy  --checkpoint PATH --format onnx|torchscript --out FILE [--preset NAME] [k=v ...]
     sesa sensors        [--episodes N] [--checkpoint CKPT ...] [--shield] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
@@ -17,7 +18,9 @@
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
     sesa depth export   --format onnx|torchscript --out FILE [--weights FILE] [--preset NAME] [section.key=value ...]
-    sesa compare        RUN_DIR [RUN_DIR ...] [--out PATH] [--goal 0.8] [--by-variant]
+    sesa compare        RUN_DIR [RUN_DIR ...] [--out PATH] [--goal 0.8] [--by-variant] [--reps N]
+    sesa study run      STUDY_FILE [--only VARIANT ...] [--dry-run]
+    sesa study report   NAME
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
 
@@ -35,6 +38,7 @@ from common.config import Config, ConfigError, describe, dump_yaml, load_config
 from common.durable import CorruptFileError
 from common.episodes import EpisodeFormatError
 from common.spec import EXPORT_FORMATS
+from common.suites import SUITES
 from services.depth.errors import DepthDataError, DepthModelError
 
 
@@ -61,12 +65,12 @@ def _cmd_train(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
-    from services.actor.evaluate_checkpoint import evaluate_checkpoint, evaluate_exported
+    from services.actor.evaluate_checkpoint import evaluate_suite, make_driver
 
-    if args.policy:
-        print(json.dumps(evaluate_exported(cfg, args.policy, args.episodes, args.shield)))
-    else:
-        print(json.dumps(evaluate_checkpoint(cfg, args.checkpoint, args.episodes, args.shield)))
+    kind, spec = next((k, v) for k, v in (("checkpoint", args.checkpoint), ("policy", args.policy),
+                                          ("reactive", args.driver)) if v)
+    drivers = [make_driver(cfg, spec, kind, args.shield)] + ([make_driver(cfg, args.against)] if args.against else [])
+    print(json.dumps(evaluate_suite(cfg, drivers, args.suite, args.episodes, args.out)))
     return 0
 
 
@@ -107,8 +111,13 @@ def _cmd_bench_env(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_bench_collect(args: argparse.Namespace, cfg: Config) -> int:
-    from services.actor.bench import run_collect_bench
+    from services.actor.bench import check_collect_bench, run_collect_bench
 
+    try:
+        check_collect_bench(cfg, args.seconds)
+    except ConfigError as e:  # a configuration it cannot measure: refused as a bad config is, before any work
+        print(f"sesa: config error: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(run_collect_bench(cfg, args.seconds)))
     return 0
 
@@ -167,11 +176,29 @@ def _cmd_compare(args: argparse.Namespace, cfg: Config) -> int:
     from services.plots import compare_runs
 
     try:
-        print(json.dumps(compare_runs(args.runs, args.out, args.goal, args.by_variant)))
+        print(json.dumps(compare_runs(args.runs, args.out, args.goal, args.by_variant, args.reps)))
     except (FileNotFoundError, ValueError) as e:
         print(f"sesa compare: {e}", file=sys.stderr)
         return 1
     return 0
+
+
+def _cmd_study(args: argparse.Namespace, cfg: Config) -> int:
+    from services.study import load_study, report, run_study
+
+    try:
+        if args.what == "report":
+            out = report(args.study, reps=args.reps)
+            print(json.dumps({k: out[k] for k in ("runs_csv", "summary_json", "figures", "runs")}))
+            return 0
+        out = run_study(load_study(args.study), args.only, args.dry_run, reps=args.reps)
+    except (FileNotFoundError, ValueError) as e:  # ConfigError is a ValueError: a bad study file
+        print(f"sesa study: {e}", file=sys.stderr)
+        return 1
+    print(json.dumps(out))
+    if out.get("stopped"):
+        return 130  # as a shell reports a stop by Ctrl-C
+    return 0 if args.dry_run or out["finished"] == out["planned"] else 1
 
 
 def _cmd_depth_make_data(args: argparse.Namespace, cfg: Config) -> int:
@@ -224,13 +251,21 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("eval", help="evaluate a learner checkpoint's deterministic policy on the evaluation seeds")
+    p = sub.add_parser("eval", help="a driver (a checkpoint's or exported policy, or the reactive controller) on a "
+                       "held-out suite: rates with Wilson 95%% intervals, SPL; paired against a second driver")
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--checkpoint", help="a ckpt-*.sesa file written by the learner")
     which.add_argument("--policy", help="a policy file written by `sesa export-policy` (its .json card beside it)")
-    p.add_argument("--episodes", type=int, help="episodes (default: actor.eval_episodes)")
-    p.add_argument("--shield", action="store_true", help="every action passes the reactive controller's safety "
-                   "layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
+    which.add_argument("--driver", choices=("reactive",), help="reactive: the reactive controller on the camera, "
+                       "through the depth model (the renderer's depth with sim.depth_source=oracle)")
+    p.add_argument("--against", help="a second driver on the same episodes (a checkpoint, a policy file or "
+                   "'reactive'; never shielded): its figures, and the paired success difference with its interval")
+    p.add_argument("--suite", default="standard", choices=tuple(SUITES), help="held-out episodes: " +
+                   "; ".join(f"{s.name}: {s.help}" for s in SUITES.values()))
+    p.add_argument("--episodes", type=int, default=100, help="the suite's first N reported episodes")
+    p.add_argument("--shield", action="store_true", help="every action of the first driver passes the reactive "
+                   "controller's safety layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
+    p.add_argument("--out", help="a CSV file for one row per driver and episode")
     _config_args(p)
     p.set_defaults(func=_cmd_eval)
 
@@ -268,8 +303,9 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_bench_env)
 
-    p = bsub.add_parser("collect", help="env steps/s: one single-process loop vs the distributed actors")
-    p.add_argument("--seconds", type=float, default=20.0, help="measured seconds for each side")
+    p = bsub.add_parser("collect", help="env steps/s: one single-process loop vs the distributed actors, "
+                        "with the depth model in both (sim.depth_source=model: in-process vs the depth server)")
+    p.add_argument("--seconds", type=float, default=20.0, help="measured seconds for each side, after a warm-up")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_collect)
 
@@ -369,7 +405,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--by-variant", action="store_true",
                    help="one curve per variant and depth source (the mean over its runs, e.g. seeds, with the "
                         "min-max band) and one CSV row per variant")
+    p.add_argument("--reps", type=int, help="bootstrap replications of the --by-variant IQM intervals "
+                   "(default: services.plots.REPS)")
     p.set_defaults(func=_cmd_compare, preset="default", overrides=[])
+
+    p = sub.add_parser("study", help="a study (deploy/studies/NAME.yaml): its runs one after another, each to "
+                       "its env-step budget, finished ones skipped and partial ones resumed; rliable's "
+                       "aggregate over seeds into docs/studies/NAME/")
+    p.add_argument("what", choices=("run", "report"), help="run: train the study's runs (then report); "
+                   "report: rebuild runs.csv, summary.json and the figures from docs/studies/NAME alone")
+    p.add_argument("study", help="run: the study file (deploy/studies/NAME.yaml); report: the study's NAME")
+    p.add_argument("--only", action="append", metavar="VARIANT", help="run: only this variant's runs (repeatable)")
+    p.add_argument("--dry-run", action="store_true", help="run: print the plan (start / resume / skip) and each "
+                   "run's command, start nothing")
+    p.add_argument("--reps", type=int, help="bootstrap replications of every interval (default: services.plots.REPS)")
+    p.set_defaults(func=_cmd_study, preset="default", overrides=[])
 
     p = sub.add_parser("config", help="show the resolved config, or list every option")
     p.add_argument("what", choices=("show", "help"), help="show: resolved YAML; help: every option")

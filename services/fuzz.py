@@ -22,9 +22,9 @@ import zenoh
 
 from common.config import Config, TransportConfig
 from common.networks import make_policy, policy_params
-from common.spec import make_spec
+from common.spec import DEPTH_MM, RGB, STEP_FIRST, STEP_MID, STEP_TYPE, Spec, make_rows, make_spec
 from common.transport import Keys, open_session, reliable_publisher
-from common.wire import STEP_FIRST, SCHEMA_VERSION, WireError, decode, encode, make_schemas
+from common.wire import SCHEMA_VERSION, WireError, decode, encode, make_schemas
 
 KINDS = ("transitions", "sample_request", "priorities", "depth_request", "weights")
 QUERIES = ("sample_request", "depth_request")  # the kinds sent as queries; the others are published
@@ -36,24 +36,23 @@ def endpoint_key(keys: Keys, kind: str) -> str:
             "sample_request": keys.sample, "depth_request": keys.depth}[kind]
 
 
-def valid_messages(cfg: Config) -> dict[str, bytes]:
-    """One well-formed message per endpoint kind (the seeds the mutants are made from)."""
-    spec = make_spec(cfg.sim)
-    sch, h, n = make_schemas(spec), spec.image_size, 4
+def valid_messages(cfg: Config, spec: Spec | None = None) -> dict[str, bytes]:
+    """One well-formed message per endpoint kind (the seeds the mutants are made from), for
+    `spec` (default: the config's; a test may pass one with another row signature)."""
+    spec = spec or make_spec(cfg.sim)
+    sch, depth, n = make_schemas(spec), spec.row(DEPTH_MM), 4
     rng = np.random.default_rng(0)
     params = policy_params(make_policy(spec, cfg.learner))
+    rows = make_rows(spec.row_signature, n)  # every field of the row signature: zeros but for these two
+    rows[STEP_TYPE][:] = [STEP_FIRST] + [STEP_MID] * (n - 1)  # an episode's first rows
+    rows[DEPTH_MM][:] = rng.integers(0, 5000, rows[DEPTH_MM].shape, dtype=depth.dtype)
     return {
-        "transitions": encode(sch["transitions"], {
-            "actor": "fuzz", "seq": 0, "held_from": 0, "env": 0,
-            "step_type": np.array([STEP_FIRST, 1, 1, 1], np.uint8),
-            "depth_mm": rng.integers(0, 5000, (n, h, h), dtype=np.uint16), "pos": np.zeros((n, 4), np.float32),
-            "action": np.zeros((n, 2), np.float32), "reward": np.zeros(n, np.float32),
-            "terminated": np.zeros(n, bool), "truncated": np.zeros(n, bool)}),
+        "transitions": encode(sch["transitions"], {"actor": "fuzz", "seq": 0, "held_from": 0, "env": 0, **rows}),
         "sample_request": encode(sch["sample_request"], {"batch_size": 16}),
         "priorities": encode(sch["priorities"], {"key": np.arange(8, dtype=np.int64),
                                                  "priority": np.ones(8)}),
-        "depth_request": encode(sch["depth_request"], {"id": 1, "rgb": np.zeros((2, h, h, 3), np.uint8),
-                                                       "truth_mm": np.zeros((0, h, h), np.uint16)}),
+        "depth_request": encode(sch["depth_request"], {"id": 1, "rgb": np.zeros((2, *spec[RGB].shape), spec[RGB].dtype),
+                                                       "truth_mm": np.zeros((0, *depth.shape), depth.dtype)}),
         "weights": encode(sch["weights"], {"version": 1, "variant": cfg.learner.variant, "params": params}),
     }
 

@@ -4,7 +4,8 @@ Embedded default (`train.ray_address=''`): a local Ray node on 127.0.0.1 and a Z
 loopback in this process; the same code joins an existing cluster with `train.ray_address=auto`
 (what `ray job submit -- sesa train ...` gives it). The run directory holds the resolved config,
 the expert data reference, learner checkpoints, replay snapshots, CSV logs and PNG curves.
-Ctrl-C stops cleanly (checkpoint and snapshot); `--resume RUN_DIR` goes on from there.
+Ctrl-C stops collection and learning at once, then checkpoints and snapshots; a second Ctrl-C skips
+the final evaluation. `--resume RUN_DIR` goes on from there.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import json
 import logging
 import os
 import signal
+import sys
+import threading
 import time
 from pathlib import Path
 from typing import Iterator
@@ -24,6 +27,7 @@ from tqdm import tqdm
 import zenoh
 
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
+from common.metrics import target_file_name
 from common.transport import free_port, open_session, weights_key
 
 log = logging.getLogger("sesa.launcher")
@@ -107,26 +111,28 @@ class Run:
     """The services of one run as Ray actors, polled for progress."""
 
     def __init__(self, cfg: Config, router: zenoh.Session, steps_before: int = 0):
-        from services.ray_actors import EvaluatorActor, RolloutActor, ServiceActor
+        from services.ray_actors import EvaluatorActor, RolloutActor, ServiceActor, remote
 
         self.cfg, self.dir, self.steps_before = cfg, run_dir(cfg), steps_before
         self.router = router  # the driver's Zenoh session (its transport events, for tests)
-        d = to_dict(cfg)
+        d, name = to_dict(cfg), cfg.run.name
         # A crashed service is restarted by Ray and comes back from its snapshot / checkpoint;
         # calls made meanwhile wait for it (max_task_retries) instead of failing the run.
         again = {"max_restarts": cfg.train.service_restarts, "max_task_retries": -1}
-        self.replay = ServiceActor.options(name=f"{cfg.run.name}-replay", **again).remote("replay", d)
+        self.replay = remote(ServiceActor, "replay", name, **again).remote("replay", d)
         ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
         self.depth = None
         if cfg.sim.depth_source == "model":  # the paper's setting: the policy sees predicted depth
-            self.depth = ServiceActor.options(name=f"{cfg.run.name}-depth", **again).remote("depth", d)
+            self.depth = remote(ServiceActor, "depth", name, **again).remote("depth", d)
             ray.get(self.depth.stats.remote())
-        self.learner = ServiceActor.options(name=f"{cfg.run.name}-learner", **again).remote("learner", d)
-        self.evaluator = EvaluatorActor.options(**again).remote(d, str(self.dir / "eval.csv"))
+        self.learner = remote(ServiceActor, "learner", name, **again).remote("learner", d)
+        self.evaluator = remote(EvaluatorActor, "evaluator", name, **again).remote(d, str(self.dir / "eval.csv"))
         placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
-        self.actors = [RolloutActor.options(max_restarts=cfg.actor.max_restarts, max_task_retries=-1, **placement)
-                       .remote(d, i, str(self.dir / "episodes" / f"actor-{i}.csv")) for i in range(cfg.actor.actors)]
+        self.actors = [remote(RolloutActor, f"actor-{i}", name, max_restarts=cfg.actor.max_restarts,
+                              max_task_retries=-1, **placement).remote(d, i, str(self.dir / "episodes" / f"actor-{i}.csv"))
+                       for i in range(cfg.actor.actors)]
         self.evals: list[dict] = []
+        self.last_eval: ray.ObjectRef | None = None
 
     def poll(self) -> dict:
         actors = ray.get([a.stats.remote() for a in self.actors])
@@ -138,26 +144,58 @@ class Run:
                 "updates": learner["updates"], "weight_version": min(a["weight_version"] for a in actors),
                 "replay_size": replay["size"], "gaps": replay["gaps"], "actors": actors, "replay": replay}
 
-    def evaluate(self, env_steps: int, updates: int) -> dict:
-        row = ray.get(self.evaluator.evaluate.remote(env_steps, updates))
-        self.evals.append(row)
-        return row
+    def evaluate(self, env_steps: int, updates: int, **kwargs) -> ray.ObjectRef:
+        """An evaluation, started: `ray.get` the ref for its row (the driver keeps polling meanwhile)."""
+        self.last_eval = self.evaluator.evaluate.remote(env_steps, updates, **kwargs)
+        return self.last_eval
 
-    def stop_actors(self) -> None:
-        ray.get([a.stop.remote() for a in self.actors])
+    def halt(self) -> None:
+        """Stop collecting and learning at once, in parallel: the actors stop stepping and drain (all they
+        sent acknowledged), the learner stops updating, publishes its last weights and checkpoints. The
+        replay admits the actors' last chunks first: with the learner gone, the rate limiter would not."""
+        ray.get(self.replay.drain.remote())
+        ray.get([a.stop.remote() for a in self.actors] + [self.learner.stop.remote()])
 
-    def stop(self) -> None:
-        ray.get(self.evaluator.close.remote())
+    def save_replay(self) -> None:
+        ray.get(self.replay.stop.remote())  # final snapshot, after the actors drained
+
+    def close(self) -> None:
+        """Evaluator and depth server down. An evaluator still running episodes (a skipped or abandoned
+        evaluation) would take its close only after them: it is killed, its /metrics target removed here."""
+        if self.last_eval is not None and not ray.wait([self.last_eval], timeout=0)[0]:
+            ray.kill(self.evaluator, no_restart=True)
+            if self.cfg.metrics.sd_dir:
+                (Path(self.cfg.metrics.sd_dir) / target_file_name(self.cfg.run.name, "evaluator", self.cfg.run.name)
+                 ).unlink(missing_ok=True)
+        else:
+            ray.get(self.evaluator.close.remote())
         if self.depth is not None:
             ray.get(self.depth.stop.remote())
-        ray.get(self.learner.stop.remote())   # final checkpoint
-        ray.get(self.replay.stop.remote())    # final snapshot
 
 
-def _done(cfg: Config, steps: int, t0: float) -> bool:
-    t = cfg.train
-    return (t.total_env_steps and steps >= t.total_env_steps) or (t.max_minutes and time.monotonic() - t0
-                                                                  >= 60 * t.max_minutes)
+class Stop:
+    """Ctrl-C / SIGTERM while a run is up: the first asks the run to stop, a second skips the final
+    evaluation. Handlers only count, so no stop lands in the middle of a checkpoint or snapshot."""
+
+    def __init__(self):
+        self.count = 0
+        self.event = threading.Event()
+
+    def __call__(self, signum=None, frame=None) -> None:
+        self.count += 1
+        self.event.set()
+        if self.count == 1:
+            print(f"\nstopping ({signal.Signals(signum).name if signum else 'asked'}): collection and learning halt "
+                  "now, then checkpoint and snapshot; Ctrl-C again skips the final evaluation", file=sys.stderr)
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator["Stop"]:
+        previous = {sig: signal.signal(sig, self) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield self
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 @contextlib.contextmanager
@@ -173,38 +211,105 @@ def running(cfg: Config, steps_before: int = 0) -> Iterator[Run]:
         router.close()
 
 
-def _drive(run: Run, cfg: Config, t0: float, before: int) -> None:
-    """The progress loop: poll, evaluate every `actor.eval_every_steps`, stop at the limits or Ctrl-C."""
+class Progress:
+    """The run's progress bar: env steps against `train.total_env_steps`, or elapsed against
+    `train.max_minutes` when only time limits the run; tqdm gives the rate and the ETA."""
+
+    def __init__(self, cfg: Config, before: int, t0: float):
+        t = cfg.train
+        self.by_time, self.t0 = bool(t.max_minutes and not t.total_env_steps), t0
+        if self.by_time:
+            self.bar = tqdm(total=round(60 * t.max_minutes), unit="s", desc="elapsed",
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s "
+                                       "[{elapsed}<{remaining}{postfix}]")
+            self.bar.start_t -= time.monotonic() - t0  # its clock from the run's start, as `n` is
+        else:
+            self.bar = tqdm(total=t.total_env_steps or None, initial=before, unit="step", desc="env steps")
+        self.limit_s = 60 * t.max_minutes
+
+    def update(self, stats: dict, evaluating: bool, last_success: float) -> None:
+        elapsed = time.monotonic() - self.t0
+        self.bar.n = min(elapsed, self.bar.total) if self.by_time else stats["env_steps"]
+        post = {"steps": stats["env_steps"]} if self.by_time else {}
+        if self.limit_s and not self.by_time:
+            post["time_left"] = f"{max(0.0, self.limit_s - elapsed) / 60:.1f}min"
+        post.update(updates=stats["updates"], version=stats["weight_version"], eval_success=last_success)
+        if evaluating:
+            post["eval"] = "running"
+        self.bar.set_postfix(post, refresh=False)
+        self.bar.refresh()
+
+
+def _drive(run: Run, cfg: Config, t0: float, before: int, stop: Stop) -> ray.ObjectRef | None:
+    """The progress loop: poll, evaluate every `actor.eval_every_steps` (the loop goes on while the
+    evaluator works), until the limits or a stop; returns the evaluation still running, if any."""
     next_eval = (before // cfg.actor.eval_every_steps + 1) * cfg.actor.eval_every_steps
-    bar = tqdm(total=cfg.train.total_env_steps or None, unit="step", desc="env steps")
+    progress, pending = Progress(cfg, before, t0), None
     stats = run.poll()
     try:
-        while not _done(cfg, stats["env_steps"], t0):
-            time.sleep(cfg.train.poll_s)
+        while not stop.count and not _done(cfg, stats["env_steps"], t0):
+            stop.event.wait(cfg.train.poll_s)
             stats = run.poll()
-            bar.n = stats["env_steps"]
-            if stats["env_steps"] >= next_eval:
-                row = run.evaluate(stats["env_steps"], stats["updates"])
+            if pending is not None and ray.wait([pending], timeout=0)[0]:
+                row = ray.get(pending)
+                run.evals.append(row)
+                progress.bar.write(f"eval @ {row['env_steps']} steps: success {row['success_rate']:.0%}, "
+                                   f"return {row['mean_return']:.1f}")
+                pending = None
+            if pending is None and stats["env_steps"] >= next_eval:
+                pending = run.evaluate(stats["env_steps"], stats["updates"])
                 next_eval += cfg.actor.eval_every_steps
-                bar.write(f"eval @ {row['env_steps']} steps: success {row['success_rate']:.0%}, "
-                          f"return {row['mean_return']:.1f}")
-            last = run.evals[-1]["success_rate"] if run.evals else float("nan")
-            bar.set_postfix(updates=stats["updates"], version=stats["weight_version"], eval_success=last)
-            bar.refresh()
-    except KeyboardInterrupt:
-        bar.write("stopping (Ctrl-C): checkpointing the learner and snapshotting the replay")
+            progress.update(stats, pending is not None, run.evals[-1]["success_rate"] if run.evals else float("nan"))
     finally:
-        bar.close()
+        progress.bar.close()
+    return pending
 
 
-def finish(run: Run, t0: float) -> dict:
-    """Final evaluation, actors drained (everything sent is acked), learner and replay saved."""
+def _done(cfg: Config, steps: int, t0: float) -> bool:
+    t = cfg.train
+    return (t.total_env_steps and steps >= t.total_env_steps) or (t.max_minutes and time.monotonic() - t0
+                                                                  >= 60 * t.max_minutes)
+
+
+def _unless_stopped(ref: ray.ObjectRef, stop: Stop) -> dict | None:
+    """The evaluation's row, or None when another Ctrl-C comes first (or came already)."""
+    seen = stop.count
+    while seen < 2 and not ray.wait([ref], timeout=0.5)[0]:
+        if stop.count > seen:
+            return None
+    return ray.get(ref) if seen < 2 else None
+
+
+def final_evaluation(run: Run, stats: dict, stop: Stop, pending: ray.ObjectRef | None = None) -> dict | None:
+    """The periodic evaluation still running when the run stopped, then `actor.final_eval_episodes`
+    episodes of the final policy (the learner's last weights) on the `standard` suite, written to
+    `final_eval.json`; None when a second Ctrl-C skips them."""
+    if pending is not None and (row := _unless_stopped(pending, stop)) is not None:
+        run.evals.append(row)
+    episodes = run.cfg.actor.final_eval_episodes
+    if stop.count < 2:
+        tqdm.write(f"final evaluation: {episodes} episodes of update {stats['updates']} (Ctrl-C skips it)")
+        ref = run.evaluate(stats["env_steps"], stats["updates"], min_version=stats["updates"], suite="standard",
+                           episodes=episodes)
+        if (row := _unless_stopped(ref, stop)) is not None:
+            row = {**row, "episodes": episodes}
+            (run.dir / "final_eval.json").write_text(json.dumps(row, indent=1))
+            run.evals.append(row)
+            return row
+    tqdm.write("final evaluation skipped (second Ctrl-C); the checkpoint and the snapshot are saved")
+    return None
+
+
+def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef | None = None) -> dict:
+    """Halt collection and learning, save (learner checkpoint, replay snapshot, progress), then the final
+    evaluation, which a second Ctrl-C skips."""
+    stop = stop or Stop()
+    run.halt()
     stats = run.poll()
-    run.evaluate(stats["env_steps"], stats["updates"])
-    run.stop_actors()
-    stats = run.poll()
-    run.stop()
+    run.save_replay()
     (run.dir / "progress.json").write_text(json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}))
+    final = final_evaluation(run, stats, stop, pending)
+    run.close()
     return {"run_dir": str(run.dir), "env_steps": stats["env_steps"], "updates": stats["updates"],
             "replay_gaps": stats["gaps"], "replay_duplicates": stats["replay"]["duplicates"],
             "evaluations": len(run.evals),
@@ -213,27 +318,19 @@ def finish(run: Run, t0: float) -> dict:
             "seqs": {a["actor"]: [a["next_seq"] - 1, a["acked"]] for a in stats["actors"]},
             "actor_nodes": [a["node"] for a in stats["actors"]],
             "driver_node": ray.get_runtime_context().get_node_id(),
-            "last_eval": run.evals[-1], "wall_s": round(time.monotonic() - t0, 1)}
+            "last_eval": run.evals[-1] if run.evals else None, "final_eval_skipped": final is None,
+            "wall_s": round(time.monotonic() - t0, 1)}
 
 
 def train(cfg: Config) -> dict:
-    """Run until `train.total_env_steps` / `train.max_minutes` or Ctrl-C; returns a summary."""
+    """Run until `train.total_env_steps` / `train.max_minutes` or Ctrl-C / SIGTERM; returns a summary."""
     from services.plots import plot_run
 
     progress = run_dir(cfg) / "progress.json"
     before = json.loads(progress.read_text())["env_steps"] if progress.exists() else 0
     t0 = time.monotonic()
-
-    def on_sigterm(signum, frame):  # docker stop / ray job stop / kill: the same clean stop as Ctrl-C
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_sigterm)
-    try:
-        with running(cfg, before) as run:
-            _drive(run, cfg, t0, before)
-            signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the shutdown itself is not interrupted
-            summary = finish(run, t0)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    with Stop().installed() as stop, running(cfg, before) as run:
+        pending = _drive(run, cfg, t0, before, stop)
+        summary = finish(run, t0, stop, pending)
     plot_run(run_dir(cfg))
     return summary

@@ -4,6 +4,11 @@ Each actor builds its service from a config dict (how config crosses into Ray) a
 a thread of its own, so the actor stays responsive to `stats()` and `stop()` calls. A rollout
 actor starts collecting in its constructor: when Ray restarts a crashed one, it goes on by
 itself, continuing its sequence numbers from the replay server's watermark.
+
+`remote(cls, instance)` makes the Ray actor class of one instance: Ray titles a worker process
+`ray::<class name>` (what `ps`, `top` and Ray's own tools show), so each instance gets a class of
+its own named after it (`replay`, `learner`, `depth`, `actor-0`, `evaluator`), short enough for the
+15 characters of a process's `comm`; its Ray actor name adds the run (`<run>-<instance>`).
 """
 
 from __future__ import annotations
@@ -41,11 +46,13 @@ class _Threaded:
         self._thread.join(timeout_s)
         return not self._thread.is_alive()
 
+    def __repr__(self) -> str:  # Ray's log prefix and `ray list actors`' repr_name
+        return type(self).__name__
+
     def pid(self) -> int:
         return os.getpid()
 
 
-@ray.remote
 class ServiceActor(_Threaded):
     """Hosts `replay`, `learner` or `depth` (their `*Service` classes: `run(stop)` and `stats()`)."""
 
@@ -67,8 +74,11 @@ class ServiceActor(_Threaded):
     def stats(self) -> dict:
         return {**self.service.stats(), "error": self._error}
 
+    def drain(self) -> None:
+        """The replay service admits every insert from now on (see ReplayService.drain)."""
+        self.service.drain()
 
-@ray.remote
+
 class RolloutActor(_Threaded):
     def __init__(self, cfg: dict, index: int, episode_log: str | None = None):
         from services.actor.process import Rollout, actor_id
@@ -91,15 +101,24 @@ class RolloutActor(_Threaded):
                 "node": ray.get_runtime_context().get_node_id()}
 
 
-@ray.remote
 class EvaluatorActor:
     def __init__(self, cfg: dict, csv_path: str | None):
         from services.actor.process import EvaluatorProcess
 
         self.process = EvaluatorProcess(config_from_dict(cfg), csv_path)
 
-    def evaluate(self, env_steps: int, updates: int) -> dict:
-        return self.process.evaluate(env_steps, updates)
+    def evaluate(self, env_steps: int, updates: int, **kwargs) -> dict:
+        return self.process.evaluate(env_steps, updates, **kwargs)
 
     def close(self) -> None:
         self.process.close()
+
+    def __repr__(self) -> str:
+        return type(self).__name__
+
+
+def remote(cls: type, instance: str, run: str, **options):
+    """The Ray actor class for one `instance` of `cls` (ServiceActor, RolloutActor, EvaluatorActor),
+    named after it, with `options` (restarts, resources) and the Ray actor name `<run>-<instance>`."""
+    named = type(instance, (cls,), {"__qualname__": instance, "__module__": cls.__module__})
+    return ray.remote(named).options(name=f"{run}-{instance}", **options)

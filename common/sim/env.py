@@ -7,11 +7,12 @@ Observation (shapes and bounds from `common.spec.make_spec`):
                           heading in [-pi, pi], v_{t-1} m/s, w_{t-1} rad/s: the executed twist)
   lidar (beams,) float32  cheap 2D LiDAR, max range where black/mirror surfaces give no echo
 Action: Box([-1, 1]^2) -> `spec.scale_action` -> (v in [0, 0.22] m/s, w in [-2.84, 2.84] rad/s).
-Reward (sparse by default): +sim.reward_goal on reaching the goal (terminated),
-sim.reward_collision on touching an obstacle or wall (terminated; info["hit"] names what was
-touched: "wall", "matte", "black" or "mirror"), else 0; plus the optional
-shaping sim.shaping_progress per metre of straight-line progress to the goal and
-sim.shaping_step per step (both 0 by default). Truncated after sim.max_episode_steps.
+Reward (sparse by default; `step_reward`, bounds of one step: `reward_bounds`): +sim.reward_goal
+on reaching the goal (terminated), sim.reward_collision on touching an obstacle or wall
+(terminated; info["hit"] names what was touched: "wall", "matte", "black" or "mirror"), else 0;
+plus the optional shaping sim.shaping_progress per metre of straight-line progress to the goal,
+sim.shaping_step per step (a time penalty when negative) and sim.shaping_angular times
+|w| / w_max of the executed turn rate (all 0 by default). Truncated after sim.max_episode_steps.
 Every reset draws a new robot pose, obstacle set and goal from the env's seeded generator.
 
 The env is kinematic (see common/sim/robot.py) and owns a private PyBullet DIRECT client,
@@ -36,7 +37,7 @@ from common.sim.layout import Layout
 from common.sim.robot import executed_twist, integrate
 from common.sim.scene import N_WALLS, Scene, build_scene, place_robot
 from common.sim.sensors import Camera, Lidar
-from common.spec import DEPTH, LIDAR, POS, RGB, make_spec, scale_action
+from common.spec import DEPTH, LIDAR, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, make_spec, scale_action
 
 SUBSTEP_M = 0.05        # longest move between two collision checks (only long control periods need more than one)
 CLOSEST_QUERY_M = 1.0   # closest_obstacle_m is reported up to this distance
@@ -44,6 +45,31 @@ CLOSEST_QUERY_M = 1.0   # closest_obstacle_m is reported up to this distance
 
 def _wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
+
+
+def step_reward(cfg: SimConfig, progress_m: float, w: float, collision: bool, success: bool) -> float:
+    """One step's reward: the terminal term, then the dense terms (each 0 by default).
+
+    progress_m: decrease of the straight-line goal distance this step; w: executed turn rate (rad/s).
+    """
+    reward = cfg.shaping_step + cfg.shaping_progress * progress_m
+    reward += cfg.shaping_angular * min(1.0, abs(w) / MAX_ANGULAR_RPS)  # min: rounding never passes 1
+    return reward + (cfg.reward_collision if collision else cfg.reward_goal if success else 0.0)
+
+
+def reward_bounds(cfg: SimConfig) -> tuple[float, float]:
+    """(lowest, highest) reward one step can give under `cfg`: every `step_reward` lies within.
+
+    Each term's own extremes are reachable, their sum at once not always (the bound is not tight).
+    The goal distance changes by at most the distance driven, v_max * control_period_s (exact
+    arcs, wheel-clipped twists never exceed v_max); 1e-9 of slack covers the rounding of the two
+    distances it is the difference of.
+    """
+    progress = abs(cfg.shaping_progress) * MAX_LINEAR_MPS * cfg.control_period_s * (1.0 + 1e-9)
+    terminal = (0.0, cfg.reward_goal, cfg.reward_collision)  # 0: any step that does not end on contact/goal
+    low = cfg.shaping_step - progress + min(0.0, cfg.shaping_angular) + min(terminal)
+    high = cfg.shaping_step + progress + max(0.0, cfg.shaping_angular) + max(terminal)
+    return low, high
 
 
 class NavEnv(gym.Env):
@@ -122,8 +148,7 @@ class NavEnv(gym.Env):
         collision = closest <= 0.0
         dist = self._goal_distance()
         success = not collision and dist <= self.cfg.goal_radius_m
-        reward = self.cfg.shaping_step + self.cfg.shaping_progress * (self._goal_dist - dist)
-        reward += self.cfg.reward_collision if collision else self.cfg.reward_goal if success else 0.0
+        reward = step_reward(self.cfg, self._goal_dist - dist, w, collision, success)
         self._goal_dist = dist
         terminated = collision or success
         truncated = not terminated and self._steps >= self.cfg.max_episode_steps

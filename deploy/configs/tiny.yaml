@@ -31,6 +31,7 @@ actor:
   chunk_rows: 16
   eval_every_steps: 300
   eval_episodes: 2
+  final_eval_episodes: 2
 train:
   total_env_steps: 600
   poll_s: 1.0

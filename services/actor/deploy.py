@@ -29,7 +29,7 @@ from common.config import Config
 from common.durable import atomic_write_bytes, sha256_file
 from common.export import export_network, onnx_session
 from common.networks import Policy, make_policy
-from common.spec import EXPORT_FORMATS, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, STACK, Spec, make_spec
+from common.spec import ACTION, EXPORT_FORMATS, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, STACK, Spec, make_spec
 
 CARD_FORMAT, CARD_VERSION = "sesa-policy", 1
 
@@ -55,11 +55,11 @@ class DeployedPolicy(nn.Module):
 
 def checkpoint_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
     """The deterministic policy of a learner checkpoint, on CPU, with the checkpoint's network shape."""
-    from services.learner.checkpoint import SHAPE_FIELDS, read_checkpoint
+    from services.learner.checkpoint import SHAPE_FIELDS, read_checkpoint, saved_field
     from services.learner.sac import make_learner_state
 
     body = read_checkpoint(path)
-    learner_cfg = dataclasses.replace(cfg.learner, **{k: body["config"][k] for k in SHAPE_FIELDS}, device="cpu")
+    learner_cfg = dataclasses.replace(cfg.learner, **{k: saved_field(body["config"], k) for k in SHAPE_FIELDS}, device="cpu")
     state = make_learner_state(make_spec(cfg.sim), learner_cfg)
     state.nets.load_state_dict(body["nets"])
     policy = make_policy(make_spec(cfg.sim), learner_cfg)
@@ -71,8 +71,9 @@ def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict) -> di
     return {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": fmt,
             "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
             "learner_step": int(body["step"]), "variant": body["config"]["variant"],
-            "inputs": {STACK: [None, spec.frame_stack, spec.image_size, spec.image_size], POS: [None, 4]},
-            "outputs": {"action": [None, 2], "twist": [None, 2]},
+            "inputs": {STACK: [None, spec.frame_stack, spec.image_size, spec.image_size],
+                       POS: [None, *spec[POS].shape]},
+            "outputs": {"action": [None, *spec[ACTION].shape], "twist": [None, *spec[ACTION].shape]},  # (v, w)
             "sim": {"image_size": cfg.sim.image_size, "frame_stack": cfg.sim.frame_stack,
                     "depth_max_m": cfg.sim.depth_max_m, "fov_deg": cfg.sim.fov_deg,
                     "camera_height_m": cfg.sim.camera_height_m, "control_period_s": cfg.sim.control_period_s},
@@ -87,7 +88,7 @@ def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path
     policy, body = checkpoint_policy(cfg, checkpoint)
     spec, net = make_spec(cfg.sim), DeployedPolicy(policy).eval()
     example = (torch.rand(2, spec.frame_stack, spec.image_size, spec.image_size) * cfg.sim.depth_max_m,
-               torch.rand(2, 4))
+               torch.rand(2, *spec[POS].shape))
     export_network(net, example, fmt, out, [STACK, POS], ["action", "twist"])
     card = _card(cfg, spec, fmt, checkpoint, body)
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
@@ -154,7 +155,7 @@ def bench_policy(cfg: Config, checkpoint: str | Path, files: list[str | Path], s
     spec, r = make_spec(cfg.sim), np.random.default_rng(0)
     stack = torch.from_numpy(r.uniform(0.05, cfg.sim.depth_max_m, (1, spec.frame_stack, spec.image_size,
                                                                    spec.image_size)).astype(np.float32))
-    pos = torch.from_numpy(r.uniform(-1, 1, (1, 4)).astype(np.float32))
+    pos = torch.from_numpy(r.uniform(-1, 1, (1, *spec[POS].shape)).astype(np.float32))
     rates: dict[str, list[float]] = {k: [] for k in runners}
     for _ in range(repeats):
         for name, runner in runners.items():

@@ -1,18 +1,36 @@
-"""`sesa eval`: a saved learner's deterministic policy on the evaluation seeds, from its checkpoint
-(`--checkpoint`) or from the file `sesa export-policy` made of it (`--policy`), bare or behind the
-reactive controller's safety layer (`--shield`)."""
+"""`sesa eval`: a driver on a held-out suite's episodes, with 95% intervals, paired against another.
+
+Drivers: a saved learner's deterministic policy, from its checkpoint (`--checkpoint`) or from the
+file `sesa export-policy` made of it (`--policy`), bare or behind the reactive controller's safety
+layer (`--shield`); or the reactive controller itself on the camera (`--driver reactive`; through
+the depth model, or the renderer's depth with sim.depth_source=oracle), as `sesa sensors` builds
+them. Every driver runs the same episodes of the suite (common/suites.py) through the same
+episode loop (`evaluator.run_episode`), so two of them (`--against`) are compared episode for
+episode: the success difference comes with Newcombe's paired interval (common/stats.py).
+"""
 
 from __future__ import annotations
 
-import dataclasses
+import csv
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from common.config import Config
+import numpy as np
+import torch
+
+from common.config import Config, ReactiveConfig, SimConfig
+from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import make_spec
-from services.actor.deploy import ExportedPolicy, checkpoint_policy
-from services.actor.evaluator import Evaluator
-from services.actor.reactive import Shield
+from common.stats import paired_difference
+from common.suites import episode_seed, get_suite, report_episodes, suite_sim
+from services.actor.deploy import ExportedPolicy, card_path, checkpoint_policy
+from services.actor.evaluator import run_episode, summarise
+from services.actor.reactive import ReactiveController, Shield, depth_points
+
+EPISODE_FIELDS = ("driver", "suite", "episode", "seed", "success", "collision", "timeout", "hit", "steps",
+                  "return", "path_length_m", "optimal_path_m", "spl", "overrides")
+REACTIVE = "reactive"
 
 
 def local_depth(cfg: Config, source: str) -> tuple[DepthSource, object | None]:
@@ -27,26 +45,103 @@ def local_depth(cfg: Config, source: str) -> tuple[DepthSource, object | None]:
     return ServedDepth(LocalDepthClient(server, make_spec(cfg.sim), cfg.depth.timeout_s, cfg.depth.retries)), server
 
 
-def _evaluate(cfg: Config, policy, episodes: int | None, facts: dict, updates: int, shield: bool) -> dict:
-    if episodes:
-        cfg = dataclasses.replace(cfg, actor=dataclasses.replace(cfg.actor, eval_episodes=episodes))
+class ReactivePolicy:
+    """The reactive controller behind the policy's interface: it drives on the newest depth map of
+    the stack (what `CameraDriver` sees), so `run_episode` runs it like a learned policy."""
+
+    def __init__(self, rc: ReactiveConfig, sim: SimConfig):
+        self.controller, self.sim, self.rc = ReactiveController(rc, sim), sim, rc
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def act(self, stack: torch.Tensor, pos: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        points = depth_points(stack[0, -1].numpy(), self.sim, self.rc)
+        return torch.from_numpy(self.controller.act(points, pos[0].numpy()).astype(np.float32)[None])
+
+
+@dataclass
+class Driver:
+    name: str
+    policy: object                              # Policy.act-like; ReactivePolicy also resets
+    facts: dict = field(default_factory=dict)   # what it is: checkpoint / policy file and learner step
+    shield: Shield | None = None
+
+
+def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = False) -> Driver:
+    """kind 'checkpoint' (a ckpt-*.sesa), 'policy' (an exported file with its card), 'reactive';
+    None: 'reactive' by that name, a policy file when its card lies beside it, else a checkpoint."""
+    kind = kind or (REACTIVE if spec == REACTIVE else "policy" if card_path(spec).exists() else "checkpoint")
+    if kind == REACTIVE:
+        name, policy, facts = f"reactive:camera-{cfg.sim.depth_source}", ReactivePolicy(cfg.reactive, cfg.sim), {}
+    elif kind == "policy":
+        policy = ExportedPolicy(spec, cfg)
+        name, facts = f"policy:{spec}", {"policy": str(spec), "step": int(policy.card["learner_step"])}
+    else:
+        policy, body = checkpoint_policy(cfg, spec)  # the network is the checkpoint's, whatever the preset says
+        name, facts = f"checkpoint:{spec}", {"checkpoint": str(spec), "step": int(body["step"])}
+    return Driver(name + ("+shield" if shield else ""), policy, facts,
+                  Shield(cfg.reactive, cfg.sim) if shield else None)
+
+
+def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", episodes: int = 100,
+                   out: str | Path | None = None) -> dict:
+    """Each driver on the suite's first `episodes` reported episodes. The first driver's figures
+    at the top level (`summarise`: rates with Wilson bounds, SPL, ...); a second one's under
+    `against`, with `paired`: first minus second success rate and its interval. `out`: one CSV
+    row per driver and episode."""
+    from tqdm import tqdm
+
+    if not 1 <= len(drivers) <= 2:
+        raise ValueError(f"{len(drivers)} drivers: evaluate one, or pair two")
+    s = get_suite(suite)
+    sim, indices = suite_sim(cfg.sim, s), report_episodes(episodes)
+    torch.set_num_threads(1)  # batch-1 forwards, as the evaluator runs them
     depth, server = local_depth(cfg, cfg.sim.depth_source)
-    ev = Evaluator(cfg, depth, policy=policy, shield=Shield(cfg.reactive, cfg.sim) if shield else None)
+    env = NavEnv(sim)
+    runs = []
     try:
-        return {**facts, "depth_source": cfg.sim.depth_source, **ev.evaluate(env_steps=-1, updates=updates)}
+        with tqdm(total=len(drivers) * len(indices), desc=f"eval {s.name}", unit="ep", disable=None) as bar:
+            for d in drivers:
+                eps = []
+                for i in indices:
+                    eps.append(run_episode(env, depth, d.policy, cfg.sim.frame_stack, episode_seed(s, i), d.shield))
+                    bar.update()
+                runs.append(eps)
     finally:
-        ev.close()
+        env.close()
         if server is not None:
             server.close()
+    if out is not None:
+        _write_episodes(out, s.name, indices, [d.name for d in drivers], runs)
+    head = {"suite": s.name, "first_episode": indices[0], "depth_source": cfg.sim.depth_source}
+    result = {**head, "driver": drivers[0].name, **drivers[0].facts, **summarise(runs[0])}
+    if len(drivers) == 2:
+        result["against"] = {"driver": drivers[1].name, **drivers[1].facts, **summarise(runs[1])}
+        result["paired"] = paired_difference([e["success"] for e in runs[0]], [e["success"] for e in runs[1]])
+    return result
 
 
-def evaluate_checkpoint(cfg: Config, path: str | Path, episodes: int | None = None, shield: bool = False) -> dict:
-    policy, body = checkpoint_policy(cfg, path)  # the network is the checkpoint's, whatever the preset says
-    step = int(body["step"])
-    return _evaluate(cfg, policy, episodes, {"checkpoint": str(path), "step": step}, step, shield)
+def _write_episodes(out: str | Path, suite: str, indices: range, names: list[str], runs: list[list[dict]]) -> None:
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", newline="") as f:
+        w = csv.DictWriter(f, EPISODE_FIELDS, extrasaction="ignore", restval="")
+        w.writeheader()
+        for name, eps in zip(names, runs):
+            for i, e in zip(indices, eps):
+                w.writerow({**e, "driver": name, "suite": suite, "episode": i,
+                            "seed": episode_seed(get_suite(suite), i), "hit": e["hit"] or ""})
 
 
-def evaluate_exported(cfg: Config, path: str | Path, episodes: int | None = None, shield: bool = False) -> dict:
-    policy = ExportedPolicy(path, cfg)
-    step = int(policy.card["learner_step"])
-    return _evaluate(cfg, policy, episodes, {"policy": str(path), "step": step}, step, shield)
+def evaluate_checkpoint(cfg: Config, path: str | Path, episodes: int | None = None, shield: bool = False,
+                        suite: str = "standard") -> dict:
+    """A checkpoint's policy alone on a suite (default: actor.eval_episodes episodes)."""
+    return evaluate_suite(cfg, [make_driver(cfg, str(path), "checkpoint", shield)], suite,
+                          episodes or cfg.actor.eval_episodes)
+
+
+def evaluate_exported(cfg: Config, path: str | Path, episodes: int | None = None, shield: bool = False,
+                      suite: str = "standard") -> dict:
+    """An exported policy file alone on a suite (default: actor.eval_episodes episodes)."""
+    return evaluate_suite(cfg, [make_driver(cfg, str(path), "policy", shield)], suite,
+                          episodes or cfg.actor.eval_episodes)

@@ -1,8 +1,14 @@
-"""Evaluation: the deterministic policy on seeds training never uses; one CSV row per evaluation.
+"""Evaluation: the deterministic policy on held-out episodes; one CSV row per evaluation.
 
-The same `actor.eval_episodes` seeds every time (the paper's 10 test episodes every 5,000
-steps), so successive rows compare the policy, not the luck of the draw. SPL (success weighted
-by path length, Anderson et al. 2018) uses the planner's shortest path as the reference.
+Episodes come from the evaluation suites (common/suites.py), whose seeds no training run
+draws. The periodic evaluation during training (the paper's 10 test episodes every 5,000 steps)
+takes `actor.eval_episodes` episodes of the standard suite's rotation half, window
+`env_steps // actor.eval_every_steps`: a new draw of layouts each time rather than the same 10,
+and the same draw for every run at the same step (runs compared at a step met the same layouts),
+also after an evaluator restart. `evaluate(..., suite=NAME, episodes=N)` runs a suite's reported
+episodes instead (a run's final evaluation: 100 of `standard`). SPL (success weighted by path
+length, Anderson et al. 2018) uses the planner's shortest path as the reference; every rate comes
+with its Wilson 95% interval (common/stats.py).
 """
 
 from __future__ import annotations
@@ -21,23 +27,28 @@ from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource
 from common.spec import DEPTH, POS, RGB, make_spec
-from services.actor.rollout import env_seeds
+from common.stats import wilson
+from common.suites import STANDARD, episode_seed, get_suite, report_episodes, rotation_episodes, suite_sim
 
 if TYPE_CHECKING:
     from services.actor.deploy import ExportedPolicy
     from services.actor.reactive import Shield
 
 EVAL_FIELDS = ("env_steps", "updates", "weight_version", "mean_return", "success_rate", "collision_rate",
-               "mean_path_length_m", "spl", "wall_s")
+               "mean_path_length_m", "spl", "wall_s", "episodes", "first_episode", "success_lo", "success_hi")
+OUTCOMES = ("success", "collision", "timeout")
 
 
 def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy, k: int, seed: int,
                 shield: Shield | None = None) -> dict:
     """One deterministic episode from `seed`; returns its return, outcome, path length and SPL.
-    With a `shield`, each action passes through it (and `overrides` counts the ones it replaced)."""
+    With a `shield`, each action passes through it (and `overrides` counts the ones it replaced).
+    A driver with state of its own across an episode (the reactive controller) has `reset()`."""
     obs, _ = env.reset(seed=seed)
     d = depth.predict(obs[RGB][None], obs[DEPTH][None])[0]
     stack, total = np.repeat(d[None], k, 0), 0.0
+    if hasattr(policy, "reset"):
+        policy.reset()
     if shield is not None:
         shield.reset()
         overridden = shield.overrides
@@ -54,52 +65,87 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
     shortest, taken = info["optimal_path_m"], info["path_length_m"]
     spl = float(info["success"]) * shortest / max(taken, shortest, 1e-9)
     return {"return": total, "success": bool(info["success"]), "collision": bool(info["collision"]),
-            "path_length_m": taken, "spl": spl, "hit": info["hit"], "steps": info["steps"],
+            "timeout": not info["success"] and not info["collision"], "path_length_m": taken,
+            "optimal_path_m": shortest, "spl": spl, "hit": info["hit"], "steps": info["steps"],
             **({"overrides": shield.overrides - overridden} if shield is not None else {})}
+
+
+def summarise(eps: list[dict]) -> dict:
+    """Episodes of `run_episode` -> rates (each with its Wilson 95% interval, `<outcome>_lo/_hi`),
+    SPL, mean return and path length; the shield's override rate when one drove."""
+    n = len(eps)
+    out = {"episodes": n}
+    for key in OUTCOMES:
+        k = sum(e[key] for e in eps)
+        lo, hi = wilson(k, n)
+        out |= {f"{key}_rate": k / n, f"{key}_lo": lo, f"{key}_hi": hi}
+    out |= {"spl": float(np.mean([e["spl"] for e in eps])),
+            "mean_return": float(np.mean([e["return"] for e in eps])),
+            "mean_path_length_m": float(np.mean([e["path_length_m"] for e in eps]))}
+    if "overrides" in eps[0]:
+        out["shield_override_rate"] = sum(e["overrides"] for e in eps) / sum(e["steps"] for e in eps)
+    return out
 
 
 class Evaluator:
     def __init__(self, cfg: Config, depth: DepthSource, weights=None, csv_path: str | Path | None = None,
                  metrics: M.Metrics | None = None, policy=None, shield: Shield | None = None):
-        """`policy`: anything with Policy.act (an exported one for `sesa eval --policy`); else a fresh
+        """`policy`: anything with Policy.act (an exported policy, `ReactivePolicy`); else a fresh
         network that `weights` (a WeightsListener) keeps up to date. `shield`: every action passes
-        through it (`sesa eval --shield`), and the row says how often it took over."""
+        through it, and the row says how often it took over. (`sesa eval` runs `evaluate_suite`.)"""
         self.cfg, self.depth, self.weights, self.shield = cfg, depth, weights, shield
         self.spec = make_spec(cfg.sim)
         self.metrics = metrics or M.Metrics("evaluator", cfg.run.name, run=cfg.run.name)
         torch.set_num_threads(1)
         self.policy = policy if policy is not None else make_policy(self.spec, cfg.learner).eval()
         self.version = -1
-        self.env = NavEnv(cfg.sim)
-        self.seeds = env_seeds(cfg.run.seed, "eval", 0, cfg.actor.eval_episodes)
+        self.envs = {STANDARD: NavEnv(cfg.sim)}  # another suite's env is made when first asked for
         self.csv_path = Path(csv_path) if csv_path else None
         self.t0 = time.monotonic()
 
-    def evaluate(self, env_steps: int, updates: int = -1) -> dict:
+    def episodes(self, env_steps: int, suite: str | None = None, episodes: int | None = None) -> list[int]:
+        """Which suite episodes an evaluation runs (see the module docstring)."""
+        n = episodes or self.cfg.actor.eval_episodes
+        if suite is None:
+            return rotation_episodes(env_steps // self.cfg.actor.eval_every_steps, n)
+        return list(report_episodes(n))
+
+    def evaluate(self, env_steps: int, updates: int = -1, suite: str | None = None,
+                 episodes: int | None = None) -> dict:
+        """suite=None: the periodic evaluation (the standard suite's rotation). A suite's name: its
+        first `episodes` (default actor.eval_episodes) reported episodes. The learning curve (the
+        CSV row and the /metrics gauges) is the standard suite's; another suite's row is returned only."""
         if self.weights is not None:
             self.version, _ = self.weights.apply_newer(self.policy, self.version)
-        eps = [run_episode(self.env, self.depth, self.policy, self.spec.frame_stack, s, self.shield)
-               for s in self.seeds]
-        row = {"env_steps": env_steps, "updates": updates, "weight_version": self.version,
-               "mean_return": float(np.mean([e["return"] for e in eps])),
-               "success_rate": float(np.mean([e["success"] for e in eps])),
-               "collision_rate": float(np.mean([e["collision"] for e in eps])),
-               "mean_path_length_m": float(np.mean([e["path_length_m"] for e in eps])),
-               "spl": float(np.mean([e["spl"] for e in eps])), "wall_s": round(time.monotonic() - self.t0, 1),
-               **({"shield_override_rate": sum(e["overrides"] for e in eps) / sum(e["steps"] for e in eps)}
-                  if self.shield is not None else {})}
+        s = get_suite(suite or STANDARD)
+        if s.name not in self.envs:
+            self.envs[s.name] = NavEnv(suite_sim(self.cfg.sim, s))
+        indices = self.episodes(env_steps, suite, episodes)
+        eps = [run_episode(self.envs[s.name], self.depth, self.policy, self.spec.frame_stack, episode_seed(s, i),
+                           self.shield) for i in indices]
+        row = {"env_steps": env_steps, "updates": updates, "weight_version": self.version, "suite": s.name,
+               "first_episode": indices[0], **summarise(eps), "wall_s": round(time.monotonic() - self.t0, 1)}
+        if s.name == STANDARD:
+            self._record(row)
+        return row
+
+    def _record(self, row: dict) -> None:
         for name, key in (("return", "mean_return"), ("success_ratio", "success_rate"),
                           ("collision_ratio", "collision_rate"), ("path_length_meters", "mean_path_length_m"),
                           ("spl", "spl")):
             self.metrics(M.EVAL_VALUE, value=name).set(row[key])
-        if self.csv_path is not None:
-            new = not self.csv_path.exists()
-            with open(self.csv_path, "a", newline="") as f:
-                w = csv.DictWriter(f, EVAL_FIELDS, extrasaction="ignore")
-                if new:
-                    w.writeheader()
-                w.writerow(row)
-        return row
+        if self.csv_path is None:
+            return
+        fields = EVAL_FIELDS
+        if self.csv_path.exists():  # a resumed run's file keeps the columns it was started with
+            with open(self.csv_path, newline="") as f:
+                fields = tuple(next(csv.reader(f), ())) or EVAL_FIELDS
+        with open(self.csv_path, "a", newline="") as f:
+            w = csv.DictWriter(f, fields, extrasaction="ignore")
+            if f.tell() == 0:
+                w.writeheader()
+            w.writerow(row)
 
     def close(self) -> None:
-        self.env.close()
+        for env in self.envs.values():
+            env.close()

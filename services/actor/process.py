@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from pathlib import Path
 
 from common.config import Config
@@ -76,8 +77,17 @@ class EvaluatorProcess:
                                                  cfg.transport.max_message_bytes, metrics,
                                                  weights_key(cfg.transport))
 
-    def evaluate(self, env_steps: int, updates: int) -> dict:
-        return self.evaluator.evaluate(env_steps, updates)
+    def evaluate(self, env_steps: int, updates: int, min_version: int = -1, wait_s: float = 60.0,
+                 **kwargs) -> dict:
+        """An evaluation with the newest weights, after waiting up to `wait_s` for version `min_version`
+        (the learner's last, which it publishes when it stops) to arrive."""
+        deadline = time.monotonic() + wait_s
+        while self.evaluator.weights.latest_version < min_version and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if self.evaluator.weights.latest_version < min_version:
+            log.warning("evaluating with weights %d: version %d did not arrive within %.0f s",
+                        self.evaluator.weights.latest_version, min_version, wait_s)
+        return self.evaluator.evaluate(env_steps, updates, **kwargs)
 
     def run(self, stop: threading.Event, poll_s: float = 5.0) -> None:
         """Standalone (no launcher to ask it): evaluate whenever the replay server has stored another

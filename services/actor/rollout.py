@@ -71,6 +71,8 @@ class RolloutWorker:
         self.rows_sent = 0
         self.shield_overrides = 0
         self.outcomes = {"success": 0, "collision": 0, "timeout": 0}
+        for outcome in self.outcomes:  # every series from 0, so rate() counts the first episode of each too
+            self.metrics(M.EPISODES, outcome=outcome)
         seeds = env_seeds(cfg.run.seed, "train", index, cfg.actor.envs_per_actor, epoch)
         self.slots = [self._start(NavEnv(cfg.sim), seed) for seed in seeds]
         self.t0 = time.monotonic()
@@ -196,6 +198,7 @@ class RolloutWorker:
                 "weights_rejected": self.weights.rejects.total if self.weights is not None else 0,
                 "weights_overflows": self.weights.overflows if self.weights is not None else 0,
                 "shield_overrides": self.shield_overrides,
+                "timeouts": self.outcomes["timeout"],  # episodes cut at sim.max_episode_steps: the learner cannot tell
                 **{f"{k}_rate": v / max(1, episodes) for k, v in self.outcomes.items()}}
 
     def close(self) -> None:

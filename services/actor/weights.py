@@ -86,6 +86,12 @@ class WeightsListener:
         if self._latest is None or msg["version"] > self._latest[0]:
             self._latest = (msg["version"], msg["params"], time.monotonic())
 
+    @property
+    def latest_version(self) -> int:
+        """The newest version received (-1 before any)."""
+        latest = self._latest
+        return -1 if latest is None else latest[0]
+
     def apply_newer(self, policy: Policy, version: int) -> tuple[int, float | None]:
         """Load weights newer than `version` into `policy`; returns (version now, received at)."""
         latest = self._latest

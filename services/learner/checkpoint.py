@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.config import ABLATION_SWITCHES, LearnerConfig
 from common.durable import atomic_open
 from services.learner.sac import LearnerState
 
@@ -143,15 +144,20 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 
 # Fields that change parameter shapes or optimizer groups; the rest (lr, tau, ...) may change on resume.
 SHAPE_FIELDS = ("variant", "conv_channels", "feature_dim", "pos_features", "hidden_1", "hidden_2",
-                "autotune_alpha")
+                "autotune_alpha", "input_scale", *ABLATION_SWITCHES)
+
+
+def saved_field(saved: dict[str, Any], name: str) -> Any:
+    """A learner field of a checkpoint's config; checkpoints older than the field hold its default."""
+    return saved.get(name, LearnerConfig.__dataclass_fields__[name].default)
 
 
 def load_into(state: LearnerState, body: dict[str, Any], source: str = "checkpoint") -> None:
     """Restore `body` (from `read_checkpoint`) into a state built with a compatible config."""
     saved = body["config"]
     for name in SHAPE_FIELDS:
-        if saved.get(name) != getattr(state.cfg, name):
-            raise CheckpointError(f"{source}: learner.{name}={saved.get(name)!r} in the checkpoint, "
+        if saved_field(saved, name) != getattr(state.cfg, name):
+            raise CheckpointError(f"{source}: learner.{name}={saved_field(saved, name)!r} in the checkpoint, "
                                   f"{getattr(state.cfg, name)!r} now")
     try:
         state.nets.load_state_dict(body["nets"])

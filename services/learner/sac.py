@@ -142,6 +142,7 @@ class Losses(NamedTuple):
     td_abs: torch.Tensor  # (B,) new priorities
     logp: torch.Tensor    # (B,) log pi(a|s_t), detached
     q: torch.Tensor       # (B,) Q1(s_t, a_t), detached
+    target: torch.Tensor  # (B,) y of Eq. 2 (detached by soft_q_target)
 
 
 def compute_losses(state: LearnerState, b: Batch) -> Losses:
@@ -174,7 +175,7 @@ def compute_losses(state: LearnerState, b: Batch) -> Losses:
         loss_alpha = L.temperature_loss(state.log_alpha, logp.detach(), state.target_entropy)
     else:
         loss_alpha = torch.zeros((), device=loss_q.device)
-    return Losses(loss_q, loss_pi, loss_alpha, td_abs, logp.detach(), q1.detach().float())
+    return Losses(loss_q, loss_pi, loss_alpha, td_abs, logp.detach(), q1.detach().float(), target)
 
 
 def _grads(loss: torch.Tensor, params: list[torch.Tensor]) -> tuple[list[torch.Tensor], torch.Tensor]:
@@ -220,17 +221,36 @@ def update(state: LearnerState, batch: Batch, timer=_no_timer) -> tuple[LearnerS
 
 def _refuse(state: LearnerState, out: Losses, why: str) -> tuple[LearnerState, dict, None]:
     state.skipped += 1
-    m = _metrics(state, out, torch.full((2,), float("nan"), device=out.q.device), refused=True)
+    m = _metrics(state, out, torch.full((len(GRAD_NETWORKS),), float("nan"), device=out.q.device), refused=True)
     m["refused_grad" if why == "grad" else "refused_loss"] = 1.0
     return state, m, None
 
 
+# ---- diagnostics ----------------------------------------------------------------------------
+
+GRAD_NETWORKS = ("critic", "actor", "alpha")  # the optimizer groups of `update`, in order
+TD_QUANTILES = {"p50": 0.5, "p90": 0.9, "p99": 0.99}  # of |TD| over a batch: the tail shows outliers
+METRIC_NAMES = ("loss_critic", "loss_actor", "loss_alpha", "alpha", "entropy", "q_mean", "q_max", "target_q_mean",
+                "td_abs_mean", *(f"td_abs_{q}" for q in TD_QUANTILES), *(f"grad_norm_{n}" for n in GRAD_NETWORKS))
+
+
+def td_quantiles(td_abs: torch.Tensor) -> torch.Tensor:
+    """The TD_QUANTILES of |TD| over the batch, in their order (linear interpolation, numpy's default)."""
+    return torch.quantile(td_abs.float(), torch.tensor(list(TD_QUANTILES.values()), device=td_abs.device))
+
+
 def _metrics(state: LearnerState, out: Losses, norms: torch.Tensor, refused: bool) -> dict[str, float]:
-    vals = torch.stack([out.critic.detach(), out.actor.detach(), out.alpha.detach(), -out.logp.mean(),
-                        out.q.mean(), out.td_abs.mean(), norms[0], norms[1]]).float().tolist()
-    names = ("loss_critic", "loss_actor", "loss_alpha", "entropy", "q_mean", "td_abs_mean",
-             "grad_norm_critic", "grad_norm_actor")
-    m = dict(zip(names, vals))
-    m.update(alpha=state.alpha, step=float(state.step), skipped_total=float(state.skipped),
+    """Every diagnostic from tensors the update already has (no extra forward), in one host sync.
+
+    `norms` are the global gradient norms before any clipping, one per optimizer group; with a
+    fixed alpha there is no third group and grad_norm_alpha is NaN (no such network).
+    """
+    norms = torch.cat([norms, norms.new_full((len(GRAD_NETWORKS) - len(norms),), float("nan"))])
+    head = torch.stack([out.critic.detach(), out.actor.detach(), out.alpha.detach(), state.log_alpha.detach().exp(),
+                        -out.logp.mean(), out.q.mean(), out.q.max(), out.target.float().mean(),
+                        out.td_abs.mean()]).float()
+    vals = torch.cat([head, td_quantiles(out.td_abs), norms.float()]).tolist()
+    m = dict(zip(METRIC_NAMES, vals))
+    m.update(step=float(state.step), skipped_total=float(state.skipped),
              refused=float(refused), refused_loss=0.0, refused_grad=0.0)
     return m

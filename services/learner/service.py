@@ -11,7 +11,10 @@ across restarts, since the step is checkpointed). Checkpoints are written every
 
 from __future__ import annotations
 
+import csv
 import logging
+import math
+import os
 import threading
 import time
 from pathlib import Path
@@ -24,12 +27,14 @@ from common import metrics as M
 from common.config import Config
 from common.spec import make_spec
 from common.transport import Keys, open_session, reliable_publisher, weights_key
-from common.wire import encode, make_schemas, seal
+from common.wire import WireError, encode, make_schemas, seal
 from services.learner.checkpoint import restore_latest, save_checkpoint
-from services.learner.sac import LearnerState, StageTimer, batch_from_wire, export_policy, make_learner_state, update
+from services.learner.sac import (GRAD_NETWORKS, METRIC_NAMES, TD_QUANTILES, LearnerState, StageTimer, batch_from_wire,
+                                  export_policy, make_learner_state, update)
 from services.replay.client import Prefetcher, ReplayClient
 
 log = logging.getLogger("sesa.learner")
+STOP_POLL_S = 0.2  # how often a learner waiting for a batch looks at its stop event
 
 
 class BatchSource:
@@ -44,6 +49,10 @@ class BatchSource:
 
     def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
         self.client.update_priorities(keys, priorities)
+
+    def expert_rows(self) -> int:
+        """E, the size of the replay's expert region: keys [0, E) are expert rows (services/replay/table.py)."""
+        return int(self.client.stats()["expert_rows"])
 
     def close(self) -> None:
         self.prefetch.close()
@@ -65,6 +74,172 @@ def checkpoint_dir(cfg: Config) -> Path:
     return Path(cfg.learner.checkpoint_dir or Path(cfg.run.dir) / cfg.run.name / "learner")
 
 
+def run_dir(cfg: Config) -> Path:
+    """Where the run's logs go: learner.csv and tb/learner beside the actors' episodes/ and eval.csv."""
+    return Path(cfg.run.dir) / cfg.run.name
+
+
+# ---- diagnostics: one row per logging interval (docs/LEARNER.md) ---------------------------
+
+# column -> (TensorBoard tag, Prometheus gauge or None, its labels): the one map of the three sinks
+DIAGNOSTICS: dict[str, tuple[str, M.MetricDef | None, dict[str, str]]] = {
+    **{f"loss_{n}": (f"loss/{n}", M.LEARNER_LOSS, {"loss": n}) for n in ("critic", "actor", "alpha")},
+    "alpha": ("policy/alpha", M.LEARNER_ALPHA, {}),
+    "entropy": ("policy/entropy", M.LEARNER_ENTROPY, {}),
+    "q_mean": ("q/mean", M.LEARNER_Q, {"stat": "mean"}),
+    "q_max": ("q/max", M.LEARNER_Q, {"stat": "max"}),
+    "target_q_mean": ("q/target_mean", M.LEARNER_Q, {"stat": "target_mean"}),
+    **{f"td_abs_{s}": (f"td_abs/{s}", M.LEARNER_TD_ERROR, {"stat": s}) for s in ("mean", *TD_QUANTILES)},
+    **{f"grad_norm_{n}": (f"grad_norm/{n}", M.LEARNER_GRAD_NORM, {"network": n}) for n in GRAD_NETWORKS},
+    "expert_ratio": ("batch/expert_ratio", M.LEARNER_EXPERT_RATIO, {}),
+    "updates_per_s": ("learner/updates_per_s", None, {}),  # Prometheus has it: rate(sesa_learner_updates_total)
+}
+LOG_FIELDS = ("step", "wall_s", "updates", "refused", *DIAGNOSTICS)
+
+
+class IntervalStats:
+    """One logging interval's update metrics, summed; `row()` is their mean over the applied updates
+    (a refused update's numbers are not a step that happened), `*_max` columns the largest."""
+
+    def __init__(self):
+        self.t0 = time.monotonic()
+        self.acc = dict.fromkeys(METRIC_NAMES, 0.0)
+        self.updates = self.refused = self.items = self.expert = 0
+
+    def add(self, metrics: dict, expert: int | None, items: int) -> None:
+        if expert is not None:  # None: the replay's expert region size is not known (yet)
+            self.expert, self.items = self.expert + expert, self.items + items
+        if metrics["refused"]:
+            self.refused += 1
+            return
+        self.updates += 1
+        for k in METRIC_NAMES:
+            if not k.endswith("_max"):
+                self.acc[k] += metrics[k]
+            elif self.updates == 1 or metrics[k] > self.acc[k]:
+                self.acc[k] = metrics[k]
+
+    def row(self, step: int, wall_s: float) -> dict[str, float]:
+        n, dt = self.updates, time.monotonic() - self.t0
+        means = {k: (v if k.endswith("_max") else v / n) if n else math.nan for k, v in self.acc.items()}
+        return {"step": step, "wall_s": round(wall_s, 3), "updates": n, "refused": self.refused, **means,
+                "expert_ratio": self.expert / self.items if self.items else math.nan,
+                "updates_per_s": n / dt if dt > 0 else math.nan}
+
+
+class EventFile:
+    """A TensorBoard event file, written in the caller's thread (tensorboardX's EventsWriter).
+
+    Not tensorboardX's SummaryWriter: it hands events to a writer thread through a bounded queue,
+    so once that thread died on a write error (a full disk) the learner would block on the queue;
+    here a failed write raises where the learner catches it. One event holds a row's scalars.
+    """
+
+    def __init__(self, logdir: Path, step: int):
+        from tensorboardX.event_file_writer import EventsWriter  # only a learner that writes needs it
+        from tensorboardX.proto.event_pb2 import Event, SessionLog
+        from tensorboardX.proto.summary_pb2 import Summary
+
+        self._Event, self._Summary = Event, Summary
+        logdir.mkdir(parents=True, exist_ok=True)
+        # suffix: a learner restarted within the same second on the same host gets a file of its own
+        self._w = EventsWriter(str(logdir / "events"), f".{os.getpid()}.{time.time_ns() % 10**9}")
+        # START at the resumed step: TensorBoard drops the earlier file's points past it, which the
+        # restored checkpoint undid (they are logged again as training repeats them)
+        self._w.write_event(Event(wall_time=time.time(), step=step, session_log=SessionLog(status=SessionLog.START)))
+        self._w.flush()
+
+    def write(self, step: int, scalars: dict[str, float]) -> None:
+        values = [self._Summary.Value(tag=tag, simple_value=v) for tag, v in scalars.items()]
+        self._w.write_event(self._Event(wall_time=time.time(), step=step, summary=self._Summary(value=values)))
+        self._w.flush()
+
+    def close(self) -> None:
+        self._w.close()
+
+
+class ExpertCounter:
+    """The expert items of a batch, by key: ids [0, E) are the replay's expert region. E comes from
+    the replay's stats, asked at most once per logging interval until it answers; it never changes
+    in a run (a snapshot of another layout is refused)."""
+
+    def __init__(self, source: BatchSource):
+        self.source, self.rows, self.asked_in, self.warned = source, None, None, False
+
+    def __call__(self, keys: np.ndarray, interval: int) -> int | None:
+        if self.rows is None and self.asked_in != interval:
+            self.asked_in = interval
+            try:
+                self.rows = self.source.expert_rows()
+            except (TimeoutError, WireError, KeyError) as e:
+                if not self.warned:
+                    log.warning("learner diagnostics: no expert region size from the replay (%r); "
+                                "expert_ratio stays empty until it answers", e)
+                    self.warned = True
+        return None if self.rows is None else int(np.count_nonzero(np.asarray(keys) < self.rows))
+
+
+class DiagnosticsLog:
+    """Interval rows to <run dir>/learner.csv, TensorBoard event files and the Prometheus gauges.
+
+    Neither file sink may stop the learner: one that cannot be written (a read-only run directory,
+    a container without the runs volume, a full disk) is dropped with one warning, and the rest go on.
+    """
+
+    def __init__(self, run_dir: Path, metrics: M.Metrics, tensorboard: bool, step: int):
+        self.metrics, self.csv_path, self.tb_dir = metrics, run_dir / "learner.csv", run_dir / "tb" / "learner"
+        self._csv = self._tb = None
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
+            self._csv_file = open(self.csv_path, "a", newline="")  # appended across restarts, like the actors'
+            self._csv = csv.DictWriter(self._csv_file, LOG_FIELDS)
+            if new:
+                self._csv.writeheader()
+                self._csv_file.flush()
+        except OSError as e:
+            self._drop("csv", e)
+        if tensorboard:
+            try:
+                self._tb = EventFile(self.tb_dir, step)
+            except (OSError, ImportError) as e:
+                self._drop("tensorboard", e)
+
+    def _drop(self, sink: str, e: BaseException) -> None:
+        """Warn once and stop writing to `sink`: the diagnostics must never cost the learner its run."""
+        where = self.csv_path if sink == "csv" else self.tb_dir
+        log.warning("learner diagnostics: cannot write %s (%s); the learner goes on without it", where, e)
+        if sink == "csv":
+            self._csv = None
+        else:
+            self._tb = None
+
+    def write(self, row: dict[str, float]) -> None:
+        for name, (_, gauge, labels) in DIAGNOSTICS.items():
+            if gauge is not None and math.isfinite(row[name]):  # NaN: no such value (fixed alpha, no batches)
+                self.metrics(gauge, **labels).set(row[name])
+        if self._csv is not None:
+            try:
+                self._csv.writerow({k: f"{v:.7g}" if isinstance(v, float) else v for k, v in row.items()})
+                self._csv_file.flush()
+            except OSError as e:
+                self._drop("csv", e)
+        if self._tb is not None:
+            try:
+                self._tb.write(int(row["step"]), {tag: row[name] for name, (tag, _, _) in DIAGNOSTICS.items()
+                                                  if math.isfinite(row[name])})
+            except OSError as e:
+                self._drop("tensorboard", e)
+
+    def close(self) -> None:
+        if self._csv is not None:
+            self._csv_file.close()
+            self._csv = None
+        if self._tb is not None:
+            self._tb.close()
+            self._tb = None
+
+
 class Learner:
     """The loop, transport-free: a `BatchSource` in, a `publish(state)` callable out."""
 
@@ -80,20 +255,30 @@ class Learner:
         if path:
             log.info("resumed from %s at update %d", path, self.state.step)
         self.version = -1
+        self.t_start, self.interval, self.logged = time.monotonic(), IntervalStats(), self.state.step
+        self.expert_items = ExpertCounter(source)
+        self.diagnostics = DiagnosticsLog(run_dir(cfg), self.metrics, cfg.learner.tensorboard, self.state.step)
 
     def checkpoint(self) -> Path:
         path = save_checkpoint(checkpoint_dir(self.cfg), self.state)
         log.info("checkpoint %s", path)
         return path
 
-    def step(self, timeout_s: float = 5.0) -> dict | None:
-        """One update from the next batch; None when no batch came within `timeout_s`."""
+    def step(self, timeout_s: float = 5.0, stop: threading.Event | None = None) -> dict | None:
+        """One update from the next batch; None when no batch came within `timeout_s` or `stop` was set
+        meanwhile (a stopped run's actors send nothing more: waiting out the timeout would only delay it)."""
         t0 = time.perf_counter()
-        try:
-            fields = self.source.next_batch(timeout_s)
-        except TimeoutError as e:
-            log.warning("no batch: %s", e)
-            return None
+        deadline = t0 + timeout_s
+        while True:
+            try:
+                fields = self.source.next_batch(min(STOP_POLL_S, max(0.0, deadline - time.perf_counter())))
+                break
+            except TimeoutError as e:
+                if stop is not None and stop.is_set():
+                    return None
+                if time.perf_counter() >= deadline:
+                    log.warning("no batch: %s", e)
+                    return None
         self.metrics(M.LEARNER_BATCH_WAIT).observe(time.perf_counter() - t0)
         batch = batch_from_wire(fields, self.state.runtime.device)
         self.state, out, priorities = update(self.state, batch, self.timer)
@@ -105,12 +290,10 @@ class Learner:
         else:
             self.source.update_priorities(fields["key"], priorities)
             self.metrics(M.LEARNER_UPDATES).inc()
-        if priorities is not None:
-            for loss in ("critic", "actor", "alpha"):
-                self.metrics(M.LEARNER_LOSS, loss=loss).set(out[f"loss_{loss}"])
-            self.metrics(M.LEARNER_ALPHA).set(out["alpha"])
-            self.metrics(M.LEARNER_ENTROPY).set(out["entropy"])
+        self.interval.add(out, self.expert_items(fields["key"], self.logged), len(fields["key"]))
         cfg = self.cfg.learner
+        if self.state.step % cfg.log_every == 0 and self.state.step != self.logged:
+            self.log_interval()
         if self.state.step % cfg.publish_every == 0 and self.state.step != self.version:
             self.version = self.publish(self.state)
             self.metrics(M.LEARNER_WEIGHT_VERSION).set(self.version)
@@ -118,14 +301,28 @@ class Learner:
             self.checkpoint()
         return out
 
+    def log_interval(self) -> dict[str, float]:
+        """The interval's row to learner.csv, TensorBoard and the gauges; a new interval begins."""
+        row = self.interval.row(self.state.step, time.monotonic() - self.t_start)
+        self.diagnostics.write(row)
+        self.interval, self.logged = IntervalStats(), self.state.step
+        return row
+
     def run(self, stop: threading.Event) -> None:
         """Until `stop` or `learner.max_updates`; always leaves a checkpoint behind."""
         limit = self.cfg.learner.max_updates
         try:
             while not stop.is_set() and (limit == 0 or self.state.step < limit):
-                self.step()
+                self.step(stop=stop)
+            if self.state.step != self.version:  # the final policy, for the run's last evaluation
+                self.version = self.publish(self.state)
         finally:
-            self.checkpoint()
+            try:
+                self.checkpoint()
+            finally:
+                if self.interval.updates or self.interval.refused:  # the last, partial interval
+                    self.log_interval()
+                self.diagnostics.close()
 
 
 class LearnerService:

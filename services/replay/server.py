@@ -64,6 +64,9 @@ class ReplayServer:
         self.wal_from = 0  # the first log segment the restored snapshot does not cover
         self.epoch = int.from_bytes(os.urandom(7), "little")  # this incarnation, in every ack
         self.stopping = threading.Event()
+        # The run is stopping: the learner no longer samples, so inserts are admitted whatever the rate
+        # limiter says, or the actors' last chunks would wait for samples that never come.
+        self.draining = threading.Event()
 
     # ---- endpoints -----------------------------------------------------------------------
     def _reject(self, endpoint: str, e: WireError) -> None:
@@ -141,7 +144,7 @@ class ReplayServer:
     def _wait_insert_slot(self) -> None:
         """Block (holding nothing but the condition) until the rate limiter admits an insert."""
         t0 = time.perf_counter()
-        while not self.limiter.can_insert() and not self.stopping.is_set():
+        while not self.limiter.can_insert() and not self.stopping.is_set() and not self.draining.is_set():
             self.cond.wait(0.5)
         self.metrics(M.REPLAY_INSERT_WAIT).observe(time.perf_counter() - t0)
 
@@ -192,7 +195,9 @@ class ReplayServer:
     def stats(self) -> dict:
         with self.cond:
             t = self.table
-            values = {"size": t.size, "expert_items": t.num_items(True), "agent_items": t.num_items(False),
+            # expert_rows: E, the expert region (ids [0, E)); the learner tells expert items in a batch by key
+            values = {"size": t.size, "expert_rows": t.E, "expert_items": t.num_items(True),
+                      "agent_items": t.num_items(False),
                       "agent_rows_total": t.agent_total, "capacity": t.C, "beta": t.beta,
                       **self.counts, **t.counters, **self.limiter.state(), **self.restored}
         self.metrics(M.REPLAY_ITEMS, region="expert").set(values["expert_items"])
@@ -375,6 +380,12 @@ class ReplayService:
 
     def stats(self) -> dict:
         return self.server.stats()
+
+    def drain(self) -> None:
+        """Admit every insert from now on (the run is stopping and its learner with it)."""
+        self.server.draining.set()
+        with self.server.cond:
+            self.server.cond.notify_all()
 
     def run(self, stop: threading.Event) -> None:
         """Until `stop` is set; snapshots every `replay.snapshot_every_s` and once more on the way out."""

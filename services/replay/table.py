@@ -1,7 +1,8 @@
 """The replay table: frame storage, expert region, prioritized sampling, priority updates.
 
-Storage keeps each step's new depth frame once (uint16 millimetres, exactly as it came over
-the wire) with P_t, action, reward and flags; the 4-frame states `s` and `s'` are assembled at
+Storage holds one array per field of the spec's row signature (`Spec.row_signature`): each
+step's new depth frame once (uint16 millimetres, exactly as it came over the wire) with P_t,
+action, reward and flags; the 4-frame states `s` and `s'` are assembled at
 sample time by following per-row `prev` links, so frames are never stored 4 times and stacks
 at episode starts are padded exactly as the env's frame stack pads them (first map repeated).
 
@@ -20,13 +21,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.config import ReplayConfig
-from common.spec import Spec
-from common.wire import STEP_FIRST, STEP_LAST
+from common.config import ReplayConfig, SimConfig
+from common.spec import STEP_FIRST, STEP_LAST, STEP_TYPE, Spec, episode_rows, make_rows, make_spec
 from services.replay.sumtree import SumMinTree
 
-ROW_FIELDS = ("depth_mm", "pos", "action", "reward", "terminated", "truncated", "step_type")
-STATE_ARRAYS = ROW_FIELDS + ("prev", "next", "priority")
+LINK_ARRAYS = ("prev", "next", "priority")  # per slot beside the row fields, in a snapshot too
+# The row fields of the spec's signature (their names do not depend on the config, only their
+# shapes): what a format-2 snapshot holds. A table's own are `Table.row_fields`.
+ROW_FIELDS = tuple(f.name for f in make_spec(SimConfig()).row_signature)
+STATE_ARRAYS = ROW_FIELDS + LINK_ARRAYS
 STATE_SCALARS = ("expert_filled", "agent_total", "sample_calls", "max_priority")
 
 
@@ -42,14 +45,6 @@ class Table:
         self.spec, self.cfg = spec, cfg
         self.E, self.C, self.K = expert_rows, cfg.capacity, spec.frame_stack
         n = self.E + self.C
-        h = w = spec.image_size
-        self.depth_mm = np.zeros((n, h, w), np.uint16)
-        self.pos = np.zeros((n, 4), np.float32)
-        self.action = np.zeros((n, 2), np.float32)
-        self.reward = np.zeros(n, np.float32)
-        self.terminated = np.zeros(n, bool)
-        self.truncated = np.zeros(n, bool)
-        self.step_type = np.zeros(n, np.uint8)
         self.prev = np.full(n, -1, np.int64)
         self.next = np.full(n, -1, np.int64)
         # The same links as slots: sampling walks these, with no id -> slot arithmetic per level.
@@ -63,6 +58,12 @@ class Table:
         self.max_priority = 1.0
         self.streams: dict[tuple[str, int], int] = {}  # (actor, env) -> last row id
         self.counters = {"broken_links": 0, "stale_priority_updates": 0, "evicted_items": 0}
+        self.row_fields = tuple(f.name for f in spec.row_signature)
+        self.state_arrays = self.row_fields + LINK_ARRAYS
+        for name, storage in make_rows(spec.row_signature, n).items():  # self.depth_mm, self.pos, ...
+            if hasattr(self, name):  # last, so every name of the table's own is already taken
+                raise ValueError(f"row field {name!r} clashes with a name of the replay table's own")
+            setattr(self, name, storage)
 
     # ---- ids and slots -------------------------------------------------------------------
     @property
@@ -137,15 +138,8 @@ class Table:
     def load_expert(self, episodes: list[dict]) -> int:
         """Episodes in the on-disk format (T+1 frames, T actions) -> the never-evicted region."""
         for ep in episodes:
-            t = len(ep["action"])
-            rows = {
-                "depth_mm": ep["depth_mm"], "pos": ep["pos"],
-                "action": np.concatenate([ep["action"], np.zeros((1, 2), np.float32)]),
-                "reward": np.append(ep["reward"], np.float32(0)),
-                "terminated": np.append(ep["terminated"], False),
-                "truncated": np.append(ep["truncated"], False),
-                "step_type": np.array([STEP_FIRST] + [1] * (t - 1) + [STEP_LAST], np.uint8),
-            }
+            rows = episode_rows(self.spec.row_signature, ep)
+            t = len(rows[STEP_TYPE]) - 1
             start = self.expert_filled
             if start + t + 1 > self.E:
                 raise ValueError(f"expert region holds {self.E} rows; episodes need more")
@@ -158,7 +152,7 @@ class Table:
 
     def _write(self, ids: np.ndarray, rows: dict) -> None:
         s = self.slot(ids)
-        for name in ROW_FIELDS:
+        for name in self.row_fields:
             getattr(self, name)[s] = rows[name]
         for links in (self.prev, self.next, self.prev_slot, self.next_slot):
             links[s] = -1
@@ -170,7 +164,7 @@ class Table:
 
     def insert(self, stream: tuple[str, int], rows: dict) -> int:
         """Append one chunk of consecutive rows of one env (wire `transitions` layout)."""
-        n = len(rows["step_type"])
+        n = len(rows[STEP_TYPE])
         if n > self.C:
             raise ValueError(f"chunk of {n} rows exceeds the capacity of {self.C}")
         first_id = self.E + self.agent_total
@@ -180,7 +174,7 @@ class Table:
         self.agent_total += n
         # Link each row to its predecessor in the stream; a FIRST row starts a new episode.
         prev = np.concatenate([[self.streams.get(stream, -1)], ids[:-1]])
-        first = rows["step_type"] == STEP_FIRST
+        first = rows[STEP_TYPE] == STEP_FIRST
         prev[first] = -1
         gone = (prev >= 0) & ~self.live(prev)
         prev_last = np.zeros(n, bool)
@@ -278,7 +272,7 @@ class Table:
         """
         state = {}
         for region, s in used_slots(self.E, self.C, self.expert_filled, self.agent_total).items():
-            for name in STATE_ARRAYS:
+            for name in self.state_arrays:
                 state[f"{region}_{name}"] = getattr(self, name)[s]
             state[f"{region}_leaf"] = self.tree.get(np.arange(s.start, s.stop))
         state["meta"] = {
@@ -320,7 +314,9 @@ class Table:
         """{(region, name): array} from `state`, each of the shape its used slots need (else ValueError)."""
         out = {}
         for region, s in used.items():
-            for name in STATE_ARRAYS + ("leaf",):
+            for name in self.state_arrays + ("leaf",):
+                if f"{region}_{name}" not in state:
+                    raise ValueError(f"snapshot has no {region}_{name}: written for another row signature")
                 arr = np.asarray(state[f"{region}_{name}"])
                 row = () if name == "leaf" else getattr(self, name).shape[1:]
                 want = (s.stop - s.start, *row)
@@ -333,7 +329,7 @@ class Table:
 
     def _reset(self) -> None:
         """Every array and the tree back to a new table's values (a restore may land on a used table)."""
-        for name in ROW_FIELDS + ("priority",):
+        for name in self.row_fields + ("priority",):
             getattr(self, name)[...] = 0
         for links in (self.prev, self.next, self.prev_slot, self.next_slot):
             links[...] = -1

@@ -46,3 +46,20 @@ def test_target_file_written_atomically_and_removed_on_close(tmp_path):
     finally:
         server.close()
     assert not list(tmp_path.iterdir())
+
+
+def test_metric_names_are_unique_and_the_learning_gauges_carry_their_label():
+    from common import metrics as M
+
+    names = [d.name for d in M.ALL]
+    assert len(names) == len(set(names))
+    m = Metrics("learner", "r1", run="r1")
+    m(M.LEARNER_GRAD_NORM, network="critic").set(2.5)
+    m(M.LEARNER_TD_ERROR, stat="p99").set(7.0)
+    m(M.LEARNER_EXPERT_RATIO).set(0.25)
+    body = m.expose().decode()
+    assert 'sesa_learner_grad_norm{instance="r1",network="critic",run="r1",service="learner"} 2.5' in body
+    assert 'sesa_learner_td_error_abs{instance="r1",run="r1",service="learner",stat="p99"} 7.0' in body
+    assert 'sesa_learner_batch_expert_ratio{instance="r1",run="r1",service="learner"} 0.25' in body
+    with pytest.raises(ValueError):  # a gauge's labels are its definition's: no stray ones
+        m(M.LEARNER_Q, network="critic")

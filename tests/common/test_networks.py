@@ -1,3 +1,4 @@
+import hashlib
 import math
 
 import numpy as np
@@ -5,10 +6,10 @@ import pytest
 import torch
 
 from common import wire
-from common.config import LearnerConfig, SimConfig
+from common.config import ConfigError, LearnerConfig, SimConfig, load_config
 from common.networks import (ChannelAttention, Encoder, VARIANTS, conv_out_size, load_policy_params,
                              make_networks, make_policy, policy_params, tanh_gaussian)
-from common.spec import make_spec
+from common.spec import dequantize_depth, make_spec, quantize_depth
 
 SPEC64 = make_spec(SimConfig())  # the paper's sizes: 64x64, 4 stacked maps
 SPEC24 = make_spec(SimConfig(image_size=24))
@@ -171,3 +172,172 @@ def test_encoder_input_layernorm_spans_the_whole_stack():
     assert enc.input_norm.normalized_shape == (4, 24, 24)
     stack, _ = obs(SPEC24)
     torch.testing.assert_close(enc(stack), enc(stack * 3.0 + 1.0), rtol=1e-4, atol=1e-4)  # scale-free input
+
+
+# ---- today's three networks, pinned (the ablation switches must not move them) ----------------
+
+def fingerprint(module: torch.nn.Module) -> str:
+    """sha256 over every state-dict entry's name, shape and float32 bytes, in state-dict order."""
+    h = hashlib.sha256()
+    for name, t in module.state_dict().items():
+        h.update(f"{name}:{tuple(t.shape)};".encode())
+        h.update(t.detach().to(torch.float32).contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+# Recorded from the networks as they were before the switches existed (torch 2.13 CPU init, seed 0,
+# paper sizes): (state-dict entries, parameters with the target's, networks digest, fresh policy digest).
+# A torch upgrade that changes default init would need new digests; a code change must not.
+PINNED = {
+    "sesa": (85, 5_257_102, "aca048276b3d283e", "e8f1036c668c8a06"),
+    "sac_norm": (66, 5_819_446, "e5e34d5d77bb808c", "b5c540a810adf59b"),
+    "sac": (60, 5_721_142, "44e81f91d7a620df", "7ca87b1e97078b28"),
+}
+
+
+@pytest.mark.parametrize("variant", sorted(PINNED))
+def test_default_networks_are_exactly_todays(variant):
+    entries, n_params, nets_digest, policy_digest = PINNED[variant]
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        nets = make_networks(SPEC64, LearnerConfig(variant=variant))
+        torch.manual_seed(0)
+        policy = make_policy(SPEC64, LearnerConfig(variant=variant))  # what a rollout actor builds
+    assert len(nets.state_dict()) == entries
+    assert sum(p.numel() for p in nets.parameters()) == n_params
+    assert fingerprint(nets) == nets_digest
+    assert fingerprint(policy) == policy_digest
+
+
+# ---- the ablation switches (sesa only) and the input scale -----------------------------------
+
+SWITCHES = ("shared_encoder", "cwsa", "output_layernorm", "pos_fc")
+
+
+def seeded_networks(spec=SPEC24, **kw):
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        return make_networks(spec, LearnerConfig(**{**TINY, **kw}))
+
+
+def shapes(nets) -> dict[str, tuple]:
+    return {k: tuple(v.shape) for k, v in nets.state_dict().items()}
+
+
+def test_each_switch_off_removes_exactly_its_part():
+    full = shapes(seeded_networks())
+    nets = {s: seeded_networks(**{s: False}) for s in SWITCHES}
+    nets_of = ("policy.encoder", "critic.encoder", "critic_target.encoder")
+    heads = ("policy.head", "critic.q1", "critic.q2", "critic_target.q1", "critic_target.q2")
+
+    def removed(s):
+        return set(full) - set(shapes(nets[s]))
+    assert removed("cwsa") == {f"{e}.attention.gamma" for e in nets_of}
+    assert removed("output_layernorm") == {f"{e}.output_norm.{p}" for e in nets_of for p in ("weight", "bias")}
+    assert removed("pos_fc") == {f"{h}.pos.0.{p}" for h in heads for p in ("weight", "bias")}
+    assert removed("shared_encoder") == set()
+    for s in SWITCHES:  # nothing is added, and everything else keeps its shape except pos_fc's first layers
+        got = shapes(nets[s])
+        assert set(got) <= set(full)
+        changed = {k for k in got if got[k] != full[k]}
+        assert changed == ({f"{h}.net.0.weight" for h in heads} if s == "pos_fc" else set()), s
+    # pos_fc=false: the heads read [features, raw P_t (4), (action)]
+    assert nets["pos_fc"].policy.head.net[0].in_features == TINY["feature_dim"] + 4
+    assert nets["pos_fc"].critic.q1.net[0].in_features == TINY["feature_dim"] + 4 + 2
+    # cwsa and output_layernorm draw no random numbers: the rest of the network is today's, bit for bit
+    ref = seeded_networks().state_dict()
+    for s in ("cwsa", "output_layernorm"):
+        for k, v in nets[s].state_dict().items():
+            assert torch.equal(v, ref[k]), (s, k)
+
+
+def test_shared_encoder_off_gives_the_actor_its_own_actor_trained_encoder():
+    from services.learner import sac
+    from tests.services.learner.helpers import make_batch, make_state
+
+    state = make_state(shared_encoder=False)
+    nets = state.nets
+    assert not nets.shared_encoder and nets.policy.encoder is not nets.critic.encoder
+    # CWSA, both LayerNorms and the P_t FC stay (the other ingredients)
+    assert nets.policy.encoder.attention is not None and isinstance(nets.policy.encoder.output_norm, torch.nn.LayerNorm)
+    actor_ids = {id(p) for g in state.actor_opt.param_groups for p in g["params"]}
+    critic_ids = {id(p) for g in state.critic_opt.param_groups for p in g["params"]}
+    assert {id(p) for p in nets.policy.encoder.parameters()} <= actor_ids
+    assert not {id(p) for p in nets.critic.encoder.parameters()} & actor_ids
+    assert not actor_ids & critic_ids
+    out = sac.compute_losses(state, make_batch(0))
+    out.actor.backward()  # the actor loss reaches its own encoder, never the critics'
+    assert all(p.grad is not None and p.grad.abs().sum() > 0
+               for p in nets.policy.encoder.parameters())
+    assert all(p.grad is None for p in nets.critic.encoder.parameters())
+    before = {k: v.clone() for k, v in nets.policy.encoder.state_dict().items()}
+    for p in nets.parameters():
+        p.grad = None
+    state, metrics, _ = sac.update(state, make_batch(1))
+    assert metrics["refused"] == 0
+    assert not torch.equal(before["fc.weight"], nets.policy.encoder.fc.weight)  # the actor's Adam moved it
+
+
+def test_all_four_switches_off_is_exactly_the_sac_norm_baseline():
+    spec = SPEC64
+    off = seeded_networks(spec, **{s: False for s in SWITCHES})
+    norm = seeded_networks(spec, variant="sac_norm")
+    assert fingerprint(off) == fingerprint(norm)  # same tensors, same init: 'removed' means the baseline's way
+
+
+@pytest.mark.parametrize("switch", SWITCHES + ("raw_mm", "all_off"))
+def test_forward_passes_with_each_switch(switch):
+    kw = ({"input_scale": "raw_mm"} if switch == "raw_mm" else
+          {s: False for s in SWITCHES} if switch == "all_off" else {switch: False})
+    nets = seeded_networks(**kw)
+    stack, pos = obs(SPEC24, b=4)
+    act = torch.rand(4, 2) * 2 - 1
+    mean, log_std = nets.policy(stack, pos)
+    q1, q2 = nets.critic(stack, pos, act)
+    assert mean.shape == (4, 2) and q1.shape == q2.shape == (4,)
+    assert all(torch.isfinite(t).all() for t in (mean, log_std, q1, q2))
+    nets.set_memory_format(torch.channels_last)
+    torch.testing.assert_close(nets.critic(stack, pos, act), (q1, q2), rtol=1e-4, atol=1e-4)
+    assert nets.critic_target(stack, pos, act)[0].shape == (4,)
+
+
+@pytest.mark.parametrize("variant", ["sac_norm", "sac"])
+@pytest.mark.parametrize("switch", SWITCHES)
+def test_switches_are_refused_on_the_baselines(variant, switch):
+    with pytest.raises(ConfigError, match=rf"learner\.{switch}=false applies to variant sesa only"):
+        load_config(None, [f"learner.variant={variant}", f"learner.{switch}=false"])
+    with pytest.raises(ConfigError, match=rf"learner\.{switch}"):  # also when built in code, not loaded
+        make_networks(SPEC24, LearnerConfig(variant=variant, **{switch: False}, **TINY))
+    assert load_config(None, [f"learner.variant={variant}", "learner.input_scale=raw_mm"])  # applies to all
+
+
+def test_input_scale_is_refused_unless_known():
+    with pytest.raises(ConfigError, match=r"learner\.input_scale"):
+        load_config(None, ["learner.input_scale=mm"])
+
+
+def test_raw_mm_feeds_the_stored_millimetres_on_both_the_actor_and_the_learner_path():
+    enc = make_policy(SPEC24, LearnerConfig(variant="sac", input_scale="raw_mm", **TINY)).encoder
+    g = np.random.default_rng(0)
+    metres = g.uniform(0.05, 5.0, (3, 4, 24, 24)).astype(np.float32)
+    metres[0, 0, 0, :4] = [0.0005, 0.0015, 1.2345, 4.9995]  # half-millimetre ties: rounded as quantize_depth does
+    mm = quantize_depth(metres)
+    # actor: float metres from the depth source, stored as quantize_depth(metres)
+    assert torch.equal(enc.scale_input(torch.from_numpy(metres)), torch.from_numpy(mm.astype(np.float32)))
+    # learner: the uint16 frames of a batch, turned into metres the way sac.batch_from_wire does it
+    learner_metres = torch.from_numpy(mm).to(torch.float32).mul_(np.float32(1e-3))
+    assert torch.equal(enc.scale_input(learner_metres), torch.from_numpy(mm.astype(np.float32)))
+    torch.testing.assert_close(learner_metres, torch.from_numpy(dequantize_depth(mm)))
+
+
+def test_raw_mm_changes_no_parameter_and_matters_only_without_the_input_layernorm():
+    stack = torch.from_numpy(dequantize_depth(quantize_depth(obs(SPEC24)[0].numpy())))  # metres on the mm grid
+    pos = obs(SPEC24)[1]
+    for variant in ("sesa", "sac_norm", "sac"):
+        metres, mm = seeded_networks(variant=variant), seeded_networks(variant=variant, input_scale="raw_mm")
+        assert fingerprint(metres) == fingerprint(mm)  # same tensors: only what the first layer reads differs
+        a, b = metres.policy(stack, pos)[0], mm.policy(stack, pos)[0]
+        if variant == "sac":  # 1000x larger inputs, no LayerNorm to take the scale out
+            assert (a - b).abs().max() > 10 * a.abs().max()
+        else:
+            torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4)

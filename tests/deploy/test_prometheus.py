@@ -10,6 +10,7 @@ import re
 import shutil
 import time
 
+from common import metrics as M
 from common.metrics import target_file_name
 from services.launcher import finish, prepare, running
 from tests.deploy.helpers import ROOT, dashboard_exprs, get_text, prometheus, promtool
@@ -36,7 +37,8 @@ def test_prometheus_finds_every_process_and_the_dashboard_has_data(tmp_path):
     (tmp_path / "deploy" / "prometheus").mkdir(parents=True)
     config = shutil.copy(ROOT / "deploy" / "prometheus" / "ray.yml", tmp_path / "deploy" / "prometheus")
     cfg = prepare("tiny", [f"run.dir={tmp_path / 'runs'}", f"replay.expert_dir={tmp_path / 'expert'}",
-                           "sim.image_size=32", "sim.depth_source=model", "train.total_env_steps=0"], resume=None)
+                           "sim.image_size=32", "sim.depth_source=model", "train.total_env_steps=0",
+                           "learner.log_every=5"], resume=None)  # the learning gauges within seconds
     sd_dir = tmp_path / "runs" / "prometheus"
     assert cfg.metrics.sd_dir == str(sd_dir)
     exprs = [e.replace("$__rate_interval", RATE_INTERVAL).replace("$run", "tiny") for e in dashboard_exprs()]
@@ -83,3 +85,29 @@ def test_every_dashboard_query_is_per_run():
             assert m.group(2) and 'run=~"$run"' in m.group(2), (m.group(0), e)
         for m in re.finditer(r"\b(sum|max|min|avg)\b\s*(by\s*\(([^)]*)\))?", e):
             assert m.group(3) and "run" in m.group(3).replace(" ", "").split(","), (m.group(0), e)
+
+
+def _defined_series() -> set[str]:
+    """Every series name common/metrics.py defines, as Prometheus exposes it (histograms: 3 series)."""
+    out = set()
+    for d in M.ALL:
+        out |= {d.name + s for s in ("_bucket", "_sum", "_count")} if d.kind == "histogram" else {d.name}
+    return out
+
+
+def test_every_dashboard_query_names_only_metrics_defined_in_common_metrics():
+    defined = _defined_series()
+    for e in dashboard_exprs():
+        for name in re.findall(r"\b(sesa_[a-z_]+)", e):
+            assert name in defined, (name, e)
+
+
+def test_the_learning_row_shows_every_learner_diagnostic():
+    dash = json.loads((ROOT / "deploy" / "grafana" / "dashboards" / "sesa.json").read_text())
+    rows = [i for i, p in enumerate(dash["panels"]) if p["type"] == "row"]
+    (start,) = [i for i in rows if dash["panels"][i]["title"] == "Learning"]
+    end = next((i for i in rows if i > start), len(dash["panels"]))
+    exprs = " ".join(t["expr"] for p in dash["panels"][start + 1:end] for t in p.get("targets", []))
+    for d in (M.LEARNER_LOSS, M.LEARNER_ALPHA, M.LEARNER_ENTROPY, M.LEARNER_Q, M.LEARNER_TD_ERROR,
+              M.LEARNER_GRAD_NORM, M.LEARNER_EXPERT_RATIO, M.EPISODES):
+        assert re.search(rf"\b{d.name}\b", exprs), d.name

@@ -1,8 +1,14 @@
 """`sesa compare`: several runs' evaluation curves on one PNG, one CSV row per run."""
 
 import csv
+import json
 import shutil
 from pathlib import Path
+
+import numpy as np
+import pytest
+import rliable.library as rly
+from rliable import metrics
 
 from services.cli import main
 
@@ -52,15 +58,26 @@ def test_compare_refuses_a_goal_that_is_not_a_success_rate(tmp_path, capsys):
 def test_compare_by_variant_gives_one_row_per_variant_over_its_seeds(tmp_path, capsys):
     runs = [_run(tmp_path, "sesa-s0", "sesa", [0.2, 0.9, 0.8, 0.9, 0.7, 0.8]),
             _run(tmp_path, "sesa-s1", "sesa", [0.0, 0.4, 0.6, 0.8, 1.0, 0.6, 0.9]),
+            _run(tmp_path, "sesa-s2", "sesa", [0.1, 0.3, 0.5]),
             _run(tmp_path, "sac-s0", "sac", [0.0, 0.1, 0.3, 0.2, 0.5, 0.4])]
-    assert main(["compare", *map(str, runs), "--by-variant", "--out", str(tmp_path / "cmp")]) == 0
+    (runs[2] / "final_eval.json").write_text(json.dumps({"suite": "standard", "episodes": 100, "success_rate": 0.55}))
+    assert main(["compare", *map(str, runs), "--by-variant", "--reps", "100", "--out", str(tmp_path / "cmp")]) == 0
     assert (tmp_path / "cmp.png").stat().st_size > 10_000
     with open(tmp_path / "cmp.csv", newline="") as f:
         rows = {r["variant"]: r for r in csv.DictReader(f)}
     sesa = rows["sesa, model depth"]
-    # reached 80% at evaluation 2 (2.0 min) and 4 (4.0 min); last five: 0.82 and 0.78
-    assert (sesa["runs"], sesa["reached_goal"], sesa["minutes_to_goal"]) == ("2", "2", "2.0 4.0")
-    assert (sesa["mean_best_success"], sesa["mean_last5_success"]) == ("0.95", "0.8")
-    assert (sesa["min_last5_success"], sesa["max_last5_success"]) == ("0.78", "0.82")
+    # reached 80% at evaluation 2 (2.0 min) and 4 (4.0 min), never in s2; last five: 0.82, 0.78, 0.3
+    assert (sesa["runs"], sesa["reached_goal"], sesa["minutes_to_goal"]) == ("3", "2", "2.0 4.0 -")
+    assert (sesa["min_last5_success"], sesa["max_last5_success"]) == ("0.3", "0.82")
+    # rliable's IQM of the final success rates (s0, s1: their last evaluation; s2: its final_eval.json)
+    np.random.seed(0)  # as compare seeds rliable (its resamples come from NumPy's global RNG)
+    point, ci = rly.get_interval_estimates({"sesa": np.array([[0.8], [0.9], [0.55]])},
+                                           lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_median(x),
+                                                               metrics.aggregate_mean(x)]), reps=100)
+    assert float(sesa["iqm_final_success"]) == pytest.approx(point["sesa"][0], abs=1e-4)
+    assert [float(sesa["iqm_final_success_lo"]), float(sesa["iqm_final_success_hi"])] == \
+        pytest.approx(ci["sesa"][:, 0], abs=1e-4)
+    assert sesa["final_from"] == "mixed"
     sac = rows["sac, model depth"]
     assert (sac["runs"], sac["reached_goal"], sac["minutes_to_goal"]) == ("1", "0", "-")
+    assert (sac["iqm_final_success"], sac["iqm_final_success_lo"], sac["final_from"]) == ("0.4", "0.4", "eval.csv")

@@ -7,11 +7,11 @@ from gymnasium.utils.env_checker import check_env
 
 import common.sim  # noqa: F401  (registers SesaNav-v0)
 from common.config import SimConfig
-from common.sim.env import NavEnv
+from common.sim.env import NavEnv, reward_bounds, step_reward
 from common.sim.layout import BLACK, BOX, MATTE, MIRROR, Layout, Obstacle
 from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M
 from common.sim.wrappers import DepthSource, OracleDepth, make_env
-from common.spec import DEPTH, LIDAR, POS, RGB, STACK, ROBOT_RADIUS_M, make_spec
+from common.spec import DEPTH, LIDAR, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, STACK, ROBOT_RADIUS_M, make_spec
 
 FORWARD = np.array([1.0, 0.0], np.float32)      # full speed ahead, no turn
 SPIN = np.array([-1.0, 1.0], np.float32)        # v = 0, full turn rate
@@ -154,6 +154,71 @@ def test_sparse_reward_by_default():
     env = NavEnv(SimConfig())
     env.reset(options={"layout": _empty(goal=(1.5, 0.0))})
     assert [env.step(FORWARD)[1] for _ in range(10)] == [0.0] * 10
+    env.close()
+
+
+def test_time_and_turn_penalties_per_step_of_a_scripted_episode():
+    cfg = SimConfig(shaping_step=-0.05, shaping_angular=-0.2, max_episode_steps=6, reward_collision=-7.0)
+    env = NavEnv(cfg, render_camera=False)
+    env.reset(options={"layout": _empty(goal=(-2.0, 0.0))})  # goal behind: no progress term anyway
+    script = [SPIN, np.array([-1.0, -0.5], np.float32), FORWARD, np.array([0.0, 0.25], np.float32), SPIN, FORWARD]
+    rewards, turns = [], []
+    for a in script:
+        obs, reward, terminated, truncated, _ = env.step(a)
+        rewards.append(reward)
+        turns.append(abs(float(obs[POS][3])) / MAX_ANGULAR_RPS)  # the executed |w| / w_max
+    assert truncated and not terminated  # a timeout: it now costs 6 x the time penalty and the turns
+    assert turns[0] == pytest.approx(1.0) and turns[1] == pytest.approx(0.5) and turns[2] == 0.0
+    assert rewards == pytest.approx([-0.05 - 0.2 * t for t in turns], abs=1e-6)  # pos is float32
+    env.close()
+
+    env = NavEnv(cfg, render_camera=False)  # the terminal step carries the dense terms too
+    env.reset(options={"layout": _box_ahead(MATTE, 0.4)})
+    while not (out := env.step(FORWARD))[2]:
+        assert out[1] == pytest.approx(-0.05, abs=1e-12)
+    assert out[4]["collision"] and out[1] == pytest.approx(-7.0 - 0.05, abs=1e-12)
+    env.close()
+
+
+def test_reward_bounds_are_the_configured_terms_extremes():
+    assert reward_bounds(SimConfig()) == (-100.0, 100.0)  # today's sparse reward
+    cfg = SimConfig(reward_goal=50.0, reward_collision=-70.0, shaping_progress=3.0, shaping_step=-0.05,
+                    shaping_angular=-0.2)
+    low, high = reward_bounds(cfg)
+    progress = 3.0 * MAX_LINEAR_MPS * cfg.control_period_s
+    assert low == pytest.approx(-70.0 - 0.05 - 0.2 - progress, abs=1e-8)
+    assert high == pytest.approx(50.0 - 0.05 + progress, abs=1e-8)
+    assert reward_bounds(SimConfig(shaping_angular=0.3, reward_goal=-1.0, reward_collision=-2.0)) == \
+        pytest.approx((-2.0, 0.3))  # a turn bonus raises the top; the terminal terms can both be below 0
+    # each term's extreme is reached by step_reward, and none passes the bounds
+    assert step_reward(cfg, -MAX_LINEAR_MPS * cfg.control_period_s, -MAX_ANGULAR_RPS, True, False) == \
+        pytest.approx(low, abs=1e-8)
+    assert step_reward(cfg, MAX_LINEAR_MPS * cfg.control_period_s, 0.0, False, True) == pytest.approx(high, abs=1e-8)
+    assert step_reward(cfg, 0.0, 3 * MAX_ANGULAR_RPS, False, False) == pytest.approx(-0.25)  # |w| / w_max <= 1
+
+
+def test_rewards_of_random_episodes_stay_within_the_bounds():
+    cfg = SimConfig(shaping_progress=5.0, shaping_step=-0.05, shaping_angular=-0.1, max_episode_steps=60,
+                    reward_collision=-7.0, reward_goal=9.0, min_start_goal_m=0.3, goal_radius_m=0.3)
+    low, high = reward_bounds(cfg)
+    env = NavEnv(cfg, render_camera=False)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    rewards, ends = [], set()
+    for _ in range(1500):
+        a = rng.uniform(-1, 1, 2).astype(np.float32)
+        if rng.random() < 0.7:  # mostly full speed, steering at the goal: progress near its bound, and goals
+            a = np.array([1.0, np.clip(obs[POS][1], -1.0, 1.0)], np.float32)
+        obs, reward, terminated, truncated, info = env.step(a)
+        rewards.append(reward)
+        if terminated or truncated:
+            ends.add("collision" if info["collision"] else "success" if info["success"] else "timeout")
+            obs, _ = env.reset()
+    rewards = np.array(rewards)
+    assert low <= rewards.min() and rewards.max() <= high
+    assert ends == {"collision", "success", "timeout"}  # all three kinds of last step were checked
+    dense = rewards[np.abs(rewards) < 1.5]  # non-terminal steps: the dense terms alone
+    assert dense.max() > -0.05 + 5.0 * MAX_LINEAR_MPS * 0.1 * 0.95  # straight at the goal, nearly the bound
     env.close()
 
 

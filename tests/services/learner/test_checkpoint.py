@@ -117,6 +117,19 @@ def test_an_incompatible_config_is_refused(tmp_path):
         C.restore_latest(tmp_path, make_state(variant="sac"))
     with pytest.raises(C.CheckpointError, match="hidden_1"):
         C.restore_latest(tmp_path, make_state(hidden_1=48))
+    # the ablation switches and the input scale are the network's too: refused by name, not by torch
+    for field, value in (("shared_encoder", False), ("cwsa", False), ("input_scale", "raw_mm")):
+        with pytest.raises(C.CheckpointError, match=f"learner.{field}="):
+            C.restore_latest(tmp_path, make_state(variant="sesa", **{field: value}))
+
+
+def test_a_checkpoint_older_than_a_field_holds_its_default(tmp_path):
+    C.save_checkpoint(tmp_path, make_state(variant="sesa"))
+    body = C.read_checkpoint(max(tmp_path.glob("ckpt-*.sesa")))
+    del body["config"]["cwsa"], body["config"]["input_scale"]  # as a checkpoint written before they existed
+    C.load_into(make_state(variant="sesa"), body)
+    with pytest.raises(C.CheckpointError, match="learner.cwsa=True"):
+        C.load_into(make_state(variant="sesa", cwsa=False), body)
 
 
 def test_the_payload_loads_without_unpickling_code(tmp_path):

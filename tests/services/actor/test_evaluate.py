@@ -1,0 +1,116 @@
+"""Evaluations on the held-out suites: the training-time rotation, the reported episodes, and
+`sesa eval` pairing two drivers episode for episode (renderer's depth: not a test of the depth model)."""
+
+import csv
+import dataclasses
+import json
+
+import pytest
+
+from common.config import ConfigError, load_config
+from common.sim.env import NavEnv
+from common.sim.wrappers import OracleDepth
+from common.spec import make_spec
+from common.stats import paired_difference, wilson
+from common.suites import ROTATION_START, episode_seed, get_suite
+from services.actor.evaluate_checkpoint import ReactivePolicy
+from services.actor.evaluator import EVAL_FIELDS, Evaluator, run_episode
+from services.actor.reactive import ReactiveController
+from services.actor.sensor_study import reactive_episode
+from services.cli import main
+from services.learner.checkpoint import save_checkpoint
+from services.learner.sac import make_learner_state
+
+CFG = load_config("tiny", ["sim.depth_source=oracle", "learner.device=cpu", "actor.eval_episodes=3",
+                           "actor.eval_every_steps=100"])
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    state = make_learner_state(make_spec(CFG.sim), dataclasses.replace(CFG.learner, variant="sesa"), seed=3)
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt"), state)
+
+
+def test_the_periodic_evaluation_rotates_and_a_suite_evaluation_reports(tmp_path):
+    path = tmp_path / "eval.csv"
+    ev = Evaluator(CFG, OracleDepth(), csv_path=path, policy=ReactivePolicy(CFG.reactive, CFG.sim))
+    try:
+        first, again = ev.evaluate(0), ev.evaluate(99)     # the same window: env step 99 // 100 = 0
+        second = ev.evaluate(250)                           # window 2
+        final = ev.evaluate(300, suite="standard", episodes=4)
+    finally:
+        ev.close()
+    assert ev.episodes(0) == [ROTATION_START, ROTATION_START + 1, ROTATION_START + 2]
+    assert ev.episodes(250) == [ROTATION_START + 6, ROTATION_START + 7, ROTATION_START + 8]
+    assert first["first_episode"] == ROTATION_START and second["first_episode"] == ROTATION_START + 6
+    assert {k: v for k, v in first.items() if k not in ("env_steps", "wall_s")} == \
+        {k: v for k, v in again.items() if k not in ("env_steps", "wall_s")}
+    assert (final["suite"], final["first_episode"], final["episodes"]) == ("standard", 0, 4)
+    rows = list(csv.DictReader(open(path)))
+    assert tuple(rows[0]) == EVAL_FIELDS and len(rows) == 4
+    for row, got in zip(rows, (first, again, second, final)):
+        k, n = round(float(row["success_rate"]) * int(row["episodes"])), int(row["episodes"])
+        assert (float(row["success_lo"]), float(row["success_hi"])) == pytest.approx(wilson(k, n))
+        assert float(row["success_lo"]) == pytest.approx(got["success_lo"])
+
+
+def test_another_suite_is_returned_not_logged_and_an_old_csv_keeps_its_columns(tmp_path):
+    path = tmp_path / "eval.csv"
+    old = ("env_steps", "updates", "weight_version", "mean_return", "success_rate")
+    path.write_text(",".join(old) + "\n1,2,3,4.0,0.5\n")  # a run started before the suites: resumed
+    cfg = load_config("tiny", ["sim.depth_source=oracle", "sim.arena_size_m=5", "sim.max_episode_steps=20"])
+    ev = Evaluator(cfg, OracleDepth(), csv_path=path, policy=ReactivePolicy(cfg.reactive, cfg.sim))
+    try:
+        hard = ev.evaluate(0, suite="hard", episodes=2)
+        ev.evaluate(0)
+        assert ev.envs["hard"].cfg.obstacles_min == 10 and ev.envs["standard"].cfg.obstacles_min == 2
+        with pytest.raises(ConfigError, match="suite 'nope'"):
+            ev.evaluate(0, suite="nope")
+    finally:
+        ev.close()
+    assert hard["suite"] == "hard" and hard["episodes"] == 2
+    lines = path.read_text().splitlines()
+    assert len(lines) == 3 and lines[0] == ",".join(old) and len(lines[2].split(",")) == len(old)
+
+
+def test_the_reactive_policy_drives_as_the_sensor_studys_controller():
+    env, depth = NavEnv(CFG.sim), OracleDepth()
+    try:
+        for i in range(3):
+            seed = episode_seed(get_suite("standard"), i)
+            a = run_episode(env, depth, ReactivePolicy(CFG.reactive, CFG.sim), CFG.sim.frame_stack, seed)
+            b = reactive_episode(env, ReactiveController(CFG.reactive, CFG.sim), "camera-oracle", depth, seed)
+            assert {k: a[k] for k in b} == b
+    finally:
+        env.close()
+
+
+def test_sesa_eval_pairs_two_drivers_on_the_same_episodes(checkpoint, tmp_path, capsys):
+    out = tmp_path / "episodes.csv"
+    args = ["eval", "--driver", "reactive", "--against", str(checkpoint), "--episodes", "4", "--out", str(out),
+            "--preset", "tiny", "sim.depth_source=oracle"]
+    assert main(args) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["driver"] == "reactive:camera-oracle" and res["against"]["driver"] == f"checkpoint:{checkpoint}"
+    assert (res["suite"], res["episodes"], res["first_episode"]) == ("standard", 4, 0)
+    rows = list(csv.DictReader(open(out)))
+    by = {d: [r for r in rows if r["driver"] == d] for d in (res["driver"], res["against"]["driver"])}
+    assert [r["seed"] for r in by[res["driver"]]] == [r["seed"] for r in by[res["against"]["driver"]]] == \
+        [str(episode_seed(get_suite("standard"), i)) for i in range(4)]
+    wins = {d: [r["success"] == "True" for r in rs] for d, rs in by.items()}
+    for summary in (res, res["against"]):
+        ok = wins[summary["driver"]]
+        assert summary["success_rate"] == sum(ok) / 4
+        assert (summary["success_lo"], summary["success_hi"]) == pytest.approx(wilson(sum(ok), 4))
+        assert summary["success_rate"] + summary["collision_rate"] + summary["timeout_rate"] == pytest.approx(1.0)
+    assert any(wins[res["driver"]])  # the reactive controller reaches goals in these small arenas
+    assert res["paired"] == paired_difference(wins[res["driver"]], wins[res["against"]["driver"]])
+    assert "step" in res["against"] and "step" not in res
+
+
+def test_sesa_eval_refuses_a_suite_that_does_not_fit_and_bad_counts(checkpoint, capsys):
+    base = ["--checkpoint", str(checkpoint), "--preset", "tiny", "sim.depth_source=oracle"]
+    assert main(["eval", "--suite", "hard", *base]) == 1
+    assert "suite 'hard' does not fit" in capsys.readouterr().err
+    assert main(["eval", "--episodes", "0", *base]) == 1
+    assert "episodes=0" in capsys.readouterr().err

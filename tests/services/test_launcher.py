@@ -1,0 +1,47 @@
+"""The launcher's progress bar and stop requests, without starting a run."""
+
+import signal
+import time
+
+import pytest
+
+from common.config import load_config
+from services.launcher import Progress, Stop
+
+STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250}
+
+
+@pytest.mark.parametrize("limits,by_time,total", [
+    (["train.total_env_steps=5000", "train.max_minutes=0"], False, 5000),
+    (["train.total_env_steps=0", "train.max_minutes=2"], True, 120),
+    (["train.total_env_steps=5000", "train.max_minutes=2"], False, 5000),
+    (["train.total_env_steps=0", "train.max_minutes=0"], False, None),
+])
+def test_the_bar_counts_toward_the_limit_and_moves_while_evaluating(limits, by_time, total):
+    cfg = load_config("tiny", limits)
+    progress = Progress(cfg, before=1000, t0=time.monotonic() - 30)
+    try:
+        assert progress.by_time == by_time and progress.bar.total == total
+        progress.update(STATS, evaluating=True, last_success=0.5)
+        shown = str(progress.bar)
+        if by_time:  # elapsed / limit, with an ETA, and the env steps beside it
+            assert progress.bar.n == pytest.approx(30, abs=2) and "/120 s" in shown and "steps=1200" in shown
+        else:
+            assert progress.bar.n == 1200
+        assert "eval=running" in shown and "updates=300" in shown
+        assert ("time_left" in shown) == (total == 5000 and "train.max_minutes=2" in limits)
+        progress.update(STATS, evaluating=False, last_success=0.5)
+        assert "eval=running" not in str(progress.bar)
+    finally:
+        progress.bar.close()
+
+
+def test_the_first_signal_asks_to_stop_and_the_second_is_counted(capsys):
+    with Stop().installed() as stop:
+        assert signal.getsignal(signal.SIGINT) is stop and signal.getsignal(signal.SIGTERM) is stop
+        signal.raise_signal(signal.SIGINT)
+        assert stop.count == 1 and stop.event.is_set()
+        signal.raise_signal(signal.SIGTERM)
+        assert stop.count == 2
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back as it was
+    assert "stopping (SIGINT)" in capsys.readouterr().err
