@@ -25,6 +25,16 @@ class ConfigError(ValueError):
     """A configuration value is unknown, mistyped or out of range; the message names the field."""
 
 
+# One segment of a Zenoh key expression (run names, actor ids): what common.transport builds keys from.
+KEY_SEGMENT = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+
+
+def check_segment(name: str, what: str) -> str:
+    if not KEY_SEGMENT.match(name):
+        raise ConfigError(f"{what} {name!r} must be 1-64 characters of letters, digits, '_', '-', '.'")
+    return name
+
+
 def opt(default: Any, help: str, *, lo: float | None = None, hi: float | None = None,
         choices: tuple | None = None) -> Any:
     """A config field with its help text and allowed values (checked by `validate`)."""
@@ -41,8 +51,7 @@ class RunConfig:
     seed: int = opt(0, "master seed; every component derives its own seed from it", lo=0, hi=2**31 - 1)
 
     def check(self) -> None:
-        from common.transport import check_segment  # the run name becomes a Zenoh key segment
-        check_segment(self.name, "run.name")
+        check_segment(self.name, "run.name")  # the run name becomes a Zenoh key segment
 
 
 @dataclass

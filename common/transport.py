@@ -19,9 +19,8 @@ from pathlib import Path
 
 import zenoh
 
-from common.config import ConfigError, TransportConfig
+from common.config import KEY_SEGMENT, ConfigError, TransportConfig, check_segment  # noqa: F401 (key names)
 
-KEY_SEGMENT = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 
 def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
@@ -167,12 +166,6 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket() as s:
         s.bind((host, 0))
         return s.getsockname()[1]
-
-
-def check_segment(name: str, what: str) -> str:
-    if not KEY_SEGMENT.match(name):
-        raise ConfigError(f"{what} {name!r} must be 1-64 characters of letters, digits, '_', '-', '.'")
-    return name
 
 
 @dataclass(frozen=True)
