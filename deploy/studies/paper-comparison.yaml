@@ -1,0 +1,14 @@
+# The paper's comparison (SESA-SAC against its two SAC baselines) on the default preset, defined by
+# env steps: every run trains to 100,000 env steps at the preset's fixed update-to-data ratio
+# (replay.samples_per_insert), never by minutes, so a run's curve does not depend on the machine.
+# `sesa study run deploy/studies/paper-comparison.yaml` (or `make study`) runs the 15 runs one after
+# another and resumes where it stopped; results: docs/studies/paper-comparison/.
+name: paper-comparison
+preset: default
+env_steps: 100000
+seeds: [0, 1, 2, 3, 4]
+overrides: []            # section.key=value, applied to every run
+variants:                # name -> its section.key=value overrides; run names are <variant>-s<seed>
+  sesa: [learner.variant=sesa]
+  sac_norm: [learner.variant=sac_norm]
+  sac: [learner.variant=sac]

@@ -1,0 +1,458 @@
+"""Studies (`sesa study`): comparisons whose runs are defined by env steps, run one after another,
+resumable across sittings, aggregated over seeds with rliable.
+
+A study file (deploy/studies/NAME.yaml) names a preset, a budget of env steps per run, seeds, and
+variants, each a list of `section.key=value` overrides (`overrides` apply to every run). Run
+(variant, seed) trains `runs/studies/<study>/<variant>-s<seed>` with `sesa train`, seeded by
+run.seed, on the expert episodes of its seed (`data/expert-<preset>-s<seed>`), until the budget
+(train.total_env_steps; train.max_minutes=0: never by minutes). The learner's updates per env step
+are held by the replay's rate limiter (replay.samples_per_insert), so a study refuses a preset
+without one: its curves would depend on the machine's speed.
+
+`sesa study run FILE` runs the plan in order: a run with no config.yaml starts fresh, one with it
+that is not finished is resumed (`sesa train --resume DIR`), a finished one (final_eval.json, and
+progress.json at the budget) is skipped. One trained to its budget without final_eval.json (a second
+Ctrl-C skipped the final evaluation) gets it from its newest checkpoint with `sesa eval --suite
+standard`, on the launcher's episodes. Each run is a subprocess, so a crash of one is reported and
+the study goes on. Ctrl-C in the terminal reaches the run too: it stops cleanly (checkpoint,
+snapshot) and the study stops after it; a SIGINT to the study's process alone lets the run in
+progress finish first; SIGTERM is passed on to the run. Each finished run's results are copied to
+`docs/studies/<study>/<run>/`; `sesa study report NAME` rebuilds the study's runs.csv, summary.json
+and figures from those copies alone.
+
+This module sits above the launcher: nothing below imports it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from common.config import Config, ConfigError, check_segment, load_config, parse_override, preset_path, to_dict
+from common.durable import atomic_write_bytes
+from services.launcher import TRANSPORT_FILES
+from services.plots import (CONFIDENCE, FINAL_EVAL, REPS, curve_estimates, final_estimates, improvement,
+                            plot_aggregate, profiles, read_csv_rows, read_final_eval, write_csv)
+
+RUNS_ROOT = Path("runs/studies")  # relative to the working directory, as runs/ and data/ are
+DOCS_ROOT = Path("docs/studies")
+STUDY_JSON = "study.json"  # the study's definition beside its results: what `report` reads
+KEYS = ("name", "preset", "env_steps", "seeds", "overrides", "variants")
+# Set by the study for every run (its identity and its budget): a study file may not override them.
+RESERVED = ("run.dir", "run.name", "run.seed", "replay.expert_dir", "train.total_env_steps", "train.max_minutes")
+# What a resumed run's saved config may differ in from the study's: paths the launcher made absolute,
+# and the budget (raising env_steps extends a study).
+PATH_KEYS = ("run.dir", "replay.expert_dir", "replay.snapshot_dir", "learner.checkpoint_dir", "metrics.sd_dir",
+             *(f"transport.{k}" for k in TRANSPORT_FILES))
+RESUMABLE_KEYS = (*PATH_KEYS, "train.total_env_steps", "train.max_minutes")
+COPIED = ("config.yaml", "eval.csv", "progress.json", FINAL_EVAL)  # and the run's PNG curves
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    preset: str
+    env_steps: int
+    seeds: tuple[int, ...]
+    variants: dict[str, tuple[str, ...]]
+    overrides: tuple[str, ...] = ()
+    source: str = "study"  # where it was read from, for messages
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "preset": self.preset, "env_steps": self.env_steps, "seeds": list(self.seeds),
+                "overrides": list(self.overrides), "variants": {k: list(v) for k, v in self.variants.items()}}
+
+    def run_name(self, variant: str, seed: int) -> str:
+        return f"{variant}-s{seed}"
+
+
+def _overrides(value, where: str) -> tuple[str, ...]:
+    """A list of `section.key=value` strings, none of the keys the study sets itself."""
+    if value is None:
+        return ()
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"{where}: expected a list of section.key=value strings, got {value!r}")
+    for text in value:
+        key, _ = parse_override(text)
+        if key in RESERVED:
+            raise ConfigError(f"{where}: {key} is set by the study for every run ({', '.join(RESERVED)}); "
+                              "remove it")
+    return tuple(value)
+
+
+def study_from_dict(data, source: str) -> Study:
+    """A Study from a study file's mapping; every field checked, the error names it."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: top level must be a mapping with {', '.join(KEYS)}")
+    if unknown := sorted(set(data) - set(KEYS)):
+        raise ConfigError(f"{source}: unknown key '{unknown[0]}'; known keys: {', '.join(KEYS)}")
+    if missing := [k for k in KEYS if k != "overrides" and k not in data]:
+        raise ConfigError(f"{source}: missing key '{missing[0]}'")
+    name, preset, steps, seeds, variants = (data[k] for k in ("name", "preset", "env_steps", "seeds", "variants"))
+    if not isinstance(name, str):
+        raise ConfigError(f"{source}: name: expected a string, got {name!r}")
+    check_segment(name, f"{source}: name")  # a directory name under runs/studies and docs/studies
+    if not isinstance(preset, str) or not preset:
+        raise ConfigError(f"{source}: preset: expected a preset name or .yaml path, got {preset!r}")
+    preset_path(preset)  # an unknown preset fails here, naming the known ones
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+        raise ConfigError(f"{source}: env_steps: expected a positive number of env steps per run, got {steps!r}")
+    ok_seed = [isinstance(s, int) and not isinstance(s, bool) and 0 <= s < 2**31 for s in seeds] \
+        if isinstance(seeds, list) else []
+    if not ok_seed or not all(ok_seed) or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"{source}: seeds: expected a non-empty list of distinct seeds in [0, 2**31), got {seeds!r}")
+    if not isinstance(variants, dict) or not variants:
+        raise ConfigError(f"{source}: variants: expected a mapping of variant name -> list of overrides")
+    for v in variants:
+        check_segment(str(v), f"{source}: variant name")
+    return Study(name, preset, steps, tuple(seeds),
+                 {str(v): _overrides(o, f"{source}: variants.{v}") for v, o in variants.items()},
+                 _overrides(data.get("overrides"), f"{source}: overrides"), source)
+
+
+def load_study(path: str | Path) -> Study:
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise ConfigError(f"study file {path}: {e.strerror or e}") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"study file {path}: not valid YAML ({e})") from None
+    return study_from_dict(data, str(path))
+
+
+@dataclass(frozen=True)
+class Planned:
+    """One run of the plan: who it is, its `sesa train` overrides, what is on disk and what to do."""
+    variant: str
+    seed: int
+    dir: Path
+    overrides: tuple[str, ...]
+    state: str   # new | partial | trained (budget reached, no final evaluation) | finished
+    action: str  # start | resume | evaluate (the final evaluation of its checkpoint alone) | skip
+    checkpoint: Path | None = None  # the newest checkpoint, which `evaluate` evaluates
+
+    @property
+    def name(self) -> str:
+        return self.dir.name
+
+
+def run_overrides(study: Study, variant: str, seed: int, runs_root: Path = RUNS_ROOT) -> tuple[str, ...]:
+    """Everything `sesa train` is told for run (variant, seed); the variant's own overrides last."""
+    expert = f"data/expert-{Path(study.preset).stem}-s{seed}"  # expert episodes depend on the seed (run.seed)
+    return (f"run.dir={runs_root / study.name}", f"run.name={study.run_name(variant, seed)}", f"run.seed={seed}",
+            f"replay.expert_dir={expert}", f"train.total_env_steps={study.env_steps}", "train.max_minutes=0",
+            *study.overrides, *study.variants[variant])
+
+
+def _progress(run_dir: Path) -> dict:
+    """progress.json as the launcher leaves it at every stop; {} when there is none (yet) or it is unreadable."""
+    try:
+        data = json.loads((run_dir / "progress.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def run_state(run_dir: Path, budget: int) -> str:
+    """new: no config.yaml; finished: final_eval.json and progress.json at the budget; trained: at the budget
+    without a final evaluation (a second Ctrl-C skipped it, or a launcher before it wrote one); else partial."""
+    if not (run_dir / "config.yaml").exists():
+        return "new"
+    if int(_progress(run_dir).get("env_steps", 0)) < budget:
+        return "partial"
+    return "finished" if read_final_eval(run_dir) else "trained"
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def _differences(saved: Config, planned: Config) -> list[str]:
+    a, b = _flat(to_dict(saved)), _flat(to_dict(planned))
+    return [f"{k} (saved {a[k]!r}, study {b[k]!r})" for k in a if k not in RESUMABLE_KEYS and a[k] != b.get(k)]
+
+
+def _check_config(cfg: Config, where: str) -> None:
+    if cfg.replay.samples_per_insert <= 0:
+        raise ConfigError(f"{where}: replay.samples_per_insert={cfg.replay.samples_per_insert} (no rate limit): "
+                          "the learner's updates per env step would depend on the machine's speed; a study "
+                          "needs a fixed ratio (set it in the preset or the study's overrides)")
+
+
+def plan(study: Study, runs_root: Path = RUNS_ROOT, only: list[str] | None = None,
+         docs_root: Path = DOCS_ROOT) -> list[Planned]:
+    """Every run of the study in order, each config validated and each run directory on disk classified,
+    before anything starts; a ConfigError names the run at fault. Seed by seed, every variant of a seed
+    before the next seed: a study stopped half way still compares all its variants on the same seeds.
+    A run whose results are in the docs (committed by an earlier sitting, perhaps on another machine, its
+    run directory long gone) is finished: what a study keeps across machines is docs/studies/."""
+    if only and (unknown := [v for v in only if v not in study.variants]):
+        raise ConfigError(f"--only {unknown[0]}: not a variant of {study.name}; variants: {', '.join(study.variants)}")
+    runs = []
+    for seed in study.seeds:
+        for variant in study.variants:
+            where = f"{study.source}: variant {variant}, seed {seed}"
+            overrides = run_overrides(study, variant, seed, runs_root)
+            try:
+                cfg = load_config(study.preset, list(overrides))
+            except ConfigError as e:
+                raise ConfigError(f"{where}: {e}") from None
+            _check_config(cfg, where)
+            d = runs_root / study.name / study.run_name(variant, seed)
+            state = run_state(d, study.env_steps)
+            if state == "new" and run_state(docs_root / study.name / study.run_name(variant, seed),
+                                            study.env_steps) == "finished":
+                state, d = "finished", docs_root / study.name / study.run_name(variant, seed)
+            if state != "new":  # a run resumed from its saved config must still be the study's run
+                try:
+                    saved = load_config(d / "config.yaml")
+                except ConfigError as e:
+                    raise ConfigError(f"{d / 'config.yaml'}: {e}") from None
+                if diff := _differences(saved, cfg):
+                    raise ConfigError(f"{d} was started with another config than the study's now: {diff[0]}"
+                                      f"{f' and {len(diff) - 1} more' if len(diff) > 1 else ''}; restore the "
+                                      "study file or move the run directory away")
+            if not only or variant in only:
+                ckpt = _latest_checkpoint(d, saved) if state == "trained" else None
+                # trained without its checkpoint (none kept): a resume ends in the launcher's final evaluation
+                action = {"new": "start", "partial": "resume", "trained": "evaluate" if ckpt else "resume",
+                          "finished": "skip"}[state]
+                runs.append(Planned(variant, seed, d, overrides, state, action, ckpt))
+    return runs
+
+
+def _latest_checkpoint(run_dir: Path, saved: Config) -> Path | None:
+    from services.learner.checkpoint import list_checkpoints
+
+    # the saved config's directory is absolute (the launcher resolved it): the run's own if the tree moved
+    for d in (Path(saved.learner.checkpoint_dir or run_dir / "learner"), run_dir / "learner"):
+        if found := list_checkpoints(d):
+            return found[0]
+    return None
+
+
+def command(study: Study, run: Planned) -> list[str]:
+    """The run's `sesa train` (or, to evaluate, `sesa eval`) as a subprocess of this interpreter."""
+    sesa = [sys.executable, "-m", "services.cli"]
+    train = [*sesa, "train"]
+    if run.action == "evaluate":  # the episodes of the launcher's final evaluation: the standard suite's first N
+        episodes = load_config(run.dir / "config.yaml").actor.final_eval_episodes
+        return [*sesa, "eval", "--checkpoint", str(run.checkpoint), "--suite", "standard",
+                "--episodes", str(episodes), "--preset", str(run.dir / "config.yaml")]
+    if run.action == "start":
+        return [*train, "--preset", study.preset, *run.overrides]
+    # the saved config holds the rest; the budget again, so a study whose env_steps grew extends its runs
+    return [*train, "--resume", str(run.dir), f"train.total_env_steps={study.env_steps}", "train.max_minutes=0"]
+
+
+class _Stopper:
+    """SIGINT / SIGTERM while a study runs: noted, so the study stops after the run in progress and no
+    bookkeeping is cut short. A terminal's Ctrl-C reaches the run itself; a SIGTERM is passed on to it."""
+
+    def __init__(self):
+        self.signal: int | None = None
+        self.child: subprocess.Popen | None = None
+
+    def __call__(self, signum, frame) -> None:
+        if signum == signal.SIGTERM and self.child is not None and self.child.poll() is None:
+            self.child.send_signal(signal.SIGTERM)
+        if self.signal is None:
+            tqdm.write(f"study: {signal.Signals(signum).name}, stopping after the run in progress")
+        self.signal = signum
+
+    def run(self, cmd: list[str], capture: bool = False) -> tuple[int, str]:
+        """The command's exit code, and its stdout when `capture` (else it goes to ours)."""
+        self.child = subprocess.Popen(cmd, stdout=subprocess.PIPE if capture else None, text=True)
+        try:
+            out, _ = self.child.communicate()  # our handlers do not raise, so the wait is never cut short
+            return self.child.returncode, out or ""
+        finally:
+            self.child = None
+
+    @contextlib.contextmanager
+    def installed(self):
+        if threading.current_thread() is not threading.main_thread():
+            yield self  # only the main thread can take signals
+            return
+        previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield self
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+
+
+def collect(run_dir: Path, dest: Path) -> Path:
+    """A finished run's results into the docs: config, eval curve CSV, progress, final evaluation, PNGs."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in [*(run_dir / n for n in COPIED), *sorted(run_dir.glob("*.png"))]:
+        if f.exists():
+            shutil.copy2(f, dest / f.name)
+    return dest
+
+
+def _check_reps(reps: int | None) -> None:
+    if reps is not None and reps < 1:
+        raise ValueError(f"--reps {reps}: at least 1 bootstrap replication")
+
+
+def _write_json(path: Path, data: dict) -> None:
+    atomic_write_bytes(path, (json.dumps(data, indent=1) + "\n").encode())
+
+
+def _write_final_eval(run: Planned, eval_stdout: str) -> None:
+    """final_eval.json of a run trained to its budget, from `sesa eval`'s JSON line of its last checkpoint:
+    the launcher's keys (suite, episodes, rates with Wilson bounds, SPL, ...), env steps and updates."""
+    row = json.loads(eval_stdout.strip().splitlines()[-1])
+    progress = _progress(run.dir)
+    _write_json(run.dir / FINAL_EVAL, {**row, "env_steps": progress.get("env_steps"), "updates": row.get("step"),
+                                       "evaluated_by": "sesa study, from the checkpoint"})
+
+
+def run_study(study: Study, only: list[str] | None = None, dry_run: bool = False, runs_root: Path = RUNS_ROOT,
+              docs_root: Path = DOCS_ROOT, reps: int | None = None) -> dict:
+    """Run the study's plan one run at a time (each run wants the machine); returns what happened to each
+    run and the report. `dry_run`: the plan and its commands only."""
+    _check_reps(reps)
+    runs = plan(study, runs_root, only, docs_root)
+    if dry_run:
+        for r in runs:
+            print(f"{r.action:6s} {r.name} ({r.state})" + ("" if r.action == "skip" else
+                                                           f": {shlex.join(command(study, r))}"))
+        return {"study": study.name, "plan": [{"run": r.name, "state": r.state, "action": r.action} for r in runs]}
+    docs = docs_root / study.name
+    docs.mkdir(parents=True, exist_ok=True)
+    _write_json(docs / STUDY_JSON, study.to_dict())
+    done, stopper, summary = [], _Stopper(), None
+    with stopper.installed(), tqdm(total=len(runs), unit="run", desc=f"study {study.name}") as bar:
+        for i, r in enumerate(runs, 1):
+            if stopper.signal is not None:
+                done.append({"run": r.name, "action": r.action, "outcome": "not started (stopped)"})
+                continue
+            rc = None
+            if r.action != "skip":
+                cmd = command(study, r)
+                bar.write(f"study {study.name} [{i}/{len(runs)}] {r.action} {r.name}: {shlex.join(cmd)}")
+                rc, out = stopper.run(cmd, capture=r.action == "evaluate")
+                if r.action == "evaluate" and rc == 0:
+                    try:
+                        _write_final_eval(r, out)
+                    except (ValueError, IndexError) as e:  # rc 0 but no JSON line: the run stays `trained`
+                        bar.write(f"study {study.name}: {r.name}: `sesa eval` gave no result ({e})")
+            state = run_state(r.dir, study.env_steps)
+            if state == "finished" and r.dir != docs / r.name:
+                collect(r.dir, docs / r.name)
+                summary = None  # the report is behind the docs
+            outcome = state if rc in (None, 0) else f"failed (exit {rc}), {state}"
+            if rc is not None and rc != 0:
+                bar.write(f"study {study.name}: {r.name} failed (exit {rc}); going on with the next run")
+            done.append({"run": r.name, "action": r.action, "rc": rc, "outcome": outcome})
+            bar.update(1)
+            if r.action != "skip":  # the tables are current at any stop
+                summary = report(study.name, docs_root, reps)
+        summary = summary or report(study.name, docs_root, reps)
+    return {"study": study.name, "runs": done, "stopped": stopper.signal is not None,
+            "finished": sum(d["outcome"] == "finished" for d in done), "planned": len(runs),
+            "report": {k: summary[k] for k in ("runs_csv", "summary_json", "figures")}}
+
+
+# runs.csv: identity and budget first, then what the run reached, then its final evaluation (the
+# launcher's keys -> columns). Identity, budget, status, suite and episodes are the same however a study
+# was stopped and resumed; env steps past the budget, updates, evaluations and every learned figure are
+# not: the actors are asynchronous, and the launcher stops at its first poll past the budget.
+FINAL_COLUMNS = {"suite": "final_suite", "episodes": "final_episodes",
+                 "success_rate": "final_success", "success_lo": "final_success_lo", "success_hi": "final_success_hi",
+                 "collision_rate": "final_collision", "collision_lo": "final_collision_lo",
+                 "collision_hi": "final_collision_hi", "timeout_rate": "final_timeout", "timeout_lo": "final_timeout_lo",
+                 "timeout_hi": "final_timeout_hi", "spl": "final_spl", "mean_return": "final_return",
+                 "mean_path_length_m": "final_path_length_m"}
+
+
+def _run_row(study: Study, variant: str, seed: int, d: Path) -> dict:
+    """One row of runs.csv, every column present (blank where a run has no value), so the table's
+    columns do not depend on which runs are done."""
+    row = {"variant": variant, "seed": seed, "run": d.name, "preset": study.preset, "budget": study.env_steps,
+           "status": "missing", "env_steps": None, "updates": None, "evaluations": None,
+           **dict.fromkeys(FINAL_COLUMNS.values())}
+    if not (d / "config.yaml").exists():
+        return row
+    progress, final = _progress(d), read_final_eval(d)
+    evals = read_csv_rows(d / "eval.csv") if (d / "eval.csv").exists() else []
+    finished = final is not None and int(progress.get("env_steps", 0)) >= study.env_steps
+    row.update(status="finished" if finished else "incomplete", env_steps=progress.get("env_steps"),
+               updates=progress.get("updates"), evaluations=len(evals))
+    row.update({col: (final or {}).get(key) for key, col in FINAL_COLUMNS.items()})
+    return row
+
+
+def _eval_every(d: Path) -> int | None:
+    try:
+        return load_config(d / "config.yaml").actor.eval_every_steps
+    except (ConfigError, OSError):
+        return None
+
+
+def _curves(study: Study, docs: Path, finished: list[dict]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Each variant's eval success curves at common env-step points (multiples of the evaluation interval,
+    and the budget): a run's evaluations land a few steps past each (the actors are asynchronous), and
+    interpolation between them puts every seed on the same points."""
+    every = min((e for r in finished if (e := _eval_every(docs / r["run"]))), default=study.env_steps)
+    grid = [*range(every, study.env_steps, every), study.env_steps]
+    curves: dict[str, list[np.ndarray]] = {}
+    for r in finished:
+        ev = read_csv_rows(docs / r["run"] / "eval.csv") if (docs / r["run"] / "eval.csv").exists() else []
+        if ev:
+            curves.setdefault(r["variant"], []).append(
+                np.interp(grid, [e["env_steps"] for e in ev], [e["success_rate"] for e in ev]))
+    return np.array(grid, dtype=float), {v: np.array(c) for v, c in curves.items()}
+
+
+def report(name: str, docs_root: Path = DOCS_ROOT, reps: int | None = None) -> dict:
+    """The study's table and rliable aggregate from docs/studies/<name> alone (no run directories):
+    runs.csv (one row per planned run), summary.json (IQM/median/mean of final success with 95%
+    stratified-bootstrap intervals per variant, probability of improvement for each pair, performance
+    profile, eval curves by variant), and their figures. `reps`: bootstrap replications (default REPS)."""
+    _check_reps(reps)
+    docs = docs_root / name
+    try:
+        study = study_from_dict(json.loads((docs / STUDY_JSON).read_text()), str(docs / STUDY_JSON))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{docs}: no {STUDY_JSON} (has `sesa study run` run this study?)") from None
+    rows = [_run_row(study, v, s, docs / study.run_name(v, s)) for v in study.variants for s in study.seeds]
+    write_csv(docs / "runs.csv", rows)
+    finished = [r for r in rows if r["status"] == "finished"]
+    scores = {v: np.array([float(r["final_success"]) for r in finished if r["variant"] == v])
+              for v in study.variants if any(r["variant"] == v for r in finished)}
+    n = {k: reps or default for k, default in REPS.items()}
+    summary = {"study": study.to_dict(),
+               "score": "final success rate: success_rate of each run's final_eval.json",
+               "bootstrap": {"method": "rliable stratified bootstrap, percentile intervals", "confidence": CONFIDENCE,
+                             "reps": n, "seed": 0},
+               "runs": {v: {"planned": len(study.seeds), "finished": len(scores.get(v, ()))} for v in study.variants}}
+    if scores:
+        grid, curves = _curves(study, docs, finished)
+        summary.update(final=final_estimates(scores, n["final"]),
+                       probability_of_improvement=improvement(scores, n["pairs"]),
+                       performance_profile=profiles(scores, n["profile"]),
+                       curves={"env_steps": grid.astype(int).tolist(),
+                               "variants": curve_estimates(curves, n["curve"])})
+    figures = [str(p) for p in plot_aggregate(summary, docs)]
+    _write_json(docs / "summary.json", summary)
+    return {**summary, "runs_csv": str(docs / "runs.csv"), "summary_json": str(docs / "summary.json"),
+            "figures": figures}
