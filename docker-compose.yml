@@ -77,6 +77,7 @@ services:
         condition: service_healthy
     volumes:
       - checkpoints:/checkpoints
+      - runs:/runs  # learner.csv and the TensorBoard event files (tb/learner)
     healthcheck: *metrics-up
 
   actor-0: &actor

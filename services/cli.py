@@ -57,7 +57,7 @@ def _cmd_collect_expert(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_train(args: argparse.Namespace, cfg: Config) -> int:
-    from services.launcher import prepare, train
+    from services.run.launcher import prepare, train
 
     cfg = prepare(args.preset, args.overrides, args.resume)
     print(json.dumps(train(cfg)))
@@ -104,14 +104,14 @@ def _cmd_sensors(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_bench_env(args: argparse.Namespace, cfg: Config) -> int:
-    from common.sim.bench import run_env_bench
+    from services.bench.env import run_env_bench
 
     print(json.dumps(run_env_bench(cfg.sim, steps=args.steps, repeats=args.repeats)))
     return 0
 
 
 def _cmd_bench_collect(args: argparse.Namespace, cfg: Config) -> int:
-    from services.actor.bench import check_collect_bench, run_collect_bench
+    from services.bench.collect import check_collect_bench, run_collect_bench
 
     try:
         check_collect_bench(cfg, args.seconds)
@@ -123,7 +123,7 @@ def _cmd_bench_collect(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_bench_replay(args: argparse.Namespace, cfg: Config) -> int:
-    from services.replay.bench import run_replay_bench
+    from services.bench.replay import run_replay_bench
 
     print(json.dumps(run_replay_bench(cfg, batch=cfg.learner.batch_size, repeats=args.repeats,
                                       seconds=args.seconds)))
@@ -131,7 +131,7 @@ def _cmd_bench_replay(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_bench_learner(args: argparse.Namespace, cfg: Config) -> int:
-    from services.learner.bench import format_bench, profile_update, run_learner_bench
+    from services.bench.learner import format_bench, profile_update, run_learner_bench
 
     if args.profile:
         variant, _, mode = args.profile.partition(":")
@@ -145,8 +145,8 @@ def _cmd_bench_learner(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_bench_fuzz(args: argparse.Namespace, cfg: Config) -> int:
-    from services.fuzz import KINDS, run_fuzz_bench
-    from services.launcher import prepare
+    from services.bench.fuzz import KINDS, run_fuzz_bench
+    from services.run.launcher import prepare
 
     kinds = [k for k in args.kinds.split(",") if k]
     if unknown := set(kinds) - set(KINDS):
@@ -157,13 +157,13 @@ def _cmd_bench_fuzz(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_bench_stall(args: argparse.Namespace, cfg: Config) -> int:
-    from services.stall_bench import run_stall_bench
+    from services.bench.stall import run_stall_bench
     print(json.dumps(run_stall_bench(args.rounds, args.messages, args.rate, args.stall_s, args.hogs)))
     return 0
 
 
 def _cmd_bench_depth(args: argparse.Namespace, cfg: Config) -> int:
-    from services.depth.bench import format_bench, run_depth_bench
+    from services.bench.depth import format_bench, run_depth_bench
 
     res = run_depth_bench(cfg, clients=tuple(int(c) for c in args.clients.split(",")), seconds=args.seconds,
                           inflight=args.inflight, frames=args.frames, image_size=args.image_size, log=print)
@@ -324,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_bench_replay)
 
-    from services.learner.bench import MODES, VARIANTS
+    from services.bench.learner import MODES, VARIANTS
 
     p = bsub.add_parser("learner", help="updates/s per variant, fp32 vs bf16, with the time split by stage")
     p.add_argument("--updates", type=int, default=6, help="updates per measurement")
@@ -346,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_bench_depth)
 
-    from services.fuzz import KINDS
+    from services.bench.fuzz import KINDS
 
     p = bsub.add_parser("fuzz", help="env steps/s of a run under a flood of bad messages against clean "
                         "windows in between, per endpoint and all at once, with the extra CPU per process")

@@ -42,9 +42,9 @@ from tqdm import tqdm
 
 from common.config import Config, ConfigError, check_segment, load_config, parse_override, preset_path, to_dict
 from common.durable import atomic_write_bytes
-from services.launcher import TRANSPORT_FILES
 from services.plots import (CONFIDENCE, FINAL_EVAL, REPS, curve_estimates, final_estimates, improvement,
                             plot_aggregate, profiles, read_csv_rows, read_final_eval, write_csv)
+from services.run.launcher import TRANSPORT_FILES
 
 RUNS_ROOT = Path("runs/studies")  # relative to the working directory, as runs/ and data/ are
 DOCS_ROOT = Path("docs/studies")

@@ -6,9 +6,10 @@ returns the ground truth (the ablation and the expert-data path), a model-based 
 (the depth server's client) ignores it and predicts from RGB. Swapping one for the other
 changes nothing else.
 
-`DepthStack` keeps the K most recent maps, oldest first; at reset the first map fills all
-K slots. Its observation is {stack: (K, H, W) float32 m, pos: (4,) float32}: the policy
-never reads RGB or ground-truth depth directly.
+`DepthStack` keeps the K most recent maps, oldest first, in a `common.framestack.FrameStack`
+(the one the rollout worker, the evaluator and the replay's padding share): at reset the first
+map fills all K slots. Its observation is {stack: (K, H, W) float32 m, pos: (4,) float32}: the
+policy never reads RGB or ground-truth depth directly.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from common.config import SimConfig
+from common.framestack import FrameStack
 from common.sim.env import NavEnv
 from common.spec import DEPTH, POS, RGB, STACK, make_spec
 
@@ -51,26 +53,27 @@ class DepthStack(gym.Wrapper):
         self.observation_space = gym.spaces.Dict({
             key: gym.spaces.Box(spec[key].low, spec[key].high, spec[key].shape, spec[key].dtype)
             for key in spec.policy_obs})
-        self._stack = spec[STACK].zeros()
+        self._frames = FrameStack(1, spec.frame_stack, spec[DEPTH].shape, spec[STACK].dtype)
 
     def _depth(self, obs: dict) -> np.ndarray:
+        """(1, H, W): the depth source's map of this observation."""
         depth = self.depth_source.predict(obs[RGB][None], obs[DEPTH][None])
-        if depth.shape != (1,) + self._stack.shape[1:]:
-            raise ValueError(f"depth source returned {depth.shape}, expected (1, {self._stack.shape[1:]})")
-        return depth[0]
+        want = (1, *self._frames.stack.shape[2:])
+        if depth.shape != want:
+            raise ValueError(f"depth source returned {depth.shape}, expected {want}")
+        return depth
 
     def _policy_obs(self, obs: dict) -> dict:
-        return {STACK: self._stack.copy(), POS: obs[POS]}
+        return {STACK: self._frames.stack[0].copy(), POS: obs[POS]}
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._stack[:] = self._depth(obs)[None]
+        self._frames.reset(0, self._depth(obs)[0])
         return self._policy_obs(obs), info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self._stack[:-1] = self._stack[1:]
-        self._stack[-1] = self._depth(obs)
+        self._frames.push(self._depth(obs))
         return self._policy_obs(obs), reward, terminated, truncated, info
 
 

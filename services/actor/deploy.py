@@ -10,8 +10,13 @@ in and what comes out:
     outputs  action (N, 2) float32       tanh(mean) in [-1, 1]^2, the evaluation action
              twist  (N, 2) float32       (v m/s in [0, 0.22], w rad/s in [-2.84, 2.84]): `spec.scale_action`
 
-`sesa eval --policy FILE` drives the simulator's evaluation episodes with the file itself, so
-the exported artifact, not the checkpoint it came from, is what gets measured.
+A robot keeps the stack as training did, in `common.framestack.FrameStack(1, K, (H, W))`
+(no simulator needed to import it): `reset(0, map)` with an episode's first map, which fills all
+K slots, then `push(map[None])` of each new one, and `stack` is the `stack` input.
+
+`sesa eval --policy FILE` drives the simulator's evaluation episodes with the file itself, fed
+through that same frame stack (`evaluator.run_episode`), so the exported artifact, not the
+checkpoint it came from, is what gets measured.
 """
 
 from __future__ import annotations

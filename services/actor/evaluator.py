@@ -23,6 +23,7 @@ import torch
 
 from common import metrics as M
 from common.config import Config
+from common.framestack import FrameStack
 from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource
@@ -45,8 +46,8 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
     With a `shield`, each action passes through it (and `overrides` counts the ones it replaced).
     A driver with state of its own across an episode (the reactive controller) has `reset()`."""
     obs, _ = env.reset(seed=seed)
-    d = depth.predict(obs[RGB][None], obs[DEPTH][None])[0]
-    stack, total = np.repeat(d[None], k, 0), 0.0
+    d = depth.predict(obs[RGB][None], obs[DEPTH][None])
+    frames, total = FrameStack.of(d, k), 0.0  # the rollout worker's stack, one env
     if hasattr(policy, "reset"):
         policy.reset()
     if shield is not None:
@@ -54,12 +55,11 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
         overridden = shield.overrides
     while True:
         with torch.no_grad():
-            a = policy.act(torch.from_numpy(stack[None]), torch.from_numpy(obs[POS][None]), deterministic=True)
-        a = a[0].numpy() if shield is None else shield.filter(a[0].numpy(), d, obs[POS])
+            a = policy.act(torch.from_numpy(frames.stack), torch.from_numpy(obs[POS][None]), deterministic=True)
+        a = a[0].numpy() if shield is None else shield.filter(a[0].numpy(), frames.newest[0], obs[POS])
         obs, reward, term, trunc, info = env.step(a)
         total += reward
-        d = depth.predict(obs[RGB][None], obs[DEPTH][None])[0]
-        stack = np.concatenate([stack[1:], d[None]])
+        frames.push(depth.predict(obs[RGB][None], obs[DEPTH][None]))
         if term or trunc:
             break
     shortest, taken = info["optimal_path_m"], info["path_length_m"]

@@ -1,6 +1,6 @@
 """What one rollout or evaluator process holds: its Zenoh session, its /metrics, the wired worker.
 
-The same startup serves the Ray actors (services/ray_actors.py) and the plain processes of
+The same startup serves the Ray actors (services/run/ray_actors.py) and the plain processes of
 `python -m services.actor` (docker compose), so both run the very same wiring.
 """
 
@@ -54,7 +54,7 @@ class Rollout:
 
     def drain(self, timeout_s: float) -> bool:
         """Wait until everything sent has been acknowledged (call after `run` returned)."""
-        return self.worker.wait_acked(self.worker.writer.next_seq - 1, timeout_s)
+        return self.worker.flush(timeout_s)
 
     def close(self) -> None:
         self.worker.weights.close()

@@ -1,13 +1,13 @@
-"""The rollout worker: envs -> depth -> frame stacks -> policy -> seq-numbered transition chunks.
+"""The rollout worker: envs -> depth -> frame stacks -> policy -> env steps, written through adders.
 
 Transport-free: it is handed a depth source, a transition writer and a weights listener, so
 the same class runs inside a Ray actor, in the single-process benchmark loop and in tests.
 
-Rows follow the wire `transitions` layout (common/wire.py): row t holds the depth map the
-policy saw at t, P_t, the action taken and its reward and flags; an episode ends with a LAST
-row holding the final observation. Chunks go out per env, at most `actor.chunk_rows` rows,
-and at the end of every episode; no more than `actor.ack_window` chunks are ever unacknowledged,
-and those stay in the writer's outbox until stored (resent after a replay server restart).
+The worker only acts and steps: its envs' stacks live in one batched `FrameStack` (the env
+wrapper's, the evaluator's and the replay's padding rule), and each env's observations and
+steps go to its `Adder` (services/actor/adder.py), which builds the rows of the spec's row
+signature, the chunks (`actor.chunk_rows`, and one at every episode end with its LAST row) and
+keeps the ack window and the recovery after an ack timeout, through the writer's outbox.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from __future__ import annotations
 import csv
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +23,13 @@ import torch
 
 from common import metrics as M
 from common.config import Config
+from common.framestack import FrameStack
 from common.networks import make_policy
 from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource
-from common.spec import DEPTH, POS, RGB, make_spec, quantize_depth
-from common.wire import STEP_FIRST, STEP_LAST, STEP_MID
+from common.spec import (ACTION, DEPTH, DEPTH_MM, POS, REWARD, RGB, STACK, TERMINATED, TRUNCATED, make_spec,
+                         quantize_depth)
+from services.actor.adder import Adder, AckWindow
 from services.actor.reactive import Shield
 
 log = logging.getLogger("sesa.actor")
@@ -45,11 +47,7 @@ def env_seeds(run_seed: int, stream: str, index: int, n: int, epoch: int = 0) ->
 @dataclass
 class EnvSlot:
     env: NavEnv
-    stack: np.ndarray                 # (K, H, W) float32 metres, oldest first
-    pos: np.ndarray                   # (4,) P_t
-    frame_mm: np.ndarray              # (H, W) uint16: the newest map, as stored
-    step_type: int = STEP_FIRST
-    rows: list = field(default_factory=list)
+    adder: Adder
     ep_return: float = 0.0
     ep_len: int = 0
     episode: int = 0
@@ -68,13 +66,18 @@ class RolloutWorker:
         epoch = writer.next_seq
         self.generator = torch.Generator().manual_seed(env_seeds(cfg.run.seed, "policy", index, 1, epoch)[0])
         self.env_steps = 0
-        self.rows_sent = 0
         self.shield_overrides = 0
         self.outcomes = {"success": 0, "collision": 0, "timeout": 0}
         for outcome in self.outcomes:  # every series from 0, so rate() counts the first episode of each too
             self.metrics(M.EPISODES, outcome=outcome)
-        seeds = env_seeds(cfg.run.seed, "train", index, cfg.actor.envs_per_actor, epoch)
-        self.slots = [self._start(NavEnv(cfg.sim), seed) for seed in seeds]
+        n = cfg.actor.envs_per_actor
+        self.window = AckWindow(writer, cfg.actor, actor_id, self.metrics)
+        self.frames = FrameStack(n, self.spec.frame_stack, self.spec[DEPTH].shape, self.spec[STACK].dtype)
+        self.pos = np.zeros((n, *self.spec[POS].shape), self.spec[POS].dtype)  # P_t of each env
+        self.slots = [EnvSlot(NavEnv(cfg.sim), Adder(self.window, i, self.spec.row_signature, cfg.actor.chunk_rows))
+                      for i in range(n)]
+        for i, seed in enumerate(env_seeds(cfg.run.seed, "train", index, n, epoch)):
+            self._start(i, seed)
         self.t0 = time.monotonic()
         self._log = None
         if episode_log is not None:
@@ -84,18 +87,22 @@ class RolloutWorker:
             if new:
                 self._log.writerow(EPISODE_FIELDS)
 
-    # ---- depth and stacks --------------------------------------------------------------
+    # ---- depth and episodes ------------------------------------------------------------
     def _depth(self, obs: list[dict]) -> np.ndarray:
         t0 = time.perf_counter()
         out = self.depth.predict(np.stack([o[RGB] for o in obs]), np.stack([o[DEPTH] for o in obs]))
         self.metrics(M.ACTOR_DEPTH_SECONDS).observe(time.perf_counter() - t0)
         return out
 
-    def _start(self, env: NavEnv, seed: int | None) -> EnvSlot:
-        obs, _ = env.reset(seed=seed)
+    def _start(self, i: int, seed: int | None) -> None:
+        """Env i's next episode: reset, its first map fills the stack, the adder opens the episode."""
+        slot = self.slots[i]
+        obs, _ = slot.env.reset(seed=seed)
         d = self._depth([obs])[0]
-        return EnvSlot(env, np.repeat(d[None], self.spec.frame_stack, 0), obs[POS].copy(), quantize_depth(d),
-                       shield=Shield(self.cfg.reactive, self.cfg.sim) if self.cfg.actor.shield else None)
+        self.frames.reset(i, d)
+        self.pos[i] = obs[POS]
+        slot.adder.add_first({DEPTH_MM: quantize_depth(d), POS: obs[POS]})
+        slot.shield = Shield(self.cfg.reactive, self.cfg.sim) if self.cfg.actor.shield else None
 
     # ---- acting ------------------------------------------------------------------------
     def _refresh_weights(self) -> None:
@@ -107,79 +114,49 @@ class RolloutWorker:
         self.metrics(M.ACTOR_WEIGHT_AGE).set(time.monotonic() - self.weights_at)
 
     def act(self) -> np.ndarray:
-        stacks = torch.from_numpy(np.stack([s.stack for s in self.slots]))
-        pos = torch.from_numpy(np.stack([s.pos for s in self.slots]))
-        with torch.no_grad():
-            return self.policy.act(stacks, pos, generator=self.generator).numpy()
+        with torch.no_grad():  # the stacks are read here, before the next push
+            return self.policy.act(torch.from_numpy(self.frames.stack), torch.from_numpy(self.pos),
+                                   generator=self.generator).numpy()
 
     def step(self) -> None:
-        """One step of every env: act, step, depth for all new frames at once, chunk rows."""
+        """One step of every env: act, step, depth for all new frames at once, hand each env's step
+        to its adder; an episode that ended starts the next."""
         self._refresh_weights()
         t0 = time.perf_counter()
         actions = self.act()
         if self.cfg.actor.shield:  # what is stored is what was executed: SAC learns off-policy from it
             before = self.shield_overrides
-            for slot, a in zip(self.slots, actions):
-                a[:] = slot.shield.filter(a, slot.stack[-1], slot.pos)
+            for i, (slot, a) in enumerate(zip(self.slots, actions)):
+                a[:] = slot.shield.filter(a, self.frames.newest[i], self.pos[i])
                 self.shield_overrides += slot.shield.overrides
                 slot.shield.overrides = 0
             self.metrics(M.ACTOR_SHIELD_OVERRIDES).inc(self.shield_overrides - before)
         results = [slot.env.step(a) for slot, a in zip(self.slots, actions)]
         frames = self._depth([r[0] for r in results])
+        self.frames.push(frames)
         for i, (slot, a, (obs, reward, term, trunc, info), d) in enumerate(zip(self.slots, actions, results, frames)):
-            slot.rows.append((slot.frame_mm, slot.pos, a, reward, term, trunc, slot.step_type))
             slot.ep_return += reward
             slot.ep_len += 1
-            slot.stack = np.concatenate([slot.stack[1:], d[None]])
-            slot.pos, slot.frame_mm, slot.step_type = obs[POS].copy(), quantize_depth(d), STEP_MID
+            self.pos[i] = obs[POS]
+            step = {ACTION: a, REWARD: reward, TERMINATED: term, TRUNCATED: trunc}
+            observation = {DEPTH_MM: quantize_depth(d), POS: obs[POS]}
             if term or trunc:
-                slot.rows.append((slot.frame_mm, slot.pos, np.zeros(2, np.float32), 0.0, False, False, STEP_LAST))
-                self._flush(i, slot)
-                self._episode_done(i, slot, info, trunc)
-                self.slots[i] = self._start(slot.env, None)
-                self.slots[i].episode = slot.episode + 1
-            elif len(slot.rows) >= self.cfg.actor.chunk_rows:
-                self._flush(i, slot)
+                slot.adder.add_last(step, observation)
+                self._episode_done(i, slot, info)
+                self.slots[i] = EnvSlot(slot.env, slot.adder, episode=slot.episode + 1)
+                self._start(i, None)
+            else:
+                slot.adder.add(step, observation)
         self.env_steps += len(self.slots)
         self.metrics(M.ENV_STEPS).inc(len(self.slots))
         self.metrics(M.ENV_STEP_SECONDS).observe((time.perf_counter() - t0) / len(self.slots))
 
-    def _flush(self, env_index: int, slot: EnvSlot) -> None:
-        if not slot.rows:
-            return
-        frame, pos, action, reward, term, trunc, st = zip(*slot.rows)
-        rows = {"depth_mm": np.stack(frame), "pos": np.stack(pos).astype(np.float32),
-                "action": np.stack(action).astype(np.float32), "reward": np.array(reward, np.float32),
-                "terminated": np.array(term, bool), "truncated": np.array(trunc, bool),
-                "step_type": np.array(st, np.uint8)}
-        self._wait_window()
-        self.writer.send(env_index, rows)
-        self.rows_sent += len(slot.rows)
-        slot.rows = []
-
-    def _wait_window(self) -> None:
-        """Honour acknowledgements: at most `ack_window` chunks in flight (backpressure)."""
-        t0 = time.perf_counter()
-        need = self.writer.next_seq - self.cfg.actor.ack_window
-        self.wait_acked(need, float("inf"))
-        self.metrics(M.ACTOR_ACK_WAIT).observe(time.perf_counter() - t0)
-
-    def wait_acked(self, seq: int, timeout_s: float) -> bool:
-        """Until chunk `seq` is stored; every `actor.ack_timeout_s` without it, ask the server where
-        it stands and resend what it lacks (a restarted or briefly unreachable server)."""
+    def flush(self, timeout_s: float) -> bool:
+        """Until every chunk sent is stored (recovering on the way), at most `timeout_s` in all."""
         deadline = time.monotonic() + timeout_s
-        while True:
-            resent = self.writer.resent
-            ok = self.writer.wait_acked(seq, min(self.cfg.actor.ack_timeout_s, max(0.0, deadline - time.monotonic())))
-            if not ok and time.monotonic() < deadline:
-                state = self.writer.recover(self.cfg.actor.ack_timeout_s)
-                log.warning("%s: chunk %d not acknowledged after %.0fs; replay server %s, %d chunks resent",
-                            self.actor_id, seq, self.cfg.actor.ack_timeout_s, state, self.writer.resent - resent)
-            self.metrics(M.ACTOR_RESENT).inc(self.writer.resent - resent)
-            if ok or time.monotonic() >= deadline:
-                return ok
+        return all([slot.adder.flush(max(0.0, deadline - time.monotonic())) for slot in self.slots])
 
-    def _episode_done(self, env_index: int, slot: EnvSlot, info: dict, truncated: bool) -> None:
+    def _episode_done(self, env_index: int, slot: EnvSlot, info: dict) -> None:
         outcome = "success" if info["success"] else "collision" if info["collision"] else "timeout"
         self.outcomes[outcome] += 1
         self.metrics(M.EPISODES, outcome=outcome).inc()
@@ -193,7 +170,7 @@ class RolloutWorker:
     def stats(self) -> dict:
         episodes = sum(self.outcomes.values())
         return {"actor": self.actor_id, "env_steps": self.env_steps, "episodes": episodes,
-                "weight_version": self.version, "rows_sent": self.rows_sent,
+                "weight_version": self.version, "rows_sent": self.window.rows_sent,
                 "next_seq": self.writer.next_seq, "acked": self.writer.acked, "resent": self.writer.resent,
                 "weights_rejected": self.weights.rejects.total if self.weights is not None else 0,
                 "weights_overflows": self.weights.overflows if self.weights is not None else 0,
@@ -201,7 +178,12 @@ class RolloutWorker:
                 "timeouts": self.outcomes["timeout"],  # episodes cut at sim.max_episode_steps: the learner cannot tell
                 **{f"{k}_rate": v / max(1, episodes) for k, v in self.outcomes.items()}}
 
-    def close(self) -> None:
+    def close(self, timeout_s: float = 0.0) -> None:
+        """Flush (wait up to `timeout_s` for the acks of what was sent: a stopping process drains
+        first, with its own deadline), then close the envs and the episode log."""
+        if not self.flush(timeout_s):
+            log.warning("%s: closing with chunks up to %d not all acknowledged (acked %d)", self.actor_id,
+                        self.writer.next_seq - 1, self.writer.acked)
         for slot in self.slots:
             slot.env.close()
         if self._log is not None:

@@ -144,9 +144,10 @@ class EventFile:
         logdir.mkdir(parents=True, exist_ok=True)
         # suffix: a learner restarted within the same second on the same host gets a file of its own
         self._w = EventsWriter(str(logdir / "events"), f".{os.getpid()}.{time.time_ns() % 10**9}")
-        # START at the resumed step: TensorBoard drops the earlier file's points past it, which the
-        # restored checkpoint undid (they are logged again as training repeats them)
-        self._w.write_event(Event(wall_time=time.time(), step=step, session_log=SessionLog(status=SessionLog.START)))
+        # A START just past the resumed step: TensorBoard drops the earlier files' points from it on,
+        # the updates the restored checkpoint undid (logged again as training repeats them)
+        start = SessionLog(status=SessionLog.START)
+        self._w.write_event(Event(wall_time=time.time(), step=step + 1, session_log=start))
         self._w.flush()
 
     def write(self, step: int, scalars: dict[str, float]) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from typing import Protocol
 
 import numpy as np
 import zenoh
@@ -74,8 +75,26 @@ class LocalReplayClient:
         return self.server.stats()
 
 
+class ChunkWriter(Protocol):
+    """What an actor's adders send through (services/actor/adder.AckWindow): `TransitionWriter`
+    over Zenoh, `LocalTransitionWriter` in-process, a test's fake."""
+
+    next_seq: int  # the sequence number the next chunk gets
+    acked: int     # the highest one the server acknowledged
+    resent: int    # chunks sent again so far
+
+    def send(self, env: int, rows: dict[str, np.ndarray]) -> int:
+        """Send one chunk of `env`'s rows; its sequence number."""
+
+    def wait_acked(self, seq: int, timeout_s: float) -> bool:
+        """One wait, up to `timeout_s`, for `seq` to be acknowledged (no recovery)."""
+
+    def recover(self, timeout_s: float) -> str:
+        """Ask the server where the sequence stands, resend what it lacks: 'alive', 'restarted' or 'down'."""
+
+
 class LocalTransitionWriter:
-    """TransitionWriter's interface over an in-process server (serial mode, the collect bench)."""
+    """TransitionWriter's interface (`ChunkWriter`) over an in-process server (serial mode, the collect bench)."""
 
     def __init__(self, server, actor: str, next_seq: int = 0):
         self.server, self.actor, self.next_seq = server, actor, next_seq
@@ -167,11 +186,14 @@ class Prefetcher:
 class TransitionWriter:
     """Publishes seq-numbered `transitions` chunks for one actor; nothing is lost while it lives.
 
-    Every chunk stays in the outbox until acknowledged (the caller bounds how many are
-    unacknowledged: `actor.ack_window`). Resends, in sequence order, happen on the caller's
-    thread: when an ack asks for them (the server got a chunk ahead of a missing one), when an
-    ack shows a new server epoch (a restarted server), and when `recover()` finds either after
-    an ack timeout. The Zenoh callback only records what it heard.
+    This is the wire side of the insert protocol: sequence numbers, `held_from`, the outbox,
+    epochs. Every chunk stays in the outbox until acknowledged. Resends, in sequence order,
+    happen on the caller's thread: when an ack asks for them (the server got a chunk ahead of a
+    missing one), when an ack shows a new server epoch (a restarted server), and when `recover()`
+    finds either. The Zenoh callback only records what it heard. How many chunks may be
+    unacknowledged (`actor.ack_window`) and when to call `recover()` (after each
+    `actor.ack_timeout_s` without an ack) are the caller's: an actor's `AckWindow`
+    (services/actor/adder.py), the one loop that waits and recovers.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, actor: str, next_seq: int = 0):
@@ -228,7 +250,8 @@ class TransitionWriter:
         return seq
 
     def wait_acked(self, seq: int, timeout_s: float) -> bool:
-        """Until `seq` is acknowledged (resending whatever the server asks for meanwhile), or timeout."""
+        """Until `seq` is acknowledged (resending whatever the server asks for meanwhile), or timeout;
+        one wait, no recovery (`AckWindow.wait_stored` recovers between waits)."""
         deadline = time.monotonic() + timeout_s
         while True:
             self._resend_if_asked()

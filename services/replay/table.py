@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from common.config import ReplayConfig, SimConfig
+from common.framestack import pad_history
 from common.spec import STEP_FIRST, STEP_LAST, STEP_TYPE, Spec, episode_rows, make_rows, make_spec
 from services.replay.sumtree import SumMinTree
 
@@ -110,12 +111,9 @@ class Table:
         self.tree.set(self.slot(ids), leaf)
 
     def _history(self, ids: np.ndarray) -> list[np.ndarray]:
-        """[h_0 = ids, h_1 = parents, ...] K deep; a missing parent repeats the row (padding)."""
-        out = [np.asarray(ids, np.int64)]
-        for _ in range(self.K - 1):
-            p = self.prev[self.slot(out[-1])]
-            out.append(np.where(p >= 0, p, out[-1]))
-        return out
+        """[h_0 = ids, h_1 = parents, ...] K deep; a missing parent repeats the row: the frame
+        stack's padding (common/framestack.pad_history, the rule FrameStack keeps live)."""
+        return pad_history(lambda h: self.prev[self.slot(h)], ids, self.K)
 
     def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> int:
         """Set |TD| priorities; keys whose slot was overwritten (or is no item) are ignored. Returns applied."""

@@ -11,7 +11,7 @@ from common.episodes import Episode, EpisodeFormatError, EpisodeWriter, read_epi
 from common.spec import (ACTION_DIM, DEPTH_MM, OBSERVATION, POS, POS_DIM, STEP, STEP_FIRST, STEP_LAST, STEP_MID,
                          STEP_TYPE, RowField, episode_rows, make_rows, make_spec, step_types)
 from common.wire import Arr, WireError, decode, encode, make_schemas
-from services.fuzz import valid_messages
+from services.bench.fuzz import valid_messages
 from services.replay.table import Table
 
 SIZES = (16, 48)

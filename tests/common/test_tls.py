@@ -9,7 +9,7 @@ import pytest
 
 from common.config import ConfigError, TransportConfig, load_config
 from common.transport import Keys, free_port, open_session, reliable_publisher
-from services.launcher import start_router
+from services.run.launcher import start_router
 from services.replay.client import ReplayClient, TransitionWriter
 from services.replay.server import ReplayServer, ZenohReplay
 from services.replay.table import Table

@@ -12,7 +12,7 @@ import time
 
 from common import metrics as M
 from common.metrics import target_file_name
-from services.launcher import finish, prepare, running
+from services.run.launcher import finish, prepare, running
 from tests.deploy.helpers import ROOT, dashboard_exprs, get_text, prometheus, promtool
 
 # Grafana's $__rate_interval, for a 5 s scrape interval: room for several samples in a short run.

@@ -4,7 +4,7 @@ import os
 import signal
 import time
 
-from services.launcher import finish, prepare, running
+from services.run.launcher import finish, prepare, running
 
 
 def test_killed_actor_is_restarted_without_loss_or_duplicates(tmp_path):

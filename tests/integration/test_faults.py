@@ -8,7 +8,7 @@ import time
 
 import ray
 
-from services.launcher import finish, prepare, running
+from services.run.launcher import finish, prepare, running
 
 
 def _wait(run, until, what, timeout_s=180.0):

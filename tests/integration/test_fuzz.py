@@ -12,8 +12,8 @@ import zenoh
 
 from common.config import TransportConfig
 from common.transport import Keys, open_session, request
-from services.fuzz import attack, endpoint_key, make_attack
-from services.launcher import prepare, running
+from services.bench.fuzz import attack, endpoint_key, make_attack
+from services.run.launcher import prepare, running
 
 N = 10_000
 RATE = 500  # messages/s over all endpoints: the attack is paced over the 100 s it is measured

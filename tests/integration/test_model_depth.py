@@ -1,6 +1,6 @@
 """The paper's setting end to end: the policy sees the depth model's maps, served by the depth service."""
 
-from services.launcher import prepare, train
+from services.run.launcher import prepare, train
 
 
 def test_tiny_run_with_the_depth_service(tmp_path):

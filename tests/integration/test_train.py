@@ -6,7 +6,7 @@ import pytest
 
 from common.config import ConfigError, load_config
 from services.actor.evaluate_checkpoint import evaluate_checkpoint
-from services.launcher import prepare, train
+from services.run.launcher import prepare, train
 
 
 def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from services.launcher import prepare, train
+from services.run.launcher import prepare, train
 
 
 @pytest.fixture

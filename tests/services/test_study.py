@@ -19,7 +19,7 @@ from rliable import metrics
 
 from common.config import ConfigError, dump_yaml, load_config
 from services.cli import main
-from services.launcher import resolve_paths
+from services.run.launcher import resolve_paths
 from services.study import (DOCS_ROOT, RUNS_ROOT, STUDY_JSON, collect, command, load_study, plan, report,
                             run_overrides)
 

@@ -16,7 +16,7 @@ from common import metrics as M
 from common.spec import make_spec
 from services.learner import sac
 from services.learner.service import DIAGNOSTICS, LOG_FIELDS, BatchSource, IntervalStats, Learner
-from services.replay.bench import _chunks
+from services.bench.replay import _chunks
 from services.replay.client import LocalReplayClient
 from services.replay.server import ReplayServer
 from services.replay.table import Table

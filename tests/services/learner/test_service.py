@@ -19,7 +19,7 @@ from services.learner.service import BatchSource, Learner
 from services.replay.client import LocalReplayClient
 from services.replay.server import ReplayServer, ZenohReplay
 from services.replay.table import Table
-from services.replay.bench import _chunks
+from services.bench.replay import _chunks
 
 ROOT = Path(__file__).resolve().parents[3]
 TINY = ["sim.image_size=24", "learner.conv_channels=8", "learner.feature_dim=16", "learner.pos_features=16",

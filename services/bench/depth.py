@@ -66,7 +66,7 @@ def bare_rate(cfg: Config, rgb: np.ndarray, batch: int, seconds: float) -> float
 
 def _bare_rates(cfg: Config, batches: list[int], seconds: float) -> dict[str, float]:
     """`bare_rate` at each batch size, in a fresh process with the server's environment."""
-    args = [sys.executable, "-m", "services.depth.bench", ",".join(map(str, batches)), str(seconds),
+    args = [sys.executable, "-m", "services.bench.depth", ",".join(map(str, batches)), str(seconds),
             f"sim.image_size={cfg.sim.image_size}", *_depth_overrides(cfg)]
     out = subprocess.run(args, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), "OMP_WAIT_POLICY": "PASSIVE"},
                          capture_output=True, text=True, timeout=600)

@@ -1,4 +1,4 @@
-from services.stall_bench import SIZES, run_stall_bench
+from services.bench.stall import SIZES, run_stall_bench
 
 
 def test_stall_bench_counts_every_message_it_sends():

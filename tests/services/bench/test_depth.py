@@ -1,7 +1,7 @@
 """The depth bench: a short smoke run over real Zenoh, figures present and consistent (not a speed gate)."""
 
 from common.config import load_config
-from services.depth.bench import format_bench, run_depth_bench
+from services.bench.depth import format_bench, run_depth_bench
 
 
 def test_bench_reports_both_modes_and_the_bare_rate():

@@ -6,9 +6,9 @@ import time
 import pytest
 
 from common.config import load_config
-from services.launcher import Progress, Stop
+from services.run.launcher import Progress, Stop
 
-STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250}
+STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250, "timeouts": 4}
 
 
 @pytest.mark.parametrize("limits,by_time,total", [
@@ -28,7 +28,7 @@ def test_the_bar_counts_toward_the_limit_and_moves_while_evaluating(limits, by_t
             assert progress.bar.n == pytest.approx(30, abs=2) and "/120 s" in shown and "steps=1200" in shown
         else:
             assert progress.bar.n == 1200
-        assert "eval=running" in shown and "updates=300" in shown
+        assert "eval=running" in shown and "updates=300" in shown and "timeouts=4" in shown
         assert ("time_left" in shown) == (total == 5000 and "train.max_minutes=2" in limits)
         progress.update(STATS, evaluating=False, last_success=0.5)
         assert "eval=running" not in str(progress.bar)

@@ -229,7 +229,7 @@ def run_fuzz_bench(cfg: Config, rate: float, seconds: float, rounds: int, kinds:
     import ray
 
     from common.config import to_dict
-    from services.launcher import running
+    from services.run.launcher import running
 
     plans = {k: [k] for k in kinds} | {"all": list(KINDS)}
     result: dict = {"rate_msg_per_s": rate, "seconds": seconds, "rounds": rounds, "kinds": {}}

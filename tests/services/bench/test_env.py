@@ -3,7 +3,7 @@
 import pytest
 
 from common.config import SimConfig
-from common.sim.bench import run_env_bench
+from services.bench.env import run_env_bench
 
 
 def test_bench_reports_consistent_costs():

@@ -9,7 +9,7 @@ import pytest
 from common.config import load_config
 from common.sim.env import NavEnv
 from common.spec import DEPTH, RGB, make_spec
-from services.actor.bench import InProcessDepth
+from services.bench.collect import InProcessDepth
 from services.cli import main
 from services.depth.client import LocalDepthClient, ServedDepth
 from services.depth.server import build_server

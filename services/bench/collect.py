@@ -96,7 +96,7 @@ def _bench_config(cfg: Config, scratch: str) -> Config:
     """No learner in this bench, so no rate limit, no expert seed, no snapshots: only collection is
     measured. The replay's write-ahead log stays on as in a run, in a scratch directory (never the
     run's, whose snapshot it would restore and overwrite); no Prometheus target files."""
-    from services.launcher import resolve_paths
+    from services.run.launcher import resolve_paths
 
     cfg = resolve_paths(cfg)  # absolute paths (transport files): Ray's workers need not share our cwd
     return dataclasses.replace(
@@ -134,8 +134,8 @@ def bench_distributed(cfg: Config, seconds: float) -> tuple[float, dict | None]:
     import ray
 
     from common.config import to_dict
-    from services.launcher import init_ray, start_router
-    from services.ray_actors import RolloutActor, ServiceActor, remote
+    from services.run.launcher import init_ray, start_router
+    from services.run.ray_actors import RolloutActor, ServiceActor, remote
 
     router, transport = start_router(cfg)
     cfg = dataclasses.replace(cfg, transport=transport)

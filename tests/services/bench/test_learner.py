@@ -1,5 +1,5 @@
 from common.config import load_config
-from services.learner import bench
+from services.bench import learner as bench
 
 
 def test_bench_reports_every_variant_mode_and_stage():

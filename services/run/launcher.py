@@ -111,7 +111,7 @@ class Run:
     """The services of one run as Ray actors, polled for progress."""
 
     def __init__(self, cfg: Config, router: zenoh.Session, steps_before: int = 0):
-        from services.ray_actors import EvaluatorActor, RolloutActor, ServiceActor, remote
+        from services.run.ray_actors import EvaluatorActor, RolloutActor, ServiceActor, remote
 
         self.cfg, self.dir, self.steps_before = cfg, run_dir(cfg), steps_before
         self.router = router  # the driver's Zenoh session (its transport events, for tests)
@@ -142,7 +142,9 @@ class Run:
                 raise RuntimeError(f"{name} failed: {st['error']}")
         return {"env_steps": sum(a["env_steps"] for a in actors) + self.steps_before,
                 "updates": learner["updates"], "weight_version": min(a["weight_version"] for a in actors),
-                "replay_size": replay["size"], "gaps": replay["gaps"], "actors": actors, "replay": replay}
+                "replay_size": replay["size"], "gaps": replay["gaps"], "actors": actors, "replay": replay,
+                # training episodes cut at sim.max_episode_steps (this run's actors; a restart counts from 0)
+                "timeouts": sum(a["timeouts"] for a in actors)}
 
     def evaluate(self, env_steps: int, updates: int, **kwargs) -> ray.ObjectRef:
         """An evaluation, started: `ray.get` the ref for its row (the driver keeps polling meanwhile)."""
@@ -233,7 +235,8 @@ class Progress:
         post = {"steps": stats["env_steps"]} if self.by_time else {}
         if self.limit_s and not self.by_time:
             post["time_left"] = f"{max(0.0, self.limit_s - elapsed) / 60:.1f}min"
-        post.update(updates=stats["updates"], version=stats["weight_version"], eval_success=last_success)
+        post.update(updates=stats["updates"], version=stats["weight_version"], timeouts=stats["timeouts"],
+                    eval_success=last_success)
         if evaluating:
             post["eval"] = "running"
         self.bar.set_postfix(post, refresh=False)
@@ -312,7 +315,7 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
     run.close()
     return {"run_dir": str(run.dir), "env_steps": stats["env_steps"], "updates": stats["updates"],
             "replay_gaps": stats["gaps"], "replay_duplicates": stats["replay"]["duplicates"],
-            "evaluations": len(run.evals),
+            "evaluations": len(run.evals), "train_timeouts": stats["timeouts"],
             "rows_sent": sum(a["rows_sent"] for a in stats["actors"]),
             "rows_stored": stats["replay"]["agent_rows_total"],
             "seqs": {a["actor"]: [a["next_seq"] - 1, a["acked"]] for a in stats["actors"]},

@@ -1,0 +1,13 @@
+"""Benchmarks and the fuzzer (`sesa bench ...`), above the run.
+
+They may import the run (services/run/) and the services, since a bench measures them as a run
+would compose them; nothing imports them but the CLI and the tests, so a service never depends on
+how it is measured (tests/test_layering.py holds the tree to that).
+  collect.py  `sesa bench collect`: rollout env steps/s with each depth source
+  replay.py   `sesa bench replay`: the replay table in-process (against cpprb) and over Zenoh
+  learner.py  `sesa bench learner`: updates/s per variant and precision, an update's time split
+  depth.py    `sesa bench depth`: the depth server batched vs unbatched
+  env.py      `sesa bench env`: the simulator's step, render and physics costs
+  fuzz.py     hostile messages for every endpoint, and `sesa bench fuzz` (the fuzz test shares them)
+  stall.py    `sesa bench stall`: messages lost when a receiver stalls, Zenoh's transport vs ours
+"""

@@ -1,0 +1,136 @@
+"""Imports point down: common/ under the services, the services under the run (services/run/),
+the run under the benches (services/bench/), the study and the CLI on top.
+
+Every module under common/ and services/ is parsed with `ast` (never imported, so a module that
+needs Ray or a GPU is checked all the same), and every import in it, lazy ones inside functions and
+relative ones included, is held to the rules below. The synthetic sources at the end show that a
+violating import is caught.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SERVICES = ("services.actor", "services.learner", "services.replay", "services.depth")
+ABOVE_SERVICES = ("services.run", "services.bench", "services.study", "services.cli", "services.plots")
+
+# importer prefix -> the prefixes it must not import
+FORBIDDEN: dict[str, tuple[str, ...]] = {
+    "common": ("services",),
+    **{s: ABOVE_SERVICES for s in SERVICES},
+    "services.run": ("services.bench", "services.study", "services.cli"),
+}
+# the benches are the top but for the CLI: nothing else (tests aside, which are not walked) imports them
+ONLY_IMPORTED_BY: dict[str, tuple[str, ...]] = {"services.bench": ("services.bench", "services.cli")}
+
+
+def _under(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imported(module: str, source: str, is_package: bool = False) -> set[str]:
+    """Every module `source` (the text of `module`) imports: `import a.b`, `from a import b` (both
+    `a` and `a.b`, as b may be a module), relative imports resolved, `importlib.import_module("a")`."""
+    package = module if is_package else module.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: drop level-1 trailing parts of the package
+                anchor = package.split(".")[:len(package.split(".")) - (node.level - 1)]
+                base = ".".join(anchor + ([base] if base else []))
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names if a.name != "*")
+        elif (isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", None))
+              in ("import_module", "__import__") and node.args and isinstance(node.args[0], ast.Constant)
+              and isinstance(node.args[0].value, str)):
+            out.add(node.args[0].value)
+    return out
+
+
+def violations(module: str, source: str, is_package: bool = False) -> list[str]:
+    """`module imports target` for each import of `source` the layering forbids."""
+    found = []
+    for target in sorted(imported(module, source, is_package)):
+        for importer, banned in FORBIDDEN.items():
+            if _under(module, importer) and any(_under(target, b) for b in banned):
+                found.append(f"{module} imports {target}")
+        for guarded, allowed in ONLY_IMPORTED_BY.items():
+            if _under(target, guarded) and not any(_under(module, a) for a in allowed):
+                found.append(f"{module} imports {target}")
+    return sorted(set(found))
+
+
+def _modules() -> list[Path]:
+    return sorted(p for d in ("common", "services") for p in (ROOT / d).rglob("*.py"))
+
+
+def test_the_walk_sees_every_layer():
+    names = {module_name(p) for p in _modules()}
+    for expected in ("common.spec", "common.sim.env", "services.actor.rollout", "services.learner.sac",
+                     "services.replay.server", "services.depth.server", "services.run", "services.run.launcher",
+                     "services.run.ray_actors", "services.bench", "services.bench.fuzz", "services.bench.collect",
+                     "services.study", "services.cli"):
+        assert expected in names
+    # the benches do import the run (so the walk reads the imports it is meant to judge)
+    collect = ROOT / "services/bench/collect.py"
+    assert "services.run.launcher" in imported("services.bench.collect", collect.read_text())
+
+
+def test_imports_point_down():
+    found = [v for p in _modules() for v in violations(module_name(p), p.read_text(), p.name == "__init__.py")]
+    assert found == []
+
+
+@pytest.mark.parametrize("module, source, caught", [
+    ("common.sim.env", "from services.replay.table import Table",
+     ["services.replay.table", "services.replay.table.Table"]),
+    ("common.spec", "import services", ["services"]),
+    ("services.actor.rollout", "def f():\n    from services.run.launcher import prepare\n",  # a lazy import
+     ["services.run.launcher", "services.run.launcher.prepare"]),
+    ("services.learner.sac", "import services.bench.learner", ["services.bench.learner"]),
+    ("services.replay.server", "from services import plots", ["services.plots"]),
+    ("services.depth.server", "from ..study import run_study", ["services.study", "services.study.run_study"]),
+    ("services.actor", "from ..cli import main", ["services.cli", "services.cli.main"]),  # a package's __init__
+    ("services.run.launcher", "from services.bench.fuzz import KINDS",
+     ["services.bench.fuzz", "services.bench.fuzz.KINDS"]),
+    ("services.run.ray_actors", "from .. import cli", ["services.cli"]),
+    ("services.run.launcher", "import importlib\nimportlib.import_module('services.study')", ["services.study"]),
+    ("services.study", "from services.bench import fuzz", ["services.bench", "services.bench.fuzz"]),  # CLI only
+    ("services.plots", "import services.bench.replay", ["services.bench.replay"]),
+])
+def test_a_violating_import_is_caught(module, source, caught):
+    assert violations(module, source, is_package=module == "services.actor") == \
+        [f"{module} imports {t}" for t in caught]
+
+
+@pytest.mark.parametrize("module, source", [
+    ("services.bench.collect", "from services.run.launcher import init_ray\n"
+                               "from services.actor.rollout import RolloutWorker"),
+    ("services.cli", "def f():\n    from services.bench.fuzz import KINDS\n    from services.study import report\n"),
+    ("services.run.launcher", "from services.plots import plot_run\n"
+                              "from services.actor.collect import collect_expert"),
+    ("services.study", "from services.run.launcher import TRANSPORT_FILES"),
+    ("services.actor.rollout", "from common.spec import make_spec\nfrom services.replay.client import TransitionWriter"),
+    ("services.bench.depth", "from .. import depth"),  # services.depth, the service, from a bench
+])
+def test_an_import_that_points_down_passes(module, source):
+    assert violations(module, source) == []
+
+
+def test_relative_imports_resolve():
+    assert "services.run" in imported("services.actor.rollout", "from ..run import launcher")
+    assert "services.run.launcher" in imported("services.actor.rollout", "from ..run import launcher")
+    assert "services.actor.weights" in imported("services.actor.rollout", "from .weights import X")
+    assert "services.actor.weights" in imported("services.actor", "from .weights import X", is_package=True)
