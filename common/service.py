@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ctypes
 import logging
 import signal
@@ -44,6 +45,21 @@ def stop_on_signals() -> threading.Event:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, handler)
     return stop
+
+
+@contextlib.contextmanager
+def signals_to(handler, signals=(signal.SIGINT, signal.SIGTERM)):
+    """`handler` takes `signals` inside the block (main thread only: elsewhere Python delivers none, so
+    nothing is installed), and the previous handlers are put back after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield handler
+        return
+    previous = {sig: signal.signal(sig, handler) for sig in signals}
+    try:
+        yield handler
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 def tune_allocator() -> None:

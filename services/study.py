@@ -25,14 +25,12 @@ This module sits above the launcher: nothing below imports it.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import shlex
 import shutil
 import signal
 import subprocess
 import sys
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +40,7 @@ from tqdm import tqdm
 
 from common.config import Config, ConfigError, check_segment, load_config, parse_override, preset_path, to_dict
 from common.durable import atomic_write_bytes
+from common.service import signals_to
 from services.plots import (CONFIDENCE, FINAL_EVAL, REPS, curve_estimates, final_estimates, improvement,
                             plot_aggregate, profiles, read_csv_rows, read_final_eval, write_csv)
 from services.run.launcher import TRANSPORT_FILES
@@ -285,17 +284,8 @@ class _Stopper:
         finally:
             self.child = None
 
-    @contextlib.contextmanager
     def installed(self):
-        if threading.current_thread() is not threading.main_thread():
-            yield self  # only the main thread can take signals
-            return
-        previous = {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            yield self
-        finally:
-            for s, h in previous.items():
-                signal.signal(s, h)
+        return signals_to(self)
 
 
 def collect(run_dir: Path, dest: Path) -> Path:

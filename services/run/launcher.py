@@ -28,6 +28,7 @@ import zenoh
 
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
 from common.metrics import target_file_name
+from common.service import signals_to
 from common.transport import free_port, open_session, weights_key
 
 log = logging.getLogger("sesa.launcher")
@@ -190,14 +191,8 @@ class Stop:
             print(f"\nstopping ({signal.Signals(signum).name if signum else 'asked'}): collection and learning halt "
                   "now, then checkpoint and snapshot; Ctrl-C again skips the final evaluation", file=sys.stderr)
 
-    @contextlib.contextmanager
-    def installed(self) -> Iterator["Stop"]:
-        previous = {sig: signal.signal(sig, self) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            yield self
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+    def installed(self) -> contextlib.AbstractContextManager["Stop"]:
+        return signals_to(self)
 
 
 @contextlib.contextmanager
