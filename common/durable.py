@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -51,3 +52,18 @@ def sha256_file(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def read_manifest_json(file: Path, fmt: str, version: int, error: type[Exception], missing: str) -> dict:
+    """A directory's JSON manifest, of format `fmt` at `version`, or `error` saying what is wrong (`missing`:
+    what to say when there is none, e.g. how to make one)."""
+    try:
+        manifest = json.loads(file.read_text())
+    except FileNotFoundError:
+        raise error(f"{file.parent}: no {file.name}; {missing}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise error(f"{file}: not valid JSON ({e})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != fmt or manifest.get("version") != version:
+        got = manifest if not isinstance(manifest, dict) else f"{manifest.get('format')!r} version {manifest.get('version')!r}"
+        raise error(f"{file}: format {got}, this reader knows {fmt!r} version {version}")
+    return manifest

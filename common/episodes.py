@@ -54,7 +54,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from common.config import SimConfig
-from common.durable import atomic_write_bytes
+from common.durable import atomic_write_bytes, read_manifest_json
 from common.spec import ACTION, OBSERVATION, PLACE, RGB, TERMINATED, TRUNCATED, RowField, Spec, make_spec
 
 FORMAT = "sesa-episodes"
@@ -193,15 +193,7 @@ def read_manifest(path: str | Path, spec: Spec | None = None) -> dict:
 
     Without a spec, the set is checked against the default spec of its own image size."""
     file = Path(path) / MANIFEST
-    try:
-        manifest = json.loads(file.read_text())
-    except FileNotFoundError:
-        raise EpisodeFormatError(f"{path}: no {MANIFEST}; not an episode directory") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise EpisodeFormatError(f"{file}: not valid JSON ({e})") from None
-    if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
-        raise EpisodeFormatError(f"{file}: format {manifest.get('format')!r} version {manifest.get('version')!r}, "
-                                 f"this reader knows {FORMAT!r} version {VERSION}")
+    manifest = read_manifest_json(file, FORMAT, VERSION, EpisodeFormatError, "not an episode directory")
     if len(manifest["episodes"]) != manifest["episode_count"]:
         raise EpisodeFormatError(f"{file}: episode_count {manifest['episode_count']} but "
                                  f"{len(manifest['episodes'])} entries")

@@ -44,7 +44,7 @@ import pybullet as p
 from tqdm import tqdm
 
 from common.config import DepthConfig, SimConfig, to_dict
-from common.durable import atomic_write_bytes
+from common.durable import atomic_write_bytes, read_manifest_json
 from common.sim.arena import draw_layout
 from common.sim.layout import BLACK, MIRROR, Layout, clearance_at
 from common.sim.scene import build_scene, place_robot
@@ -235,15 +235,7 @@ def make_data(sim: SimConfig, cfg: DepthConfig, out: str | Path | None = None, o
 
 def read_manifest(data_dir: str | Path, sim: SimConfig | None = None) -> dict:
     file = Path(data_dir) / MANIFEST
-    try:
-        manifest = json.loads(file.read_text())
-    except FileNotFoundError:
-        raise DepthDataError(f"{data_dir}: no {MANIFEST}; run `sesa depth make-data` first") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DepthDataError(f"{file}: not valid JSON ({e})") from None
-    if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
-        raise DepthDataError(f"{file}: format {manifest.get('format')!r} v{manifest.get('version')!r}, "
-                             f"expected {FORMAT!r} v{VERSION}")
+    manifest = read_manifest_json(file, FORMAT, VERSION, DepthDataError, "run `sesa depth make-data` first")
     if sim is not None and manifest["camera"] != camera_facts(sim):
         raise DepthDataError(f"{file}: rendered for camera {manifest['camera']}, configured {camera_facts(sim)}")
     return manifest
