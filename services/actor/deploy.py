@@ -58,17 +58,19 @@ class DeployedPolicy(nn.Module):
         return action, twist
 
 
-def checkpoint_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
-    """The deterministic policy of a learner checkpoint, on CPU, with the checkpoint's network shape."""
+POLICY_PREFIX = "policy."  # the policy's share of the learner's `nets` state dict
+
+
+def load_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
+    """The deterministic policy of a learner checkpoint, on CPU, with the checkpoint's network shape: its
+    `policy.` weights alone, no learner state (critics, targets, optimizers) built to get at them."""
     from services.learner.checkpoint import SHAPE_FIELDS, read_checkpoint, saved_field
-    from services.learner.sac import make_learner_state
 
     body = read_checkpoint(path)
-    learner_cfg = dataclasses.replace(cfg.learner, **{k: saved_field(body["config"], k) for k in SHAPE_FIELDS}, device="cpu")
-    state = make_learner_state(make_spec(cfg.sim), learner_cfg)
-    state.nets.load_state_dict(body["nets"])
+    learner_cfg = dataclasses.replace(cfg.learner, **{k: saved_field(body["config"], k) for k in SHAPE_FIELDS},
+                                      device="cpu")
     policy = make_policy(make_spec(cfg.sim), learner_cfg)
-    policy.load_state_dict(state.nets.policy.state_dict())
+    policy.load_state_dict({k[len(POLICY_PREFIX):]: v for k, v in body["nets"].items() if k.startswith(POLICY_PREFIX)})
     return policy.eval(), body
 
 
@@ -90,7 +92,7 @@ def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path
     if fmt not in EXPORT_FORMATS:
         raise PolicyExportError(f"policy format {fmt!r}: one of {EXPORT_FORMATS}")
     checkpoint, out = Path(checkpoint), Path(out)
-    policy, body = checkpoint_policy(cfg, checkpoint)
+    policy, body = load_policy(cfg, checkpoint)
     spec, net = make_spec(cfg.sim), DeployedPolicy(policy).eval()
     example = (torch.rand(2, spec.frame_stack, spec.image_size, spec.image_size) * cfg.sim.depth_max_m,
                torch.rand(2, *spec[POS].shape))
@@ -155,7 +157,7 @@ def bench_policy(cfg: Config, checkpoint: str | Path, files: list[str | Path], s
     import time
 
     torch.set_num_threads(1)
-    policy, _ = checkpoint_policy(cfg, checkpoint)
+    policy, _ = load_policy(cfg, checkpoint)
     runners = {"torch (checkpoint)": policy, **{str(f): ExportedPolicy(f, cfg) for f in files}}
     spec, r = make_spec(cfg.sim), np.random.default_rng(0)
     stack = torch.from_numpy(r.uniform(0.05, cfg.sim.depth_max_m, (1, spec.frame_stack, spec.image_size,

@@ -24,7 +24,7 @@ from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import make_spec
 from common.stats import paired_difference
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
-from services.actor.deploy import ExportedPolicy, card_path, checkpoint_policy
+from services.actor.deploy import ExportedPolicy, card_path, load_policy
 from services.actor.evaluator import run_episode, summarise
 from services.actor.reactive import ReactiveController, Shield, depth_points
 
@@ -78,7 +78,7 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
         policy = ExportedPolicy(spec, cfg)
         name, facts = f"policy:{spec}", {"policy": str(spec), "step": int(policy.card["learner_step"])}
     else:
-        policy, body = checkpoint_policy(cfg, spec)  # the network is the checkpoint's, whatever the preset says
+        policy, body = load_policy(cfg, spec)  # the network is the checkpoint's, whatever the preset says
         name, facts = f"checkpoint:{spec}", {"checkpoint": str(spec), "step": int(body["step"])}
     return Driver(name + ("+shield" if shield else ""), policy, facts,
                   Shield(cfg.reactive, cfg.sim) if shield else None)

@@ -76,12 +76,12 @@ def run_sensor_study(cfg: Config, episodes: int, checkpoints: list[str] = (), se
     reactive controller's safety layer (`Shield`)."""
     from tqdm import tqdm
 
-    from services.actor.deploy import checkpoint_policy
+    from services.actor.deploy import load_policy
     from services.actor.evaluate_checkpoint import local_depth
     from services.actor.evaluator import run_episode
 
     seeds = env_seeds(cfg.run.seed, "eval", 0, episodes)  # the evaluator's seeds: the same layouts
-    policies = [(Path(c).parent.parent.name or str(c), checkpoint_policy(cfg, c)[0]) for c in checkpoints]
+    policies = [(Path(c).parent.parent.name or str(c), load_policy(cfg, c)[0]) for c in checkpoints]
     drives = [(f"policy:{n}", p, None) for n, p in policies] + \
         ([(f"policy+shield:{n}", p, Shield(cfg.reactive, cfg.sim)) for n, p in policies] if shield else [])
     need_model = any(s == "camera-model" for s in sensors) or policies

@@ -11,7 +11,7 @@ import torch
 
 from common.config import load_config
 from common.spec import POS, STACK, make_spec, scale_action
-from services.actor.deploy import checkpoint_policy
+from services.actor.deploy import load_policy
 from services.cli import main
 from services.learner.checkpoint import save_checkpoint
 from services.learner.sac import make_learner_state
@@ -45,7 +45,7 @@ def _inputs(n):
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # torch.jit.load: the TorchScript file is the contract
 def test_the_exported_files_give_the_checkpoints_actions_and_twists(checkpoint, exported):
-    policy, _ = checkpoint_policy(CFG, checkpoint)
+    policy, _ = load_policy(CFG, checkpoint)
     onnx = ort.InferenceSession(str(exported["onnx"]), providers=["CPUExecutionProvider"])
     script = torch.jit.load(str(exported["torchscript"]))
     card = json.loads(exported["onnx"].with_name("policy.onnx.json").read_text())
@@ -110,3 +110,20 @@ def test_sesa_eval_shield_reports_how_often_it_took_over(checkpoint, capsys):
                  "sim.depth_source=oracle", "sim.max_episode_steps=50"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert 0.0 <= row["shield_override_rate"] <= 1.0 and row["collision_rate"] == 0.0  # an untrained policy, shielded
+
+
+@pytest.mark.parametrize("variant,extra", [("sesa", {}), ("sac", {}), ("sesa", {"shared_encoder": False})])
+def test_load_policy_is_the_learners_policy_without_a_learner(tmp_path, monkeypatch, variant, extra):
+    lcfg = dataclasses.replace(CFG.learner, variant=variant, **extra)
+    state = make_learner_state(SPEC, lcfg, seed=5)
+    ckpt = save_checkpoint(tmp_path, state)
+    import services.learner.sac as sac
+
+    monkeypatch.setattr(sac, "make_learner_state", lambda *a, **k: pytest.fail("built a learner state"))
+    policy, body = load_policy(CFG, ckpt)  # the preset's learner config is sesa's: the checkpoint's shape wins
+    stack, pos = (torch.from_numpy(a) for a in _inputs(4))
+    with torch.no_grad():
+        want, got = state.nets.policy.eval()(stack, pos), policy(stack, pos)
+    for w, g in zip(want, got):
+        torch.testing.assert_close(g, w, rtol=0, atol=0)
+    assert body["config"]["variant"] == variant
