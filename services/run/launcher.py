@@ -196,13 +196,16 @@ class Stop:
 
 
 @contextlib.contextmanager
-def running(cfg: Config, steps_before: int = 0) -> Iterator[Run]:
-    """Router, Ray and every service of the run; torn down on exit, whatever happened."""
+def running(cfg: Config, steps_before: int = 0, stop: Stop | None = None) -> Iterator[Run]:
+    """Router, Ray and every service of the run; torn down on exit, whatever happened. `stop` takes
+    SIGINT/SIGTERM from just after ray.init, which installs a SIGTERM handler of its own that would end
+    the driver uncleanly."""
     router, transport = start_router(cfg)
     cfg = dataclasses.replace(cfg, transport=transport)
     init_ray(cfg)
     try:
-        yield Run(cfg, router, steps_before)
+        with stop.installed() if stop is not None else contextlib.nullcontext():
+            yield Run(cfg, router, steps_before)
     finally:
         ray.shutdown()
         router.close()
@@ -294,7 +297,7 @@ def final_evaluation(run: Run, stats: dict, stop: Stop, pending: ray.ObjectRef |
             (run.dir / "final_eval.json").write_text(json.dumps(row, indent=1))
             run.evals.append(row)
             return row
-    tqdm.write("final evaluation skipped (second Ctrl-C); the checkpoint and the snapshot are saved")
+    tqdm.write("final evaluation skipped (second Ctrl-C or SIGTERM); the checkpoint and the snapshot are saved")
     return None
 
 
@@ -327,7 +330,8 @@ def train(cfg: Config) -> dict:
     progress = run_dir(cfg) / "progress.json"
     before = json.loads(progress.read_text())["env_steps"] if progress.exists() else 0
     t0 = time.monotonic()
-    with Stop().installed() as stop, running(cfg, before) as run:
+    stop = Stop()
+    with running(cfg, before, stop) as run:
         pending = _drive(run, cfg, t0, before, stop)
         summary = finish(run, t0, stop, pending)
     plot_run(run_dir(cfg))

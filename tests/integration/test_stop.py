@@ -1,6 +1,7 @@
 """Ctrl-C on a running `sesa train`, as a terminal sends it (SIGINT to the whole process group):
 collection and learning halt at once, the checkpoint and snapshot are written, a second Ctrl-C
-skips the final evaluation and says so, the process exits 0 within seconds, and the run resumes.
+skips the final evaluation and says so (a SIGTERM, as docker or Ray send, counts as one: Ray's own
+handler would end the driver uncleanly), the process exits 0 within seconds, and the run resumes.
 While it runs, each service's process is titled after it (`ray::actor-0`, not `ray::RolloutActor`)."""
 
 import json
@@ -76,7 +77,7 @@ def test_ctrl_c_halts_at_once_saves_and_a_second_skips_the_final_evaluation(tmp_
         t0 = time.monotonic()
         os.killpg(proc.pid, signal.SIGINT)
         _wait_for(lambda: (run / "progress.json").exists(), EXIT_WITHIN_S, "progress.json", proc)
-        os.killpg(proc.pid, signal.SIGINT)  # during the final evaluation: skip it
+        os.killpg(proc.pid, signal.SIGTERM)  # during the final evaluation (docker stop, ray job stop): skip it
         out, err = proc.communicate(timeout=EXIT_WITHIN_S)
         took = time.monotonic() - t0
     finally:
@@ -84,7 +85,7 @@ def test_ctrl_c_halts_at_once_saves_and_a_second_skips_the_final_evaluation(tmp_
     assert proc.returncode == 0, err[-3000:]
     assert took < EXIT_WITHIN_S, f"exit took {took:.1f} s"
     assert "Ctrl-C again skips the final evaluation" in err
-    assert "final evaluation skipped (second Ctrl-C)" in err + out
+    assert "final evaluation skipped (second Ctrl-C or SIGTERM)" in err + out
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["final_eval_skipped"] and not (run / "final_eval.json").exists()
     progress = json.loads((run / "progress.json").read_text())
