@@ -151,6 +151,8 @@ class Planned:
 def run_overrides(study: Study, variant: str, seed: int, runs_root: Path = RUNS_ROOT) -> tuple[str, ...]:
     """Everything `sesa train` is told for run (variant, seed); the variant's own overrides last."""
     expert = f"data/expert-{Path(study.preset).stem}-s{seed}"  # expert episodes depend on the seed (run.seed)
+    if any(o.split("=", 1)[0].startswith(("sim.", "expert.")) for o in (*study.overrides, *study.variants[variant])):
+        expert += f"-{variant}"  # and on the simulator (its rewards) and the expert: a data set of its own
     return (f"run.dir={runs_root / study.name}", f"run.name={study.run_name(variant, seed)}", f"run.seed={seed}",
             f"replay.expert_dir={expert}", f"train.total_env_steps={study.env_steps}", "train.max_minutes=0",
             *study.overrides, *study.variants[variant])

@@ -48,6 +48,19 @@ def test_the_paper_comparison_study_file_plans_fifteen_runs_of_100k_env_steps(tm
     assert cfg.replay.samples_per_insert > 0  # a fixed update-to-data ratio
 
 
+@pytest.mark.parametrize("name", ["ablation", "reward"])
+def test_the_shipped_studies_plan_and_give_a_changed_simulator_its_own_expert_data(tmp_path, monkeypatch, name):
+    study = load_study(REPO / "deploy" / "studies" / f"{name}.yaml")
+    monkeypatch.chdir(tmp_path)
+    runs = plan(study)
+    assert len(runs) == 3 * len(study.variants) and {r.action for r in runs} == {"start"}
+    for r in runs:
+        cfg = load_config("default", list(r.overrides))
+        touches_sim = any(o.startswith(("sim.", "expert.")) for o in study.variants[r.variant])
+        # expert episodes carry the simulator's rewards: a variant that changes it may not share them
+        assert cfg.replay.expert_dir == f"data/expert-default-s{r.seed}" + (f"-{r.variant}" if touches_sim else "")
+
+
 @pytest.mark.parametrize("fields, message", [
     ({"variants": {"sesa": ["learner.variant=sesa"], "sac": ["learner.nope=1"]}},
      "variant sac, seed 0: unknown key 'learner.nope'"),

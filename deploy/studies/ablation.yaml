@@ -1,0 +1,14 @@
+# The SESA-SAC ingredients removed one at a time (docs/LEARNER.md "Ablation switches"): each variant is
+# the full sesa network less one part, on the default preset, 100,000 env steps, 3 seeds.
+# `sesa study run deploy/studies/ablation.yaml`; results: docs/studies/ablation/.
+name: ablation
+preset: default
+env_steps: 100000
+seeds: [0, 1, 2]
+overrides: []
+variants:
+  sesa: [learner.variant=sesa]
+  no_shared_encoder: [learner.variant=sesa, learner.shared_encoder=false]
+  no_cwsa: [learner.variant=sesa, learner.cwsa=false]
+  no_output_layernorm: [learner.variant=sesa, learner.output_layernorm=false]
+  no_pos_fc: [learner.variant=sesa, learner.pos_fc=false]

@@ -1,0 +1,17 @@
+# What the reward's per-step terms do to timeouts and collisions (docs/SIMULATOR.md), and whether the
+# paper's plain-SAC failure is the input scale: plain SAC fed the stored millimetres (learner.input_scale=
+# raw_mm) beside plain SAC in metres. SESA-SAC on the default preset otherwise, 100,000 env steps, 3 seeds.
+# A variant that changes the simulator gets expert episodes of its own (their rewards differ).
+# `sesa study run deploy/studies/reward.yaml`; results: docs/studies/reward/.
+name: reward
+preset: default
+env_steps: 100000
+seeds: [0, 1, 2]
+overrides: []
+variants:
+  sparse: [learner.variant=sesa]
+  step: [learner.variant=sesa, sim.shaping_step=-0.05]
+  angular: [learner.variant=sesa, sim.shaping_angular=-0.05]
+  progress: [learner.variant=sesa, sim.shaping_progress=10, sim.shaping_step=-0.05]
+  sac_metres: [learner.variant=sac]
+  sac_raw_mm: [learner.variant=sac, learner.input_scale=raw_mm]
