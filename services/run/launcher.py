@@ -274,11 +274,13 @@ def _done(cfg: Config, steps: int, t0: float) -> bool:
 
 def _unless_stopped(ref: ray.ObjectRef, stop: Stop) -> dict | None:
     """The evaluation's row, or None when another Ctrl-C comes first (or came already)."""
+    if stop.count >= 2:
+        return None
     seen = stop.count
-    while seen < 2 and not ray.wait([ref], timeout=0.5)[0]:
+    while not ray.wait([ref], timeout=0.5)[0]:
         if stop.count > seen:
             return None
-    return ray.get(ref) if seen < 2 else None
+    return ray.get(ref)
 
 
 def final_evaluation(run: Run, stats: dict, stop: Stop, pending: ray.ObjectRef | None = None) -> dict | None:
