@@ -175,6 +175,11 @@ class LearnerConfig:
     alpha_init: float = opt(0.1, "initial entropy temperature alpha (paper: unstated; 0.1 as in SAC-AE)",
                             lo=1e-8, hi=1e4)
     autotune_alpha: bool = opt(True, "tune alpha toward the target entropy -|A|; false keeps alpha_init fixed")
+    bc_weight: float = opt(0.0, "behaviour cloning on the batch's expert items in the actor loss, in units of the "
+                           "batch's mean |Q| (0 = the paper's actor loss; SACfD-style, docs/LEARNER.md)",
+                           lo=0.0, hi=1e4)
+    bc_q_filter: bool = opt(True, "clone an expert action only where both critics rate it above the policy's "
+                            "(Nair et al. 2018's Q-filter), so the policy may outgrow the expert")
     max_grad_norm: float = opt(0.0, "clip each network's gradient to this global norm (0 = no clipping; "
                                "non-finite gradients are always refused)", lo=0.0, hi=1e6)
     device: str = opt("auto", "where the learner runs: auto = CUDA when present, else CPU",

@@ -37,6 +37,20 @@ def actor_loss(q1_pi: torch.Tensor, q2_pi: torch.Tensor, logp: torch.Tensor,
     return (alpha * logp - torch.min(q1_pi, q2_pi)).mean()
 
 
+def bc_loss(mean_action: torch.Tensor, expert_action: torch.Tensor, is_expert: torch.Tensor,
+            q_expert: torch.Tensor | None, q_pi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Behaviour cloning on the expert items: E[keep * ||tanh(mu(s)) - a_E||^2] over the batch.
+
+    keep = is_expert, and with a Q-filter (q_expert given) only where Q(s, a_E) > Q(s, a_pi): an
+    expert action is cloned while the critic still rates it above the policy's own (Nair et al.
+    2018), so the policy can leave the expert where it has learned better. Averaged over the whole
+    batch, so the term fades as agent rows outnumber expert rows. Returns (loss, share kept).
+    """
+    keep = is_expert if q_expert is None else is_expert * (q_expert > q_pi).to(is_expert.dtype)
+    keep = keep.detach()
+    return (keep * (mean_action - expert_action).pow(2).sum(-1)).mean(), keep.mean()
+
+
 def temperature_loss(log_alpha: torch.Tensor, logp: torch.Tensor, target_entropy: float) -> torch.Tensor:
     """Automatic entropy tuning (Haarnoja et al. 2018b): d/d log_alpha = -E[log pi + H_target], so
     alpha falls while the policy's entropy -E[log pi] exceeds H_target and rises below it."""

@@ -88,8 +88,11 @@ def export_policy(state: LearnerState) -> dict[str, np.ndarray]:
 
 # ---- batches --------------------------------------------------------------------------------
 
-def batch_from_wire(fields: dict, device: torch.device | str = "cpu") -> Batch:
+def batch_from_wire(fields: dict, device: torch.device | str = "cpu", expert_rows: int | None = None) -> Batch:
     """Decoded `batch` message fields (numpy) -> tensors on `device`.
+
+    With `expert_rows` E (the replay's expert region: keys [0, E)), "expert" marks those items
+    (1.0) for the behaviour-cloning term; without it the batch has no "expert" and no item is cloned.
 
     The wire carries K+1 frames per item (s and s' share K-1): they are dequantized once and
     s = frames[:, :K], s' = frames[:, 1:] are views. Depth travels as uint16 mm and becomes
@@ -104,6 +107,8 @@ def batch_from_wire(fields: dict, device: torch.device | str = "cpu") -> Batch:
     out[S.STACK], out["next_stack"] = frames[:, :-1], frames[:, 1:]
     out["done"] = tensor("done").to(device).to(torch.float32)
     out["key"] = tensor("key")  # stays on the host: it only goes back out with the priorities
+    if expert_rows is not None:
+        out["expert"] = (out["key"] < expert_rows).to(device=device, dtype=torch.float32)
     return out
 
 
@@ -143,12 +148,15 @@ class Losses(NamedTuple):
     logp: torch.Tensor    # (B,) log pi(a|s_t), detached
     q: torch.Tensor       # (B,) Q1(s_t, a_t), detached
     target: torch.Tensor  # (B,) y of Eq. 2 (detached by soft_q_target)
+    bc: torch.Tensor      # the behaviour-cloning term before its weight (0 with bc_weight 0)
+    bc_share: torch.Tensor  # share of the batch it cloned
 
 
 def compute_losses(state: LearnerState, b: Batch) -> Losses:
     """Eq. 2, 3, 1 and the temperature loss, all from the current parameters."""
     nets, cfg = state.nets, state.cfg
     alpha = state.log_alpha.detach().exp()
+    zero = torch.zeros((), device=alpha.device)
     with state.runtime.autocast():
         # Eq. 2: the target uses the online policy for a' and the target critic (own encoder copy)
         with torch.no_grad():
@@ -170,12 +178,21 @@ def compute_losses(state: LearnerState, b: Batch) -> Losses:
         a_pi, logp = tanh_gaussian(mean, log_std, noise)
         q1_pi, q2_pi = nets.critic.heads(feat.detach(), b["pos"], a_pi)
         loss_pi = L.actor_loss(q1_pi.float(), q2_pi.float(), logp, alpha)
+        q_pi = torch.min(q1_pi, q2_pi).float().detach()
+        loss_bc, bc_share = zero, zero
+        if cfg.bc_weight > 0 and "expert" in b:
+            # on the stored action of expert items, i.e. the expert's; Q(s, a_E) from the critic pass above
+            q_e = torch.min(q1, q2).float().detach() if cfg.bc_q_filter else None
+            loss_bc, bc_share = L.bc_loss(torch.tanh(mean.float()), b["action"], b["expert"], q_e, q_pi)
+            # in units of the batch's mean |Q| (TD3+BC's normalisation): the weight means the same at any reward scale
+            loss_pi = loss_pi + cfg.bc_weight * q_pi.abs().mean() * loss_bc
 
     if state.alpha_opt is not None:
         loss_alpha = L.temperature_loss(state.log_alpha, logp.detach(), state.target_entropy)
     else:
-        loss_alpha = torch.zeros((), device=loss_q.device)
-    return Losses(loss_q, loss_pi, loss_alpha, td_abs, logp.detach(), q1.detach().float(), target)
+        loss_alpha = zero
+    return Losses(loss_q, loss_pi, loss_alpha, td_abs, logp.detach(), q1.detach().float(), target,
+                  loss_bc.detach(), bc_share)
 
 
 def _grads(loss: torch.Tensor, params: list[torch.Tensor]) -> tuple[list[torch.Tensor], torch.Tensor]:
@@ -230,7 +247,7 @@ def _refuse(state: LearnerState, out: Losses, why: str) -> tuple[LearnerState, d
 
 GRAD_NETWORKS = ("critic", "actor", "alpha")  # the optimizer groups of `update`, in order
 TD_QUANTILES = {"p50": 0.5, "p90": 0.9, "p99": 0.99}  # of |TD| over a batch: the tail shows outliers
-METRIC_NAMES = ("loss_critic", "loss_actor", "loss_alpha", "alpha", "entropy", "q_mean", "q_max", "target_q_mean",
+METRIC_NAMES = ("loss_critic", "loss_actor", "loss_alpha", "loss_bc", "bc_share", "alpha", "entropy", "q_mean", "q_max", "target_q_mean",
                 "td_abs_mean", *(f"td_abs_{q}" for q in TD_QUANTILES), *(f"grad_norm_{n}" for n in GRAD_NETWORKS))
 
 
@@ -246,7 +263,8 @@ def _metrics(state: LearnerState, out: Losses, norms: torch.Tensor, refused: boo
     fixed alpha there is no third group and grad_norm_alpha is NaN (no such network).
     """
     norms = torch.cat([norms, norms.new_full((len(GRAD_NETWORKS) - len(norms),), float("nan"))])
-    head = torch.stack([out.critic.detach(), out.actor.detach(), out.alpha.detach(), state.log_alpha.detach().exp(),
+    head = torch.stack([out.critic.detach(), out.actor.detach(), out.alpha.detach(), out.bc, out.bc_share,
+                        state.log_alpha.detach().exp(),
                         -out.logp.mean(), out.q.mean(), out.q.max(), out.target.float().mean(),
                         out.td_abs.mean()]).float()
     vals = torch.cat([head, td_quantiles(out.td_abs), norms.float()]).tolist()

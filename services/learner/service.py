@@ -83,7 +83,8 @@ def run_dir(cfg: Config) -> Path:
 
 # column -> (TensorBoard tag, Prometheus gauge or None, its labels): the one map of the three sinks
 DIAGNOSTICS: dict[str, tuple[str, M.MetricDef | None, dict[str, str]]] = {
-    **{f"loss_{n}": (f"loss/{n}", M.LEARNER_LOSS, {"loss": n}) for n in ("critic", "actor", "alpha")},
+    **{f"loss_{n}": (f"loss/{n}", M.LEARNER_LOSS, {"loss": n}) for n in ("critic", "actor", "alpha", "bc")},
+    "bc_share": ("batch/bc_share", M.LEARNER_BC_SHARE, {}),
     "alpha": ("policy/alpha", M.LEARNER_ALPHA, {}),
     "entropy": ("policy/entropy", M.LEARNER_ENTROPY, {}),
     "q_mean": ("q/mean", M.LEARNER_Q, {"stat": "mean"}),
@@ -281,7 +282,8 @@ class Learner:
                     log.warning("no batch: %s", e)
                     return None
         self.metrics(M.LEARNER_BATCH_WAIT).observe(time.perf_counter() - t0)
-        batch = batch_from_wire(fields, self.state.runtime.device)
+        expert = self.expert_items(fields["key"], self.logged)
+        batch = batch_from_wire(fields, self.state.runtime.device, self.expert_items.rows)
         self.state, out, priorities = update(self.state, batch, self.timer)
         for stage, seconds in self.timer.seconds.items():
             self.metrics(M.LEARNER_STAGE_SECONDS, stage=stage).inc(seconds)
@@ -291,7 +293,7 @@ class Learner:
         else:
             self.source.update_priorities(fields["key"], priorities)
             self.metrics(M.LEARNER_UPDATES).inc()
-        self.interval.add(out, self.expert_items(fields["key"], self.logged), len(fields["key"]))
+        self.interval.add(out, expert, len(fields["key"]))
         cfg = self.cfg.learner
         if self.state.step % cfg.log_every == 0 and self.state.step != self.logged:
             self.log_interval()

@@ -281,3 +281,17 @@ def test_a_replay_that_does_not_report_its_expert_region_leaves_the_ratio_empty(
     assert [r["expert_ratio"] for r in rows] == ["nan", "nan"] and float(rows[-1]["loss_critic"]) > 0
     assert learner.metrics.registry.get_sample_value(
         M.LEARNER_EXPERT_RATIO.name, {"run": "t", "service": "learner", "instance": "t"}) is None
+
+
+def test_the_learner_service_clones_only_what_the_replay_holds_as_expert_items(tmp_path):
+    """bc_weight > 0 through the service: the replay's expert region (asked over its stats) marks
+    the batch, and the share cloned never exceeds the share of expert items in the batches."""
+    cfg = config(tmp_path, "learner.log_every=2", "learner.bc_weight=1.0", "learner.bc_q_filter=false")
+    learner, source, outs = _run(cfg, 4)
+    try:
+        for out, keys in zip(outs, source.keys):
+            assert out["bc_share"] == pytest.approx(float((keys < EXPERT_ROWS).mean()))
+        assert any(o["bc_share"] > 0 and o["loss_bc"] > 0 for o in outs)
+    finally:
+        learner.source.close()
+        learner.diagnostics.close()

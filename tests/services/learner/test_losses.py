@@ -66,3 +66,24 @@ def test_polyak_moves_targets_by_exactly_tau():
     L.polyak_update(target, online, tau=1.0)
     for t, o in zip(target, online):
         torch.testing.assert_close(t, o)
+
+
+def test_bc_loss_clones_expert_items_only_and_averages_over_the_whole_batch():
+    mean = torch.tensor([[0.0, 0.0], [1.0, 1.0], [0.5, -0.5]], requires_grad=True)
+    expert_action = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])
+    is_expert = torch.tensor([1.0, 0.0, 1.0])
+    loss, share = L.bc_loss(mean, expert_action, is_expert, None, torch.zeros(3))
+    assert loss.item() == pytest.approx((1.0 + 0 + 1.0) / 3)
+    assert share.item() == pytest.approx(2 / 3)
+    loss.backward()
+    assert mean.grad[1].abs().sum() == 0  # an agent item is never cloned
+
+
+def test_the_q_filter_keeps_only_expert_actions_the_critic_rates_above_the_policys():
+    mean = torch.zeros(3, 2)
+    expert_action = torch.ones(3, 2)
+    is_expert = torch.ones(3)
+    q_expert = torch.tensor([5.0, 1.0, 2.0])
+    q_pi = torch.tensor([4.0, 3.0, 2.0])  # a tie is not "better": the policy is kept
+    loss, share = L.bc_loss(mean, expert_action, is_expert, q_expert, q_pi)
+    assert share.item() == pytest.approx(1 / 3) and loss.item() == pytest.approx(2.0 / 3)

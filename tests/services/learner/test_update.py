@@ -207,3 +207,48 @@ def test_auto_precision_follows_the_cpu_bf16_switch(monkeypatch, choice):
     monkeypatch.setenv("SESA_CPU_BF16", "sometimes")
     with pytest.raises(RuntimeError, match="SESA_CPU_BF16='sometimes'"):
         sac.resolve_runtime(LearnerConfig(device="cpu"))
+
+
+def test_batch_from_wire_marks_the_expert_region_by_key():
+    schema = wire.make_schemas(SPEC)["batch"]
+    body = dict(wire_batch_body(), key=np.array([0, 3, 4, 9, 2], np.int64))
+    fields = wire.decode(schema, wire.encode(schema, body))
+    assert "expert" not in sac.batch_from_wire(fields, "cpu")  # region unknown: nothing is cloned
+    np.testing.assert_array_equal(sac.batch_from_wire(fields, "cpu", expert_rows=4)["expert"].numpy(),
+                                  [1.0, 1.0, 0.0, 0.0, 1.0])
+
+
+def _bc_distance(state, batch) -> float:
+    with torch.no_grad():
+        mean, _ = state.nets.policy.head(state.nets.policy.encoder(batch["stack"]), batch["pos"])
+        return float((torch.tanh(mean) - batch["action"]).pow(2).sum(-1).mean())
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_behaviour_cloning_pulls_the_policy_toward_the_expert_actions(precision):
+    """Same seed and batches, bc_weight 0 vs 20 (no Q-filter): only the cloning run closes in on a_E.
+    (A fresh critic's |Q| is small, and the weight is in units of it.) Both precisions: bf16 is what
+    precision=auto takes on an AMX machine."""
+    batch = dict(make_batch(0), expert=torch.ones(16))
+    runs = {}
+    for w in (0.0, 20.0):
+        state = make_state(seed=5, bc_weight=w, bc_q_filter=False, lr=3e-3, precision=precision)
+        start = _bc_distance(state, batch)
+        for _ in range(30):
+            state, metrics, _ = sac.update(state, batch)
+        runs[w] = (start, _bc_distance(state, batch), metrics)
+    (s0, e0, m0), (s1, e1, m1) = runs[0.0], runs[20.0]
+    assert s0 == pytest.approx(s1)  # the same start
+    assert e1 < 0.6 * s1 and e1 < 0.4 * e0  # without it the policy wanders off (e0 > s0)
+    assert m0["loss_bc"] == 0 and m0["bc_share"] == 0
+    assert m1["bc_share"] == 1.0 and 0 < m1["loss_bc"] < s1
+
+
+def test_behaviour_cloning_leaves_the_critic_update_alone():
+    """The term is the actor's: with it on, the critic loss and priorities of a first update are unchanged."""
+    batch = dict(make_batch(2), expert=torch.ones(16))
+    a, b = make_state(seed=1), make_state(seed=1, bc_weight=2.0)
+    _, ma, pa = sac.update(a, batch)
+    _, mb, pb = sac.update(b, batch)
+    assert ma["loss_critic"] == pytest.approx(mb["loss_critic"]) and np.array_equal(pa, pb)
+    assert mb["loss_actor"] != pytest.approx(ma["loss_actor"])

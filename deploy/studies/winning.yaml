@@ -1,0 +1,12 @@
+# Toward a default preset whose policy alone beats the reactive controller (issue 16, item 6): the
+# reward-shaping candidate (docs/tuning/progress-s0/) plus behaviour cloning of the replay's expert
+# items in the actor loss, with the Q-filter (learner.bc_weight, docs/LEARNER.md), at two weights.
+# `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
+name: winning
+preset: default
+env_steps: 100000
+seeds: [0]
+overrides: [sim.shaping_progress=10, sim.shaping_step=-0.05]
+variants:
+  bc1: [learner.bc_weight=1]
+  bc4: [learner.bc_weight=4]
