@@ -1,10 +1,12 @@
 """The policy's view of the env: S_t (a stack of K depth maps) and P_t, with a depth-source seam.
 
-`DepthSource.predict(rgb, true_depth)` turns camera frames into metric depth maps. The
-wrapper always hands it both the RGB batch and the renderer's ground truth; `OracleDepth`
-returns the ground truth (the ablation and the expert-data path), a model-based source
-(the depth server's client) ignores it and predicts from RGB. Swapping one for the other
-changes nothing else.
+`DepthSource.predict_mm(rgb, true_depth)` turns camera frames into depth maps in uint16
+millimetres, the unit the depth service replies in and the replay stores; `predict` is the same
+maps in float metres, what a policy reads. Every source rounds to the millimetre, so an actor acts
+on exactly the values the learner later samples. The wrapper always hands a source both the RGB
+batch and the renderer's ground truth; `OracleDepth` returns the ground truth (the ablation and
+the expert-data path), a model-based source (the depth server's client) ignores it and predicts
+from RGB. Swapping one for the other changes nothing else.
 
 `DepthStack` keeps the K most recent maps, oldest first, in a `common.framestack.FrameStack`
 (the one the rollout worker, the evaluator and the replay's padding share): at reset the first
@@ -22,27 +24,31 @@ import numpy as np
 from common.config import SimConfig
 from common.framestack import FrameStack
 from common.sim.env import NavEnv
-from common.spec import DEPTH, POS, RGB, STACK, make_spec
+from common.spec import DEPTH, POS, RGB, STACK, dequantize_depth, make_spec, quantize_depth
 
 
 class DepthSource(abc.ABC):
     @abc.abstractmethod
-    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
-        """rgb (N, H, W, 3) uint8 [, true_depth (N, H, W) float32 m] -> depth (N, H, W) float32 m.
+    def predict_mm(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+        """rgb (N, H, W, 3) uint8 [, true_depth (N, H, W) float32 m] -> depth (N, H, W) uint16 mm.
 
         `true_depth` is the renderer's ground truth; only an oracle may read it.
         """
 
+    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+        """The same maps in float32 metres (`spec.dequantize_depth`)."""
+        return dequantize_depth(self.predict_mm(rgb, true_depth))
+
 
 class OracleDepth(DepthSource):
-    """The renderer's depth, unchanged: the upper bound a depth model can reach."""
+    """The renderer's depth to the millimetre: the upper bound a depth model can reach."""
 
-    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+    def predict_mm(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
         if true_depth is None:
             raise ValueError("OracleDepth needs the ground-truth depth batch (true_depth)")
         if true_depth.shape != rgb.shape[:3]:
             raise ValueError(f"true_depth {true_depth.shape} does not match rgb {rgb.shape}")
-        return np.asarray(true_depth, dtype=np.float32)
+        return quantize_depth(true_depth)
 
 
 class DepthStack(gym.Wrapper):

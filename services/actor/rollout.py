@@ -28,7 +28,7 @@ from common.networks import make_policy
 from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource
 from common.spec import (ACTION, DEPTH, DEPTH_MM, POS, REWARD, RGB, STACK, TERMINATED, TRUNCATED, make_spec,
-                         quantize_depth)
+                         dequantize_depth)
 from services.actor.adder import Adder, AckWindow
 from services.actor.reactive import Shield
 
@@ -89,8 +89,9 @@ class RolloutWorker:
 
     # ---- depth and episodes ------------------------------------------------------------
     def _depth(self, obs: list[dict]) -> np.ndarray:
+        """(N, H, W) uint16 mm, as replied and as stored; the stacks get them in metres."""
         t0 = time.perf_counter()
-        out = self.depth.predict(np.stack([o[RGB] for o in obs]), np.stack([o[DEPTH] for o in obs]))
+        out = self.depth.predict_mm(np.stack([o[RGB] for o in obs]), np.stack([o[DEPTH] for o in obs]))
         self.metrics(M.ACTOR_DEPTH_SECONDS).observe(time.perf_counter() - t0)
         return out
 
@@ -99,9 +100,9 @@ class RolloutWorker:
         slot = self.slots[i]
         obs, _ = slot.env.reset(seed=seed)
         d = self._depth([obs])[0]
-        self.frames.reset(i, d)
+        self.frames.reset(i, dequantize_depth(d))
         self.pos[i] = obs[POS]
-        slot.adder.add_first({DEPTH_MM: quantize_depth(d), POS: obs[POS]})
+        slot.adder.add_first({DEPTH_MM: d, POS: obs[POS]})
         slot.shield = Shield(self.cfg.reactive, self.cfg.sim) if self.cfg.actor.shield else None
 
     # ---- acting ------------------------------------------------------------------------
@@ -133,13 +134,13 @@ class RolloutWorker:
             self.metrics(M.ACTOR_SHIELD_OVERRIDES).inc(self.shield_overrides - before)
         results = [slot.env.step(a) for slot, a in zip(self.slots, actions)]
         frames = self._depth([r[0] for r in results])
-        self.frames.push(frames)
+        self.frames.push(dequantize_depth(frames))
         for i, (slot, a, (obs, reward, term, trunc, info), d) in enumerate(zip(self.slots, actions, results, frames)):
             slot.ep_return += reward
             slot.ep_len += 1
             self.pos[i] = obs[POS]
             step = {ACTION: a, REWARD: reward, TERMINATED: term, TRUNCATED: trunc}
-            observation = {DEPTH_MM: quantize_depth(d), POS: obs[POS]}
+            observation = {DEPTH_MM: d, POS: obs[POS]}
             if term or trunc:
                 slot.adder.add_last(step, observation)
                 self._episode_done(i, slot, info)

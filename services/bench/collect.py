@@ -25,7 +25,7 @@ import numpy as np
 
 from common.config import Config, ConfigError
 from common.sim.wrappers import DepthSource, OracleDepth
-from common.spec import dequantize_depth, make_spec, quantize_depth
+from common.spec import make_spec, quantize_depth
 from services.actor.rollout import RolloutWorker
 from services.replay.client import LocalTransitionWriter
 from services.replay.server import ReplayServer
@@ -46,13 +46,13 @@ class InProcessDepth(DepthSource):
     def __init__(self, cfg: Config):
         from services.depth.server import make_predict
 
-        self.predict_mm, self.needs_truth, self.what = make_predict(cfg)
+        self._predict, self.needs_truth, self.what = make_predict(cfg)
         self.threads = 0 if self.needs_truth else cfg.depth.server_threads or 1  # the oracle runs no torch
 
-    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+    def predict_mm(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
         truth = quantize_depth(true_depth) if self.needs_truth else None  # the oracle server is sent mm
         with _torch_threads(self.threads):
-            return dequantize_depth(self.predict_mm(rgb, truth))
+            return self._predict(rgb, truth)
 
 
 @contextlib.contextmanager

@@ -157,11 +157,11 @@ class ServedDepth(DepthSource):
         self.client, self.patience_s = client, patience_s
         self.waits = 0
 
-    def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
+    def predict_mm(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
         deadline, pause = time.monotonic() + self.patience_s, 0.05
         while True:
             try:
-                return self.client.predict(rgb, true_depth if self.client.send_truth else None)
+                return self.client.predict_mm(rgb, true_depth if self.client.send_truth else None)
             except (TimeoutError, DepthBusy) as e:
                 if time.monotonic() + pause > deadline:
                     raise

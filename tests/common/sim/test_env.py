@@ -11,7 +11,8 @@ from common.sim.env import NavEnv, reward_bounds, step_reward
 from common.sim.layout import BLACK, BOX, MATTE, MIRROR, Layout, Obstacle
 from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M
 from common.sim.wrappers import DepthSource, OracleDepth, make_env
-from common.spec import DEPTH, LIDAR, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, STACK, ROBOT_RADIUS_M, make_spec
+from common.spec import (DEPTH, LIDAR, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, STACK, ROBOT_RADIUS_M,
+                         dequantize_depth, make_spec, quantize_depth)
 
 FORWARD = np.array([1.0, 0.0], np.float32)      # full speed ahead, no turn
 SPIN = np.array([-1.0, 1.0], np.float32)        # v = 0, full turn rate
@@ -246,9 +247,10 @@ class _Recorder(DepthSource):
     def __init__(self):
         self.seen = []
 
-    def predict(self, rgb, true_depth=None):
-        self.seen.append(true_depth[0].copy())
-        return true_depth + 0.0
+    def predict_mm(self, rgb, true_depth=None):
+        mm = quantize_depth(true_depth)
+        self.seen.append(dequantize_depth(mm[0]))
+        return mm
 
 
 def test_frame_stack_is_oldest_first_and_filled_at_reset():
@@ -274,6 +276,16 @@ def test_oracle_depth_needs_ground_truth():
         OracleDepth().predict(rgb)
     depth = np.ones((2, 8, 8), np.float32)
     assert np.array_equal(OracleDepth().predict(rgb, depth), depth)
+
+
+def test_every_depth_source_rounds_to_the_millimetre_the_replay_stores():
+    """The actor acts on what the learner samples: an oracle map is the renderer's rounded to 1 mm."""
+    rgb = np.zeros((1, 4, 4, 3), np.uint8)
+    true = np.linspace(0.05, 4.9994, 16, dtype=np.float32).reshape(1, 4, 4)
+    mm = OracleDepth().predict_mm(rgb, true)
+    assert mm.dtype == np.uint16 and np.array_equal(mm, quantize_depth(true))
+    np.testing.assert_array_equal(OracleDepth().predict(rgb, true), dequantize_depth(mm))
+    assert not np.array_equal(OracleDepth().predict(rgb, true), true)  # these values are not whole mm
     with pytest.raises(ValueError, match="needs a DepthSource"):
         make_env(SimConfig(depth_source="model"))
 
