@@ -158,7 +158,10 @@ def _row(f: S.RowField, *lead: str | int) -> Arr:
     return _arr(f.dtype, f.shape, *lead)
 
 
-def make_schemas(spec: S.Spec) -> dict[str, Schema]:
+Schemas = dict[str, Schema]  # message kind -> its schema, as `make_schemas` builds them
+
+
+def make_schemas(spec: S.Spec) -> Schemas:
     """Every message kind of the data plane, with shapes taken from the observation spec."""
     k = spec.frame_stack
     depth, pos = spec.row(S.DEPTH_MM), spec.row(S.POS)

@@ -6,8 +6,8 @@ cleanly: a rollout actor stops stepping and waits until everything it sent is ac
 """
 
 import argparse
-from pathlib import Path
 
+from common.build import run_paths
 from common.service import service_config, service_parser, setup_logging, stop_on_signals
 from services.actor.process import EvaluatorProcess, Rollout, actor_id
 
@@ -26,19 +26,19 @@ def main(argv: list[str] | None = None) -> None:
     if args.index < 0:
         p.error(f"--index {args.index} must be >= 0")
     cfg = service_config("actor", args)
-    run_dir = Path(cfg.run.dir) / cfg.run.name
-    run_dir.mkdir(parents=True, exist_ok=True)
+    paths = run_paths(cfg)
+    paths.root.mkdir(parents=True, exist_ok=True)
     stop = stop_on_signals()
     if args.role == "eval":
         setup_logging("evaluator")
-        evaluator = EvaluatorProcess(cfg, run_dir / "eval.csv")
+        evaluator = EvaluatorProcess(cfg, paths.eval_csv)
         try:
             evaluator.run(stop)
         finally:
             evaluator.close()
         return
     log = setup_logging(actor_id(args.index))
-    rollout = Rollout(cfg, args.index, run_dir / "episodes" / f"{actor_id(args.index)}.csv")
+    rollout = Rollout(cfg, args.index, paths.episodes / f"{actor_id(args.index)}.csv")
     try:
         rollout.run(stop)
     finally:

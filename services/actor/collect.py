@@ -68,7 +68,7 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
     """
     if episodes < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
-    t0 = time.perf_counter()
+    t0, spec = time.perf_counter(), make_spec(cfg.sim)
     meta = {"source": "expert", "run_seed": cfg.run.seed, "sim": to_dict(cfg.sim), "expert": to_dict(cfg.expert)}
     meta["expert"].pop("out")  # where it is written is not what it is
     if cfg.expert.driver == "reactive":  # what drove them is part of what they are
@@ -77,7 +77,7 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
         meta["expert"].pop("driver")  # data sets written before there was a choice stay valid
     meta["sim"].pop("depth_source")  # the stored depth is ground truth, whichever source the policy will see
     if (Path(out) / MANIFEST).exists() and not overwrite:
-        manifest = read_manifest(out, make_spec(cfg.sim))
+        manifest = read_manifest(out, spec)
         manifest["meta"].get("sim", {}).pop("depth_source", None)  # data sets written before it was left out
         if manifest["meta"] == meta and manifest["episode_count"] == episodes:
             return {**_summary(manifest["episodes"]), "reused": str(out), "seconds": 0.0}
@@ -94,7 +94,7 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
         expert = Expert(cfg.expert)
     stats = ExpertStats(0, 0, 0, 0, 0)
     try:
-        with EpisodeWriter(out, make_spec(cfg.sim), cfg.expert.store_rgb, meta, overwrite=overwrite) as writer, \
+        with EpisodeWriter(out, spec, cfg.expert.store_rgb, meta, overwrite=overwrite) as writer, \
                 tqdm(total=episodes, desc="expert episodes", unit="ep") as bar:
             for seed in expert_seeds(cfg.run.seed, episodes):
                 episode, facts = record_episode(env, expert, seed, cfg.expert.store_rgb)

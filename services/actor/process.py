@@ -11,10 +11,9 @@ import threading
 import time
 from pathlib import Path
 
+from common.build import build
 from common.config import Config
-from common.metrics import Metrics
-from common.spec import make_spec
-from common.transport import Keys, open_session, weights_key
+from common.transport import open_session, weights_key
 from services.actor.depth_source import make_depth_source
 from services.actor.evaluator import Evaluator
 from services.actor.rollout import RolloutWorker
@@ -33,12 +32,13 @@ class Rollout:
 
     def __init__(self, cfg: Config, index: int, episode_log: str | Path | None = None):
         self.actor_id = actor_id(index)
-        keys, spec = Keys(cfg.run.name), make_spec(cfg.sim)
+        built = build(cfg)
+        keys, spec = built.keys, built.spec
         self.session = open_session(cfg.transport)
         # Continue after what the replay server already stored: no duplicate, no skipped seq.
         next_seq = ReplayClient(self.session, keys, spec).watermark(self.actor_id) + 1
         writer = TransitionWriter(self.session, keys, spec, self.actor_id, next_seq=next_seq)
-        metrics = Metrics("actor", self.actor_id, run=cfg.run.name)
+        metrics = built.metrics("actor", self.actor_id)
         self.http = metrics.serve(cfg.metrics)
         if episode_log:
             Path(episode_log).parent.mkdir(parents=True, exist_ok=True)
@@ -69,10 +69,11 @@ class EvaluatorProcess:
     def __init__(self, cfg: Config, csv_path: str | Path | None):
         self.cfg = cfg
         self.session = open_session(cfg.transport)
-        metrics = Metrics("evaluator", cfg.run.name, run=cfg.run.name)
+        self.built = built = build(cfg)
+        metrics = built.metrics("evaluator")
         self.http = metrics.serve(cfg.metrics)
         self.evaluator = Evaluator(cfg, make_depth_source(cfg, self.session), None, csv_path, metrics)
-        self.evaluator.weights = WeightsListener(self.session, Keys(cfg.run.name), make_spec(cfg.sim),
+        self.evaluator.weights = WeightsListener(self.session, built.keys, built.spec,
                                                  self.evaluator.policy, cfg.learner.variant,
                                                  cfg.transport.max_message_bytes, metrics,
                                                  weights_key(cfg.transport))
@@ -93,7 +94,7 @@ class EvaluatorProcess:
         """Standalone (no launcher to ask it): evaluate whenever the replay server has stored another
         `actor.eval_every_steps` agent rows (env steps plus one final row per episode)."""
         cfg = self.cfg
-        client = ReplayClient(self.session, Keys(cfg.run.name), make_spec(cfg.sim))
+        client = ReplayClient(self.session, self.built.keys, self.built.spec)
         every, done = cfg.actor.eval_every_steps, 0
         while not stop.wait(poll_s):
             try:

@@ -28,7 +28,7 @@ from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import make_spec, quantize_depth
 from services.actor.rollout import RolloutWorker
 from services.replay.client import LocalTransitionWriter
-from services.replay.server import ReplayServer
+from services.replay.server import server_from
 from services.replay.table import Table
 
 WARMUP_STEPS = 20   # single process: first forward passes, first resets
@@ -109,7 +109,7 @@ def bench_single(cfg: Config, seconds: float) -> tuple[float, str]:
     """(env steps/s, what made the depth maps) of one process stepping every env."""
     one = dataclasses.replace(cfg, actor=dataclasses.replace(
         cfg.actor, envs_per_actor=cfg.actor.actors * cfg.actor.envs_per_actor))
-    server = ReplayServer(one, Table(make_spec(one.sim), one.replay))
+    server = server_from(one, Table(make_spec(one.sim), one.replay))
     depth = InProcessDepth(one) if one.sim.depth_source == "model" else OracleDepth()
     what = depth.what if isinstance(depth, InProcessDepth) else "renderer depth in the actors (no depth server)"
     worker = RolloutWorker(one, "single", 0, depth, LocalTransitionWriter(server, "single"))

@@ -24,6 +24,7 @@ import time
 import numpy as np
 import zenoh
 
+from common.build import Built, build
 from common.config import Config
 from common.sim.wrappers import DepthSource
 from common.spec import Spec, dequantize_depth, quantize_depth
@@ -59,10 +60,9 @@ class DepthClient:
         self.counts = {"requests": 0, "retries": 0, "busy": 0, "timeouts": 0}
 
     @classmethod
-    def from_config(cls, session: zenoh.Session, cfg: Config) -> "DepthClient":
-        from common.spec import make_spec
-
-        return cls(session, Keys(cfg.run.name), make_spec(cfg.sim), cfg.depth.timeout_s, cfg.depth.retries,
+    def from_config(cls, session: zenoh.Session, cfg: Config, built: Built | None = None) -> "DepthClient":
+        built = built or build(cfg)
+        return cls(session, built.keys, built.spec, cfg.depth.timeout_s, cfg.depth.retries,
                    send_truth=cfg.depth.model == "oracle")
 
     def encode_request(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> tuple[int, bytes]:

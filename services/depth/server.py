@@ -33,10 +33,11 @@ from typing import Callable
 import numpy as np
 
 from common import metrics as M
-from common.config import Config, validate
-from common.spec import make_spec, quantize_depth
+from common.build import Built, build
+from common.config import Config, DepthConfig, TransportConfig, validate
+from common.spec import quantize_depth
 from common.transport import Keys, open_session
-from common.wire import RejectLog, WireError, decode, encode, make_schemas
+from common.wire import DEFAULT_MAX_BYTES, RejectLog, Schemas, WireError, decode, encode
 
 log = logging.getLogger("sesa.depth")
 SWITCH_INTERVAL_S = 5e-4
@@ -62,12 +63,11 @@ class _Request:
 class DepthServer:
     """Transport-free core: `submit(raw, reply)` queues a request; the batcher answers through `reply`."""
 
-    def __init__(self, cfg: Config, predict: PredictFn, needs_truth: bool = False,
-                 metrics: M.Metrics | None = None):
-        validate(cfg.depth, "depth")  # refuses a queue that could never take the largest request
-        self.cfg, self.d, self.predict, self.needs_truth = cfg, cfg.depth, predict, needs_truth
-        self.schemas = make_schemas(make_spec(cfg.sim))
-        self.metrics = metrics or M.Metrics("depth", "0", run=cfg.run.name)
+    def __init__(self, d: DepthConfig, schemas: Schemas, predict: PredictFn, metrics: M.Metrics,
+                 needs_truth: bool = False, max_message_bytes: int = DEFAULT_MAX_BYTES):
+        validate(d, "depth")  # refuses a queue that could never take the largest request
+        self.d, self.schemas, self.predict, self.needs_truth = d, schemas, predict, needs_truth
+        self.metrics, self.max_message_bytes = metrics, max_message_bytes
         m = self.metrics  # the hot path's children, looked up once (a lookup costs more than the update)
         self._m = {"bytes": m(M.WIRE_BYTES, endpoint="depth"), "queue": m(M.DEPTH_QUEUE),
                    "frames": m(M.DEPTH_FRAMES), "batch": m(M.DEPTH_BATCH_FRAMES),
@@ -92,7 +92,7 @@ class DepthServer:
         t0 = time.perf_counter()
         self._m["bytes"].inc(len(raw))
         try:
-            req = decode(self.schemas["depth_request"], raw, self.cfg.transport.max_message_bytes)
+            req = decode(self.schemas["depth_request"], raw, self.max_message_bytes)
             n, m = len(req["rgb"]), len(req["truth_mm"])
             if not 1 <= n <= self.d.max_request_frames:
                 raise WireError("shape", f"{n} frames outside [1, depth.max_request_frames="
@@ -281,10 +281,13 @@ def make_predict(cfg: Config) -> tuple[PredictFn, bool, str]:
     return (lambda rgb, truth: quantize_depth(predictor(rgb))), False, f"{predictor.name} on {predictor.runs_on}"
 
 
-def build_server(cfg: Config, metrics: M.Metrics | None = None) -> DepthServer:
+def build_server(cfg: Config, built: Built | None = None, metrics: M.Metrics | None = None) -> DepthServer:
+    """The depth server of `cfg`, from the process's `built` pieces (built here when not given)."""
+    built = built or build(cfg)
     predict, needs_truth, what = make_predict(cfg)
     log.info("depth model: %s", what)
-    return DepthServer(cfg, predict, needs_truth, metrics)
+    return DepthServer(cfg.depth, built.schemas, predict, metrics or built.metrics("depth"), needs_truth,
+                       cfg.transport.max_message_bytes)
 
 
 # ---- Zenoh wiring ---------------------------------------------------------------------------
@@ -292,9 +295,9 @@ def build_server(cfg: Config, metrics: M.Metrics | None = None) -> DepthServer:
 class ZenohDepth:
     """The server's queryables on one Zenoh session; replies go out from the batcher thread."""
 
-    def __init__(self, server: DepthServer, keys: Keys):
+    def __init__(self, server: DepthServer, keys: Keys, transport: TransportConfig):
         self.server, self.keys = server, keys
-        self.session = open_session(server.cfg.transport)
+        self.session = open_session(transport)
         self._decl = [self.session.declare_queryable(keys.depth, self._on_infer),
                       self.session.declare_queryable(keys.stats("depth"), self._on_stats)]
 
@@ -326,11 +329,12 @@ class DepthService:
         # Zenoh callbacks (one per request) wait for the interpreter lock while the batcher holds it;
         # Python's default 5 ms hand-over turns a burst of requests into a convoy. 0.5 ms does not.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
-        self.metrics = M.Metrics("depth", cfg.run.name, run=cfg.run.name)
-        self.server = build_server(cfg, self.metrics).start()
+        built = build(cfg)
+        self.metrics = built.metrics("depth")
+        self.server = build_server(cfg, built, self.metrics).start()
         self.http = self.metrics.serve(cfg.metrics)
-        log.info("metrics at %s; serving %s", self.http.url, Keys(cfg.run.name).depth)
-        self.zenoh = ZenohDepth(self.server, Keys(cfg.run.name))
+        log.info("metrics at %s; serving %s", self.http.url, built.keys.depth)
+        self.zenoh = ZenohDepth(self.server, built.keys, cfg.transport)
 
     def stats(self) -> dict:
         return self.server.stats()

@@ -24,10 +24,11 @@ import torch
 import zenoh
 
 from common import metrics as M
-from common.config import Config
-from common.spec import make_spec
+from common.build import Built, RunPaths, build
+from common.config import Config, LearnerConfig
+from common.spec import Spec
 from common.transport import Keys, open_session, reliable_publisher, weights_key
-from common.wire import WireError, encode, make_schemas, seal
+from common.wire import Schemas, WireError, encode, seal
 from services.learner.checkpoint import restore_latest, save_checkpoint
 from services.learner.sac import (GRAD_NETWORKS, METRIC_NAMES, TD_QUANTILES, LearnerState, StageTimer, batch_from_wire,
                                   export_policy, make_learner_state, update)
@@ -59,24 +60,14 @@ class BatchSource:
 
 
 class WeightPublisher:
-    def __init__(self, session: zenoh.Session, cfg: Config):
-        self.schema = make_schemas(make_spec(cfg.sim))["weights"]
-        self.variant, self.key = cfg.learner.variant, weights_key(cfg.transport)
-        self.pub = reliable_publisher(session, Keys(cfg.run.name).weights)
+    def __init__(self, session: zenoh.Session, schemas: Schemas, keys: Keys, variant: str, sign_key: bytes | None):
+        self.schema, self.variant, self.key = schemas["weights"], variant, sign_key
+        self.pub = reliable_publisher(session, keys.weights)
 
     def publish(self, state: LearnerState) -> int:
         raw = encode(self.schema, {"version": state.step, "variant": self.variant, "params": export_policy(state)})
         self.pub.put(raw if self.key is None else seal(raw, self.key))  # signed: actors drop what does not verify
         return state.step
-
-
-def checkpoint_dir(cfg: Config) -> Path:
-    return Path(cfg.learner.checkpoint_dir or Path(cfg.run.dir) / cfg.run.name / "learner")
-
-
-def run_dir(cfg: Config) -> Path:
-    """Where the run's logs go: learner.csv and tb/learner beside the actors' episodes/ and eval.csv."""
-    return Path(cfg.run.dir) / cfg.run.name
 
 
 # ---- diagnostics: one row per logging interval (docs/LEARNER.md) ---------------------------
@@ -182,17 +173,17 @@ class ExpertCounter:
 
 
 class DiagnosticsLog:
-    """Interval rows to <run dir>/learner.csv, TensorBoard event files and the Prometheus gauges.
+    """Interval rows to the run's learner.csv, TensorBoard event files and the Prometheus gauges.
 
     Neither file sink may stop the learner: one that cannot be written (a read-only run directory,
     a container without the runs volume, a full disk) is dropped with one warning, and the rest go on.
     """
 
-    def __init__(self, run_dir: Path, metrics: M.Metrics, tensorboard: bool, step: int):
-        self.metrics, self.csv_path, self.tb_dir = metrics, run_dir / "learner.csv", run_dir / "tb" / "learner"
+    def __init__(self, paths: RunPaths, metrics: M.Metrics, tensorboard: bool, step: int):
+        self.metrics, self.csv_path, self.tb_dir = metrics, paths.learner_csv, paths.tensorboard
         self._csv = self._tb = None
         try:
-            run_dir.mkdir(parents=True, exist_ok=True)
+            self.csv_path.parent.mkdir(parents=True, exist_ok=True)
             new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
             self._csv_file = open(self.csv_path, "a", newline="")  # appended across restarts, like the actors'
             self._csv = csv.DictWriter(self._csv_file, LOG_FIELDS)
@@ -245,24 +236,25 @@ class DiagnosticsLog:
 class Learner:
     """The loop, transport-free: a `BatchSource` in, a `publish(state)` callable out."""
 
-    def __init__(self, cfg: Config, source: BatchSource, publish, metrics: M.Metrics | None = None):
-        self.cfg, self.source, self.publish = cfg, source, publish
-        self.metrics = metrics or M.Metrics("learner", cfg.run.name, run=cfg.run.name)
-        if cfg.learner.threads:
-            torch.set_num_threads(cfg.learner.threads)
-        self.state = make_learner_state(make_spec(cfg.sim), cfg.learner, seed=cfg.run.seed)
+    def __init__(self, lc: LearnerConfig, spec: Spec, paths: RunPaths, source: BatchSource, publish,
+                 metrics: M.Metrics, seed: int):
+        self.lc, self.source, self.publish, self.metrics = lc, source, publish, metrics
+        self.checkpoints = paths.checkpoints
+        if lc.threads:
+            torch.set_num_threads(lc.threads)
+        self.state = make_learner_state(spec, lc, seed=seed)
         self.timer = StageTimer(self.state.runtime.device)
-        path, _ = restore_latest(checkpoint_dir(cfg), self.state)
+        path, _ = restore_latest(self.checkpoints, self.state)
         self.resumed_from = path
         if path:
             log.info("resumed from %s at update %d", path, self.state.step)
         self.version = -1
         self.t_start, self.interval, self.logged = time.monotonic(), IntervalStats(), self.state.step
         self.expert_items = ExpertCounter(source)
-        self.diagnostics = DiagnosticsLog(run_dir(cfg), self.metrics, cfg.learner.tensorboard, self.state.step)
+        self.diagnostics = DiagnosticsLog(paths, self.metrics, lc.tensorboard, self.state.step)
 
     def checkpoint(self) -> Path:
-        path = save_checkpoint(checkpoint_dir(self.cfg), self.state)
+        path = save_checkpoint(self.checkpoints, self.state)
         log.info("checkpoint %s", path)
         return path
 
@@ -294,7 +286,7 @@ class Learner:
             self.source.update_priorities(fields["key"], priorities)
             self.metrics(M.LEARNER_UPDATES).inc()
         self.interval.add(out, expert, len(fields["key"]))
-        cfg = self.cfg.learner
+        cfg = self.lc
         if self.state.step % cfg.log_every == 0 and self.state.step != self.logged:
             self.log_interval()
         if self.state.step % cfg.publish_every == 0 and self.state.step != self.version:
@@ -313,7 +305,7 @@ class Learner:
 
     def run(self, stop: threading.Event) -> None:
         """Until `stop` or `learner.max_updates`; always leaves a checkpoint behind."""
-        limit = self.cfg.learner.max_updates
+        limit = self.lc.max_updates
         try:
             while not stop.is_set() and (limit == 0 or self.state.step < limit):
                 self.step(stop=stop)
@@ -328,17 +320,28 @@ class Learner:
                 self.diagnostics.close()
 
 
+def learner_from(cfg: Config, source: BatchSource, publish, built: Built | None = None,
+                 metrics: M.Metrics | None = None) -> Learner:
+    """The learner of `cfg` on `source`, resumed from the run's last good checkpoint if there is one."""
+    built = built or build(cfg)
+    return Learner(cfg.learner, built.spec, built.paths, source, publish, metrics or built.metrics("learner"),
+                   cfg.run.seed)
+
+
 class LearnerService:
     """The whole service: Zenoh session, replay client with prefetching, learner, /metrics."""
 
     def __init__(self, cfg: Config):
-        self.metrics = M.Metrics("learner", cfg.run.name, run=cfg.run.name)
+        built = build(cfg)
+        self.metrics = built.metrics("learner")
         self.http = self.metrics.serve(cfg.metrics)
         log.info("metrics at %s", self.http.url)
         self.session = open_session(cfg.transport)
-        client = ReplayClient(self.session, Keys(cfg.run.name), make_spec(cfg.sim))
+        client = ReplayClient(self.session, built.keys, built.spec)
         self.source = BatchSource(client, cfg.learner.batch_size, cfg.learner.prefetch)
-        self.learner = Learner(cfg, self.source, WeightPublisher(self.session, cfg).publish, self.metrics)
+        publisher = WeightPublisher(self.session, built.schemas, built.keys, cfg.learner.variant,
+                                    weights_key(cfg.transport))
+        self.learner = learner_from(cfg, self.source, publisher.publish, built, self.metrics)
         log.info("learner %s on %s, step %d", cfg.learner.variant, self.learner.state.runtime.describe(),
                  self.learner.state.step)
 

@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from common import metrics as M
-from common.config import Config
+from common.build import Built, build
+from common.config import Config, ReplayConfig, TransportConfig
 from common.durable import CorruptFileError
-from common.spec import make_spec
 from common.transport import KEY_SEGMENT, Keys, open_session, reliable_publisher
-from common.wire import STEP_LAST, RejectLog, WireError, decode, encode, make_schemas
+from common.wire import DEFAULT_MAX_BYTES, STEP_LAST, RejectLog, Schemas, WireError, decode, encode
 from services.replay.rate_limiter import RateLimiter
 from services.replay.snapshot import latest_good_snapshot, save_snapshot
 from services.replay.table import Table
@@ -47,14 +47,12 @@ log = logging.getLogger("sesa.replay")
 class ReplayServer:
     """Transport-free core: `handle_*` take wire bytes and return wire bytes (tests call them directly)."""
 
-    def __init__(self, cfg: Config, table: Table, metrics: M.Metrics | None = None,
-                 wal: WriteAheadLog | None = None):
-        self.cfg, self.table, self.wal = cfg, table, wal
-        self.schemas = make_schemas(table.spec)
-        self.metrics = metrics or M.Metrics("replay", "0", run=cfg.run.name)
-        r = cfg.replay
+    def __init__(self, r: ReplayConfig, table: Table, schemas: Schemas, metrics: M.Metrics, seed: int,
+                 max_message_bytes: int = DEFAULT_MAX_BYTES, wal: WriteAheadLog | None = None):
+        self.r, self.table, self.schemas, self.metrics, self.wal = r, table, schemas, metrics, wal
+        self.max_message_bytes = max_message_bytes
         self.limiter = RateLimiter(r.min_size, r.samples_per_insert, r.error_buffer)
-        self.rng = np.random.default_rng(cfg.run.seed + 7)
+        self.rng = np.random.default_rng(seed + 7)
         self.cond = threading.Condition()
         self.watermarks: dict[str, int] = {}
         self.counts = {"gaps": 0, "duplicates": 0, "out_of_order": 0, "rejected": 0, "inserted_chunks": 0,
@@ -79,7 +77,7 @@ class ReplayServer:
         """Store one chunk; returns (actor, ack to publish), or None for a rejected message."""
         self.metrics(M.WIRE_BYTES, endpoint="insert").inc(len(raw))
         try:
-            msg = decode(self.schemas["transitions"], raw, self.cfg.transport.max_message_bytes)
+            msg = decode(self.schemas["transitions"], raw, self.max_message_bytes)
             self._check_chunk(msg)
         except WireError as e:
             self._reject("insert", e)
@@ -136,8 +134,8 @@ class ReplayServer:
         if msg["held_from"] > msg["seq"]:
             raise WireError("range", f"held_from {msg['held_from']} is after the chunk's own seq {msg['seq']}")
         n = len(msg["step_type"])
-        if not 1 <= n <= self.cfg.replay.max_chunk_rows:
-            raise WireError("shape", f"chunk of {n} rows outside [1, {self.cfg.replay.max_chunk_rows}]")
+        if not 1 <= n <= self.r.max_chunk_rows:
+            raise WireError("shape", f"chunk of {n} rows outside [1, {self.r.max_chunk_rows}]")
         if msg["step_type"].max() > STEP_LAST:
             raise WireError("range", "step_type must be FIRST, MID or LAST")
 
@@ -156,7 +154,7 @@ class ReplayServer:
             self._reject("sample", e)
             return encode(self.schemas["error"], {"reason": e.reason, "message": str(e)[:1000]})
         b = req["batch_size"]
-        deadline = t0 + self.cfg.replay.sample_timeout_s
+        deadline = t0 + self.r.sample_timeout_s
         with self.cond:
             while not (self.limiter.can_sample(b) and self.table.size > 0):
                 left = deadline - time.perf_counter()
@@ -174,13 +172,13 @@ class ReplayServer:
         return out
 
     def _not_ready(self, b: int) -> str:
-        return (f"batch of {b} not available within {self.cfg.replay.sample_timeout_s}s: "
+        return (f"batch of {b} not available within {self.r.sample_timeout_s}s: "
                 f"{self.limiter.inserts}/{self.limiter.min_size} agent items before sampling starts, "
                 f"inserts={self.limiter.inserts} samples={self.limiter.samples}")
 
     def handle_priorities(self, raw: bytes) -> int:
         try:
-            msg = decode(self.schemas["priorities"], raw, self.cfg.transport.max_message_bytes)
+            msg = decode(self.schemas["priorities"], raw, self.max_message_bytes)
             if (msg["priority"] < 0).any():
                 raise WireError("range", "priorities must be >= 0")
         except WireError as e:
@@ -257,7 +255,7 @@ class ReplayServer:
         replayed = 0
         for raw in read_segments(directory, self.wal_from, report):
             try:
-                msg = decode(self.schemas["transitions"], raw, self.cfg.transport.max_message_bytes)
+                msg = decode(self.schemas["transitions"], raw, self.max_message_bytes)
             except WireError as e:  # it passed these checks once: the log is not what we wrote
                 report.bad_tails.append(f"undecodable record: {e}")
                 continue
@@ -276,12 +274,11 @@ class ReplayServer:
 class ZenohReplay:
     """The server's Zenoh wiring, insert worker and snapshot timer."""
 
-    def __init__(self, server: ReplayServer, keys: Keys):
+    def __init__(self, server: ReplayServer, keys: Keys, transport: TransportConfig):
         self.server, self.keys = server, keys
-        t = server.cfg.transport
-        self.insert_session = open_session(t)
-        self.query_session = open_session(t)
-        self.inbox: queue.Queue = queue.Queue(maxsize=server.cfg.replay.insert_queue)
+        self.insert_session = open_session(transport)
+        self.query_session = open_session(transport)
+        self.inbox: queue.Queue = queue.Queue(maxsize=server.r.insert_queue)
         self._ack_pubs: dict[str, object] = {}
         self._inserting = False  # the insert worker holds a chunk (possibly waiting for the rate limiter)
         self._threads = [threading.Thread(target=self._insert_worker, name="replay-insert", daemon=True)]
@@ -344,26 +341,29 @@ class ZenohReplay:
         self.query_session.close()
 
 
-def snapshot_dir(cfg: Config) -> Path:
-    return Path(cfg.replay.snapshot_dir or Path(cfg.run.dir) / cfg.run.name / "replay")
+def server_from(cfg: Config, table: Table, built: Built | None = None,
+                metrics: M.Metrics | None = None) -> ReplayServer:
+    """The transport-free server of `cfg` over `table`, as it starts: no snapshot restored, no log."""
+    built = built or build(cfg)
+    return ReplayServer(cfg.replay, table, built.schemas, metrics or built.metrics("replay"), cfg.run.seed,
+                        cfg.transport.max_message_bytes)
 
 
-def build_server(cfg: Config, metrics: M.Metrics | None = None) -> ReplayServer:
+def build_server(cfg: Config, built: Built | None = None, metrics: M.Metrics | None = None) -> ReplayServer:
     """A server with its table: restored from the last good snapshot, else seeded with expert data."""
-    spec = make_spec(cfg.sim)
+    built = built or build(cfg)
     episodes = []
     if cfg.replay.expert_dir:
         from common.episodes import read_episodes  # the expert format's reader
-        episodes = read_episodes(cfg.replay.expert_dir, spec)
+        episodes = read_episodes(cfg.replay.expert_dir, built.spec)
     expert_rows = sum(len(ep["action"]) + 1 for ep in episodes)
-    server = ReplayServer(cfg, Table(spec, cfg.replay, expert_rows=expert_rows), metrics)
-    if not server.restore(snapshot_dir(cfg)):
+    server = server_from(cfg, Table(built.spec, cfg.replay, expert_rows=expert_rows), built, metrics)
+    if not server.restore(built.paths.snapshots):
         server.table.load_expert(episodes)
         log.info("seeded with %d expert episodes (%d rows)", len(episodes), expert_rows)
     if cfg.replay.wal:
-        wal_dir = snapshot_dir(cfg) / "wal"
-        server.replay_log(wal_dir)
-        server.wal = WriteAheadLog(wal_dir, fsync=cfg.replay.wal_fsync)
+        server.replay_log(built.paths.wal)
+        server.wal = WriteAheadLog(built.paths.wal, fsync=cfg.replay.wal_fsync)
     return server
 
 
@@ -371,12 +371,13 @@ class ReplayService:
     """The whole service: server, Zenoh endpoints, /metrics, periodic and final snapshots."""
 
     def __init__(self, cfg: Config):
-        self.cfg = cfg
-        self.metrics = M.Metrics("replay", cfg.run.name, run=cfg.run.name)
-        self.server = build_server(cfg, self.metrics)
+        built = build(cfg)
+        self.snapshot_every_s, self.snapshots = cfg.replay.snapshot_every_s, built.paths.snapshots
+        self.metrics = built.metrics("replay")
+        self.server = build_server(cfg, built, self.metrics)
         self.http = self.metrics.serve(cfg.metrics)
         log.info("metrics at %s", self.http.url)
-        self.zenoh = ZenohReplay(self.server, Keys(cfg.run.name))
+        self.zenoh = ZenohReplay(self.server, built.keys, cfg.transport)
 
     def stats(self) -> dict:
         return self.server.stats()
@@ -389,17 +390,17 @@ class ReplayService:
 
     def run(self, stop: threading.Event) -> None:
         """Until `stop` is set; snapshots every `replay.snapshot_every_s` and once more on the way out."""
-        every = self.cfg.replay.snapshot_every_s
+        every = self.snapshot_every_s
         next_snap = time.monotonic() + every if every > 0 else float("inf")
         try:
             while not stop.wait(1.0):
                 self.server.stats()
                 if time.monotonic() >= next_snap:
-                    self.server.snapshot(snapshot_dir(self.cfg))
+                    self.server.snapshot(self.snapshots)
                     next_snap = time.monotonic() + every
         finally:
             self.zenoh.close()
-            self.server.snapshot(snapshot_dir(self.cfg))
+            self.server.snapshot(self.snapshots)
             if self.server.wal is not None:
                 self.server.wal.close()
             self.http.close()

@@ -26,6 +26,7 @@ import ray
 from tqdm import tqdm
 import zenoh
 
+from common.build import run_paths
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
 from common.metrics import target_file_name
 from common.service import signals_to
@@ -35,18 +36,17 @@ log = logging.getLogger("sesa.launcher")
 
 
 def run_dir(cfg: Config) -> Path:
-    return Path(cfg.run.dir).resolve() / cfg.run.name
+    return run_paths(cfg).root.resolve()
 
 
 def resolve_paths(cfg: Config) -> Config:
     """Absolute paths: Ray workers need not share our working directory."""
-    rd = run_dir(cfg)
-    replay = dataclasses.replace(cfg.replay, snapshot_dir=str(Path(cfg.replay.snapshot_dir or rd / "replay").resolve()),
+    paths = run_paths(cfg)
+    replay = dataclasses.replace(cfg.replay, snapshot_dir=str(paths.snapshots.resolve()),
                                  expert_dir=str(Path(cfg.replay.expert_dir).resolve()) if cfg.replay.expert_dir else "")
-    learner = dataclasses.replace(cfg.learner,
-                                  checkpoint_dir=str(Path(cfg.learner.checkpoint_dir or rd / "learner").resolve()))
+    learner = dataclasses.replace(cfg.learner, checkpoint_dir=str(paths.checkpoints.resolve()))
     # Every process of the run writes its /metrics target here (deploy/prometheus/ray.yml reads it).
-    sd_dir = Path(cfg.metrics.sd_dir or rd.parent / "prometheus").resolve()
+    sd_dir = Path(cfg.metrics.sd_dir or paths.root.resolve().parent / "prometheus").resolve()
     metrics = dataclasses.replace(cfg.metrics, sd_dir=str(sd_dir))
     transport = dataclasses.replace(cfg.transport, **{
         k: str(Path(getattr(cfg.transport, k)).resolve()) for k in TRANSPORT_FILES if getattr(cfg.transport, k)})
@@ -68,7 +68,7 @@ def prepare(preset: str, overrides: list[str], resume: str | None) -> Config:
         cfg = load_config(saved, overrides)
     else:
         cfg = load_config(preset, overrides)
-        if (run_dir(cfg) / "config.yaml").exists():
+        if run_paths(cfg).config.exists():
             raise ConfigError(f"{run_dir(cfg)} already holds a run; pass --resume {run_dir(cfg)} to continue "
                               "it, or choose another run.name")
     cfg = resolve_paths(cfg)
@@ -77,8 +77,9 @@ def prepare(preset: str, overrides: list[str], resume: str | None) -> Config:
         from services.actor.collect import collect_expert
 
         print(json.dumps(collect_expert(cfg, cfg.expert.episodes, cfg.replay.expert_dir)))
-    run_dir(cfg).mkdir(parents=True, exist_ok=True)
-    (run_dir(cfg) / "config.yaml").write_text(dump_yaml(cfg))
+    paths = run_paths(cfg)
+    paths.root.mkdir(parents=True, exist_ok=True)
+    paths.config.write_text(dump_yaml(cfg))
     return cfg
 
 
@@ -114,7 +115,7 @@ class Run:
     def __init__(self, cfg: Config, router: zenoh.Session, steps_before: int = 0):
         from services.run.ray_actors import EvaluatorActor, RolloutActor, ServiceActor, remote
 
-        self.cfg, self.dir, self.steps_before = cfg, run_dir(cfg), steps_before
+        self.cfg, self.paths, self.steps_before = cfg, run_paths(cfg), steps_before
         self.router = router  # the driver's Zenoh session (its transport events, for tests)
         d, name = to_dict(cfg), cfg.run.name
         # A crashed service is restarted by Ray and comes back from its snapshot / checkpoint;
@@ -127,10 +128,10 @@ class Run:
             self.depth = remote(ServiceActor, "depth", name, **again).remote("depth", d)
             ray.get(self.depth.stats.remote())
         self.learner = remote(ServiceActor, "learner", name, **again).remote("learner", d)
-        self.evaluator = remote(EvaluatorActor, "evaluator", name, **again).remote(d, str(self.dir / "eval.csv"))
+        self.evaluator = remote(EvaluatorActor, "evaluator", name, **again).remote(d, str(self.paths.eval_csv))
         placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
         self.actors = [remote(RolloutActor, f"actor-{i}", name, max_restarts=cfg.actor.max_restarts,
-                              max_task_retries=-1, **placement).remote(d, i, str(self.dir / "episodes" / f"actor-{i}.csv"))
+                              max_task_retries=-1, **placement).remote(d, i, str(self.paths.episodes / f"actor-{i}.csv"))
                        for i in range(cfg.actor.actors)]
         self.evals: list[dict] = []
         self.last_eval: ray.ObjectRef | None = None
@@ -296,7 +297,7 @@ def final_evaluation(run: Run, stats: dict, stop: Stop, pending: ray.ObjectRef |
                            episodes=episodes)
         if (row := _unless_stopped(ref, stop)) is not None:
             row = {**row, "episodes": episodes}
-            (run.dir / "final_eval.json").write_text(json.dumps(row, indent=1))
+            run.paths.final_eval.write_text(json.dumps(row, indent=1))
             run.evals.append(row)
             return row
     tqdm.write("final evaluation skipped (second Ctrl-C or SIGTERM); the checkpoint and the snapshot are saved")
@@ -310,10 +311,10 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
     run.halt()
     stats = run.poll()
     run.save_replay()
-    (run.dir / "progress.json").write_text(json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}))
+    run.paths.progress.write_text(json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}))
     final = final_evaluation(run, stats, stop, pending)
     run.close()
-    return {"run_dir": str(run.dir), "env_steps": stats["env_steps"], "updates": stats["updates"],
+    return {"run_dir": str(run.paths.root), "env_steps": stats["env_steps"], "updates": stats["updates"],
             "replay_gaps": stats["gaps"], "replay_duplicates": stats["replay"]["duplicates"],
             "evaluations": len(run.evals), "train_timeouts": stats["timeouts"],
             "rows_sent": sum(a["rows_sent"] for a in stats["actors"]),
@@ -329,7 +330,7 @@ def train(cfg: Config) -> dict:
     """Run until `train.total_env_steps` / `train.max_minutes` or Ctrl-C / SIGTERM; returns a summary."""
     from services.plots import plot_run
 
-    progress = run_dir(cfg) / "progress.json"
+    progress = run_paths(cfg).progress
     before = json.loads(progress.read_text())["env_steps"] if progress.exists() else 0
     t0 = time.monotonic()
     stop = Stop()

@@ -11,7 +11,7 @@ from common.config import ConfigError, TransportConfig, load_config
 from common.transport import Keys, free_port, open_session, reliable_publisher
 from services.run.launcher import start_router
 from services.replay.client import ReplayClient, TransitionWriter
-from services.replay.server import ReplayServer, ZenohReplay
+from services.replay.server import ReplayServer, ZenohReplay, server_from
 from services.replay.table import Table
 from tests.services.replay.helpers import SPEC
 from tests.services.replay.test_server import send_chunks
@@ -54,8 +54,8 @@ def _replay_server(transport: TransportConfig) -> tuple[ReplayServer, ZenohRepla
     """A replay server of run "t" (16x16, no expert data) on `transport`."""
     cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1"])
     cfg.transport = transport
-    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
-    return server, ZenohReplay(server, Keys("t"))
+    server = server_from(cfg, Table(SPEC, cfg.replay))
+    return server, ZenohReplay(server, Keys("t"), cfg.transport)
 
 
 def test_replay_over_mutual_tls_and_a_stranger_is_refused(pki):

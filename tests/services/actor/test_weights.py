@@ -96,7 +96,8 @@ def test_with_a_weights_key_only_the_learners_signed_weights_are_taken(zenoh_rou
         signed = bytearray(seal(forged, weights_key(cfg.transport)))
         signed[100] ^= 0xFF
         pub.put(bytes(signed))                        # the right key, one byte altered in transit
-        WeightPublisher(session, cfg).publish(state)  # the learner's own
+        WeightPublisher(session, make_schemas(spec), Keys(cfg.run.name), cfg.learner.variant,
+                        weights_key(cfg.transport)).publish(state)  # the learner's own
         _until(lambda: listener.rejects.total == 3 and listener._latest is not None)
         assert listener.rejects.counts == {"signature": 3}
         assert listener.apply_newer(make_policy(spec, cfg.learner), -1)[0] == state.step  # not 10**6

@@ -20,7 +20,7 @@ from common.transport import Keys, open_session
 from common.wire import SCHEMA_VERSION
 from services.depth import data as D
 from services.depth.client import DepthBusy, DepthClient, DepthRequestError, LocalDepthClient, ServedDepth
-from services.depth.server import DepthServer, ZenohDepth, build_server
+from services.depth.server import ZenohDepth, build_server
 
 ROOT = Path(__file__).resolve().parents[3]
 SPEC = make_spec(load_config(None).sim)
@@ -45,7 +45,7 @@ def served(zenoh_router, request):
     params = dict(getattr(request, "param", {}))
     cfg = config(zenoh_router, **params)
     server = build_server(cfg).start()
-    z = ZenohDepth(server, Keys("t"))
+    z = ZenohDepth(server, Keys("t"), cfg.transport)
     sessions = [open_session(zenoh_router) for _ in range(4)]
     time.sleep(0.3)
     yield server, sessions, cfg
@@ -140,7 +140,7 @@ def test_a_request_larger_than_the_batch_is_split_and_reassembled(served, frames
 def test_model_split_request_matches_unsplit_prediction(served, frames):
     server, sessions, cfg = served
     got = client(sessions[0], cfg).predict(frames.rgb[:10])
-    whole = DepthServer(load_config(None, ["depth.max_batch=64"]), server.predict).start()  # in-process, unsplit
+    whole = build_server(load_config(None, ["depth.max_batch=64"])).start()  # in-process, unsplit
     try:
         local = LocalDepthClient(whole, SPEC).predict(frames.rgb[:10])
     finally:
@@ -284,12 +284,12 @@ def test_metrics_count_frames_batches_and_latency(served, frames):
     c.predict_mm(frames.rgb[:6], truth_for(0, 6))
     c.predict_mm(frames.rgb[:1], truth_for(0, 1))
     text = server.metrics.expose().decode()
-    assert 'sesa_depth_frames_total{instance="0",run="t",service="depth"} 7.0' in text
-    assert 'sesa_depth_requests_total{instance="0",outcome="ok",run="t",service="depth"} 2.0' in text
-    assert 'sesa_depth_batch_frames_count{instance="0",run="t",service="depth"} 3.0' in text  # 4 + 2, then 1
-    assert 'sesa_depth_batch_frames_sum{instance="0",run="t",service="depth"} 7.0' in text
-    assert 'sesa_depth_request_seconds_count{instance="0",run="t",service="depth"} 2.0' in text
-    assert 'sesa_depth_queue_wait_seconds_count{instance="0",run="t",service="depth"} 3.0' in text  # one per slice
+    assert 'sesa_depth_frames_total{instance="t",run="t",service="depth"} 7.0' in text
+    assert 'sesa_depth_requests_total{instance="t",outcome="ok",run="t",service="depth"} 2.0' in text
+    assert 'sesa_depth_batch_frames_count{instance="t",run="t",service="depth"} 3.0' in text  # 4 + 2, then 1
+    assert 'sesa_depth_batch_frames_sum{instance="t",run="t",service="depth"} 7.0' in text
+    assert 'sesa_depth_request_seconds_count{instance="t",run="t",service="depth"} 2.0' in text
+    assert 'sesa_depth_queue_wait_seconds_count{instance="t",run="t",service="depth"} 3.0' in text  # one per slice
 
 
 def test_client_times_out_and_retries_when_no_server_answers(zenoh_router, frames):
@@ -310,7 +310,7 @@ def test_a_user_onnx_model_serves_what_the_shipped_model_would(zenoh_router, fra
     path = export_model(load_net(shipped_weights(sim), sim)[0], sim, "onnx", tmp_path / "user.onnx")
     cfg = config(zenoh_router, model="onnx", model_path=path, max_wait_ms=300, max_batch=64)
     server = build_server(cfg).start()
-    z = ZenohDepth(server, Keys("t"))
+    z = ZenohDepth(server, Keys("t"), cfg.transport)
     sessions = [open_session(zenoh_router) for _ in range(2)]
     try:
         time.sleep(0.3)

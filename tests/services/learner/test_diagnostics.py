@@ -15,10 +15,10 @@ import torch
 from common import metrics as M
 from common.spec import make_spec
 from services.learner import sac
-from services.learner.service import DIAGNOSTICS, LOG_FIELDS, BatchSource, IntervalStats, Learner
+from services.learner.service import DIAGNOSTICS, LOG_FIELDS, BatchSource, IntervalStats, Learner, learner_from
 from services.bench.replay import _chunks
 from services.replay.client import LocalReplayClient
-from services.replay.server import ReplayServer
+from services.replay.server import ReplayServer, server_from
 from services.replay.table import Table
 from tests.services.learner.helpers import make_batch, make_state
 from tests.services.learner.test_service import config, filled_server
@@ -132,7 +132,7 @@ def _server_with_experts(cfg) -> ReplayServer:
     """One expert episode (keys [0, EXPERT_ROWS)) and 400 agent rows, as the other tests' server has."""
     table = Table(make_spec(cfg.sim), cfg.replay, expert_rows=EXPERT_ROWS)
     table.load_expert([_expert_episode(EXPERT_ROWS - 1, cfg.sim.image_size)])
-    server = ReplayServer(cfg, table)
+    server = server_from(cfg, table)
     for i, chunk in enumerate(_chunks(np.random.default_rng(0), 4, 100, cfg.sim.image_size)):
         chunk["reward"] = np.random.default_rng(i).normal(size=100).astype(np.float32)
         table.insert(("a", 0), chunk)
@@ -184,7 +184,7 @@ def read_events(logdir: Path) -> list:
 
 def _run(cfg, updates: int) -> tuple[Learner, _KeyRecorder, list[dict]]:
     source = _KeyRecorder(LocalReplayClient(_server_with_experts(cfg)), cfg.learner.batch_size, depth=1)
-    learner = Learner(cfg, source, lambda st: st.step)
+    learner = learner_from(cfg, source, lambda st: st.step)
     outs = [learner.step() for _ in range(updates)]
     return learner, source, outs
 
@@ -229,9 +229,9 @@ def test_each_interval_goes_to_the_csv_tensorboard_and_the_gauges(tmp_path):
 def test_a_resumed_learner_appends_rows_and_logs_its_last_partial_interval(tmp_path):
     cfg = config(tmp_path, "learner.log_every=3", "learner.max_updates=4", "learner.tensorboard=false")
     source = BatchSource(LocalReplayClient(filled_server(cfg)), cfg.learner.batch_size, depth=1)
-    Learner(cfg, source, lambda st: st.step).run(threading.Event())
+    learner_from(cfg, source, lambda st: st.step).run(threading.Event())
     cfg2 = config(tmp_path, "learner.log_every=3", "learner.max_updates=6", "learner.tensorboard=false")
-    Learner(cfg2, source, lambda st: st.step).run(threading.Event())
+    learner_from(cfg2, source, lambda st: st.step).run(threading.Event())
     source.close()
     with open(tmp_path / "t" / "learner.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -247,7 +247,7 @@ def test_an_unwritable_run_directory_costs_a_warning_not_the_learner(tmp_path, c
                  f"learner.checkpoint_dir={tmp_path / 'ckpt'}")
     source = BatchSource(LocalReplayClient(filled_server(cfg)), cfg.learner.batch_size, depth=1)
     with caplog.at_level(logging.WARNING, logger="sesa.learner"):
-        learner = Learner(cfg, source, lambda st: st.step)
+        learner = learner_from(cfg, source, lambda st: st.step)
         learner.run(threading.Event())
     source.close()
     assert learner.state.step == 3
@@ -269,7 +269,7 @@ def test_a_replay_that_does_not_report_its_expert_region_leaves_the_ratio_empty(
     cfg = config(tmp_path, "learner.log_every=2", "learner.tensorboard=false")
     source = Silent(LocalReplayClient(filled_server(cfg)), cfg.learner.batch_size, depth=1)
     with caplog.at_level(logging.WARNING, logger="sesa.learner"):
-        learner = Learner(cfg, source, lambda st: st.step)
+        learner = learner_from(cfg, source, lambda st: st.step)
         for _ in range(4):
             learner.step()
     source.close()

@@ -8,16 +8,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from common.config import load_config
 from common.networks import load_policy_params, make_policy
 from common.spec import make_spec
 from common.transport import Keys, open_session
 from common.wire import decode, make_schemas
-from services.learner.service import BatchSource, Learner
+from services.learner.service import BatchSource, learner_from
 from services.replay.client import LocalReplayClient
-from services.replay.server import ReplayServer, ZenohReplay
+from services.replay.server import ZenohReplay, server_from
 from services.replay.table import Table
 from services.bench.replay import _chunks
 
@@ -33,7 +32,7 @@ def config(tmp_path, *extra):
 
 
 def filled_server(cfg):
-    server = ReplayServer(cfg, Table(make_spec(cfg.sim), cfg.replay))
+    server = server_from(cfg, Table(make_spec(cfg.sim), cfg.replay))
     for i, chunk in enumerate(_chunks(np.random.default_rng(0), 4, 100, cfg.sim.image_size)):
         chunk["reward"] = np.random.default_rng(i).normal(size=100).astype(np.float32)
         server.table.insert(("a", 0), chunk)
@@ -46,7 +45,7 @@ def test_updates_send_priorities_publish_versions_and_resume(tmp_path):
     server = filled_server(cfg)
     versions = []
     source = BatchSource(LocalReplayClient(server), cfg.learner.batch_size, depth=1)
-    learner = Learner(cfg, source, lambda st: versions.append(st.step) or st.step)
+    learner = learner_from(cfg, source, lambda st: versions.append(st.step) or st.step)
     learner.run(threading.Event())
     source.close()
     assert learner.state.step == 6 and versions == [2, 4, 6]
@@ -57,7 +56,7 @@ def test_updates_send_priorities_publish_versions_and_resume(tmp_path):
 
     cfg2 = config(tmp_path, "learner.publish_every=2", "learner.max_updates=8")
     source = BatchSource(LocalReplayClient(server), cfg2.learner.batch_size, depth=1)
-    resumed = Learner(cfg2, source, lambda st: versions.append(st.step) or st.step)
+    resumed = learner_from(cfg2, source, lambda st: versions.append(st.step) or st.step)
     assert resumed.state.step == 6 and resumed.resumed_from.name == "ckpt-000000000006.sesa"
     resumed.run(threading.Event())
     source.close()
@@ -68,7 +67,7 @@ def test_service_over_zenoh_broadcasts_weights_and_checkpoints_on_sigterm(zenoh_
     cfg = config(tmp_path)
     cfg.transport = zenoh_router
     server = filled_server(cfg)
-    replay = ZenohReplay(server, Keys("t"))
+    replay = ZenohReplay(server, Keys("t"), cfg.transport)
     got = []
     session = open_session(zenoh_router)
     schema = make_schemas(make_spec(cfg.sim))["weights"]
@@ -104,7 +103,7 @@ def test_learner_threads_sets_the_torch_thread_count(tmp_path):
     cfg = config(tmp_path, f"learner.threads={want}", "learner.max_updates=1")
     source = BatchSource(LocalReplayClient(filled_server(cfg)), cfg.learner.batch_size, depth=1)
     try:
-        Learner(cfg, source, lambda st: st.step).run(threading.Event())
+        learner_from(cfg, source, lambda st: st.step).run(threading.Event())
         assert torch.get_num_threads() == want
     finally:
         source.close()

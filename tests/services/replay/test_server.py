@@ -15,7 +15,7 @@ from common.config import load_config
 from common.transport import Keys, open_session
 from common.wire import STEP_FIRST, STEP_MID, decode, encode
 from services.replay.client import ReplayClient, ReplayNotReady, TransitionWriter
-from services.replay.server import ReplayServer, ZenohReplay
+from services.replay.server import ZenohReplay, server_from
 from services.replay.table import Table
 from tests.services.replay.helpers import SPEC, rows
 
@@ -32,8 +32,8 @@ def config(router, **replay):
 @pytest.fixture
 def replay(zenoh_router, request):
     cfg = config(zenoh_router, **getattr(request, "param", {}))
-    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
-    z = ZenohReplay(server, Keys("t"))
+    server = server_from(cfg, Table(SPEC, cfg.replay))
+    z = ZenohReplay(server, Keys("t"), cfg.transport)
     session = open_session(zenoh_router)
     time.sleep(0.3)
     yield server, session
@@ -94,7 +94,7 @@ def test_gaps_duplicates_and_garbage_are_counted_and_serving_goes_on(replay):
 
 def test_chunks_are_stored_in_sequence_and_a_missing_one_is_asked_for():
     cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''"])
-    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
+    server = server_from(cfg, Table(SPEC, cfg.replay))
 
     def insert(seq, held):
         raw = encode(server.schemas["transitions"], {"actor": "a0", "seq": seq, "held_from": held, "env": 0,

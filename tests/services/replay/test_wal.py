@@ -4,7 +4,7 @@ import numpy as np
 
 from common.config import load_config
 from common.wire import encode
-from services.replay.server import ReplayServer, build_server
+from services.replay.server import build_server, server_from
 from services.replay.table import Table
 from services.replay.wal import ReplayReport, WriteAheadLog, read_segments
 from tests.services.replay.helpers import SPEC
@@ -75,7 +75,7 @@ def test_a_server_that_dies_without_a_final_snapshot_restarts_with_everything_it
 
 def test_without_a_log_an_in_process_server_keeps_working(tmp_path):
     cfg = _cfg(tmp_path)
-    server = ReplayServer(cfg, Table(SPEC, cfg.replay))
+    server = server_from(cfg, Table(SPEC, cfg.replay))
     _send(server, "a0", 0, chunk(0, 10, first=True))
     server.snapshot(tmp_path)
     assert not list(tmp_path.glob("wal-*")) and server.stats()["agent_rows_total"] == 10

@@ -1,0 +1,93 @@
+"""What a process derives from its config, built in one place.
+
+A process's entry point calls `build(cfg)` once: the spec (shapes and dtypes), the wire schemas,
+the run's Zenoh keys, its paths on disk and its metrics. Components are handed the pieces they
+use (a spec, a schema, a key, a path, a sub-config), not the whole `Config`, so what a component
+depends on reads off its signature and a test builds it from those pieces.
+
+`RunPaths` is the one place a run's files are laid out: everything of run `name` lives under
+`<run.dir>/<name>/`, and the checkpoint and snapshot folders may be moved by config.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from common import metrics as M
+from common.config import Config
+from common.spec import Spec, make_spec
+from common.transport import Keys
+from common.wire import Schemas, make_schemas
+
+
+@dataclass(frozen=True)
+class RunPaths:
+    root: Path         # <run.dir>/<run.name>: the run's config, logs and progress
+    checkpoints: Path  # learner.checkpoint_dir, else <root>/learner
+    snapshots: Path    # replay.snapshot_dir, else <root>/replay
+
+    @classmethod
+    def at(cls, root: str | Path) -> "RunPaths":
+        """The layout of a run directory found on disk (a study's, a plot's), folders where they default."""
+        root = Path(root)
+        return cls(root, root / "learner", root / "replay")
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.yaml"
+
+    @property
+    def wal(self) -> Path:
+        return self.snapshots / "wal"
+
+    @property
+    def learner_csv(self) -> Path:
+        return self.root / "learner.csv"
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.root / "tb" / "learner"
+
+    @property
+    def eval_csv(self) -> Path:
+        return self.root / "eval.csv"
+
+    @property
+    def episodes(self) -> Path:
+        return self.root / "episodes"
+
+    @property
+    def progress(self) -> Path:
+        return self.root / "progress.json"
+
+    @property
+    def final_eval(self) -> Path:
+        return self.root / "final_eval.json"
+
+
+def run_paths(cfg: Config) -> RunPaths:
+    default = RunPaths.at(Path(cfg.run.dir) / cfg.run.name)
+    return RunPaths(default.root, Path(cfg.learner.checkpoint_dir or default.checkpoints),
+                    Path(cfg.replay.snapshot_dir or default.snapshots))
+
+
+@dataclass(frozen=True)
+class Built:
+    spec: Spec
+    schemas: Schemas
+    keys: Keys
+    paths: RunPaths
+
+    @property
+    def run(self) -> str:
+        return self.keys.run
+
+    def metrics(self, service: str, instance: str | None = None) -> M.Metrics:
+        """This process's metrics; `instance` defaults to the run name (one replay, learner, depth per run)."""
+        return M.Metrics(service, instance or self.run, run=self.run)
+
+
+def build(cfg: Config) -> Built:
+    spec = make_spec(cfg.sim)
+    return Built(spec, make_schemas(spec), Keys(cfg.run.name), run_paths(cfg))
