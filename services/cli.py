@@ -130,6 +130,20 @@ def _cmd_bench_replay(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _cmd_bench_commits(args: argparse.Namespace, cfg: Config) -> int:
+    from services.bench.commits import compare
+
+    bench = args.bench_args[1:] if args.bench_args[:1] == ["--"] else args.bench_args
+    if not bench:
+        raise ConfigError("name the bench to run on both commits, e.g. `sesa bench commits --before REV replay`")
+    try:
+        print(json.dumps(compare(args.before, bench, args.rounds, args.out)))
+    except (ValueError, RuntimeError) as e:
+        print(f"sesa bench commits: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _cmd_bench_learner(args: argparse.Namespace, cfg: Config) -> int:
     from services.bench.learner import format_bench, profile_update, run_learner_bench
 
@@ -334,6 +348,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", metavar="VARIANT:MODE", help="print the top ops of one mode instead, e.g. sesa:bf16")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_learner)
+
+    p = bsub.add_parser("commits", help="one bench on another commit and on this tree, alternating; medians "
+                        "and ratios of every figure (is a change within noise?)")
+    p.add_argument("--before", required=True, help="the commit (any git revision) to compare this tree with")
+    p.add_argument("--rounds", type=int, default=3, help="runs on each side, alternating order; medians")
+    p.add_argument("--out", default="", help="also write the report (every run's JSON) to this file")
+    p.add_argument("bench_args", nargs=argparse.REMAINDER, metavar="NAME [ARGS]",
+                   help="the bench and its arguments, as after `sesa bench`")
+    p.set_defaults(func=_cmd_bench_commits, preset="default", overrides=[])
 
     p = bsub.add_parser("depth", help="depth server frames/s and p50/p99 latency, batching on vs off, "
                         "against the bare model's batched forward rate")
