@@ -80,6 +80,12 @@ class SimConfig:
     shaping_angular: float = opt(0.0, "optional dense shaping: reward times |w| / w_max of the executed turn rate, "
                                  "every step, e.g. -0.05 (0 = off); negative = a penalty on turning (spinning in "
                                  "place, zig-zags)", lo=-1e3, hi=1e3)
+    shaping_proximity: float = opt(0.0, "optional dense shaping: reward times (1 - gap / proximity_m) while the "
+                                   "footprint is nearer than sim.proximity_m to a surface, every step, e.g. -0.5 "
+                                   "(0 = off); negative = a penalty on passing close, before a collision", lo=-1e3,
+                                   hi=1e3)
+    proximity_m: float = opt(0.2, "gap between footprint and nearest surface below which shaping_proximity acts",
+                             lo=0.01, hi=1.0)
     lidar_beams: int = opt(24, "beams of the simulated cheap 2D LiDAR over 360 degrees", lo=1, hi=1440)
     lidar_range_m: float = opt(3.5, "LiDAR max range in metres (returned when there is no echo)", lo=0.2, hi=50.0)
     frame_stack: int = opt(4, "depth maps stacked into the state S_t (paper: 4)", lo=1, hi=16)

@@ -11,7 +11,8 @@ Reward (sparse by default; `step_reward`, bounds of one step: `reward_bounds`): 
 on reaching the goal (terminated), sim.reward_collision on touching an obstacle or wall
 (terminated; info["hit"] names what was touched: "wall", "matte", "black" or "mirror"), else 0;
 plus the optional shaping sim.shaping_progress per metre of straight-line progress to the goal,
-sim.shaping_step per step (a time penalty when negative) and sim.shaping_angular times
+sim.shaping_step per step (a time penalty when negative), sim.shaping_proximity times how far the
+footprint is inside sim.proximity_m of a surface, and sim.shaping_angular times
 |w| / w_max of the executed turn rate (all 0 by default). Truncated after sim.max_episode_steps.
 Every reset draws a new robot pose, obstacle set and goal from the env's seeded generator.
 
@@ -47,13 +48,17 @@ def _wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-def step_reward(cfg: SimConfig, progress_m: float, w: float, collision: bool, success: bool) -> float:
+def step_reward(cfg: SimConfig, progress_m: float, w: float, collision: bool, success: bool,
+                gap_m: float = CLOSEST_QUERY_M) -> float:
     """One step's reward: the terminal term, then the dense terms (each 0 by default).
 
-    progress_m: decrease of the straight-line goal distance this step; w: executed turn rate (rad/s).
+    progress_m: decrease of the straight-line goal distance this step; w: executed turn rate (rad/s);
+    gap_m: the footprint's gap to the nearest surface after the step (<= 0: touching).
     """
     reward = cfg.shaping_step + cfg.shaping_progress * progress_m
     reward += cfg.shaping_angular * min(1.0, abs(w) / MAX_ANGULAR_RPS)  # min: rounding never passes 1
+    # linear in how far inside proximity_m: a gradient toward clearance before the cliff of a collision
+    reward += cfg.shaping_proximity * min(1.0, max(0.0, 1.0 - gap_m / cfg.proximity_m))
     return reward + (cfg.reward_collision if collision else cfg.reward_goal if success else 0.0)
 
 
@@ -67,8 +72,9 @@ def reward_bounds(cfg: SimConfig) -> tuple[float, float]:
     """
     progress = abs(cfg.shaping_progress) * MAX_LINEAR_MPS * cfg.control_period_s * (1.0 + 1e-9)
     terminal = (0.0, cfg.reward_goal, cfg.reward_collision)  # 0: any step that does not end on contact/goal
-    low = cfg.shaping_step - progress + min(0.0, cfg.shaping_angular) + min(terminal)
-    high = cfg.shaping_step + progress + max(0.0, cfg.shaping_angular) + max(terminal)
+    dense = (cfg.shaping_angular, cfg.shaping_proximity)  # each times a factor in [0, 1]
+    low = cfg.shaping_step - progress + sum(min(0.0, d) for d in dense) + min(terminal)
+    high = cfg.shaping_step + progress + sum(max(0.0, d) for d in dense) + max(terminal)
     return low, high
 
 
@@ -148,7 +154,7 @@ class NavEnv(gym.Env):
         collision = closest <= 0.0
         dist = self._goal_distance()
         success = not collision and dist <= self.cfg.goal_radius_m
-        reward = step_reward(self.cfg, self._goal_dist - dist, w, collision, success)
+        reward = step_reward(self.cfg, self._goal_dist - dist, w, collision, success, closest)
         self._goal_dist = dist
         terminated = collision or success
         truncated = not terminated and self._steps >= self.cfg.max_episode_steps

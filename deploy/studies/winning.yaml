@@ -1,6 +1,7 @@
 # Toward a default preset whose policy alone beats the reactive controller (issue 16, item 6): the
 # reward-shaping candidate (docs/tuning/progress-s0/) plus behaviour cloning of the replay's expert
-# items in the actor loss, with the Q-filter (learner.bc_weight, docs/LEARNER.md), at two weights.
+# items in the actor loss, with the Q-filter (learner.bc_weight, docs/LEARNER.md), at two weights;
+# then a proximity penalty (sim.shaping_proximity, docs/SIMULATOR.md) at two strengths on top.
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
 preset: default
@@ -10,3 +11,5 @@ overrides: [sim.shaping_progress=10, sim.shaping_step=-0.05]
 variants:
   bc1: [learner.bc_weight=1]
   bc4: [learner.bc_weight=4]
+  prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3]
+  prox1_bc4: [learner.bc_weight=4, sim.shaping_proximity=-1.0]

@@ -181,6 +181,24 @@ def test_time_and_turn_penalties_per_step_of_a_scripted_episode():
     env.close()
 
 
+def test_the_proximity_penalty_grows_as_the_footprint_nears_a_surface():
+    """Straight at a box: 0 while the gap is over proximity_m, then -0.5 x (1 - gap / 0.2) on each step,
+    the gap read from the step's own info; the collision step carries the whole penalty."""
+    cfg = SimConfig(shaping_proximity=-0.5, proximity_m=0.2, reward_collision=-7.0)
+    env = NavEnv(cfg, render_camera=False)
+    env.reset(options={"layout": _box_ahead(MATTE, 0.6)})
+    seen = []
+    while not (out := env.step(FORWARD))[2]:
+        gap = out[4]["closest_obstacle_m"]
+        seen.append(gap)
+        assert out[1] == pytest.approx(-0.5 * max(0.0, 1.0 - gap / 0.2), abs=1e-9), gap
+    assert min(seen) < 0.2 < max(seen)  # it drove through the zone: both sides were checked
+    assert out[4]["collision"] and out[1] == pytest.approx(-7.0 - 0.5, abs=1e-9)
+    env.close()
+    assert step_reward(cfg, 0.0, 0.0, False, False, gap_m=0.05) == pytest.approx(-0.375)
+    assert step_reward(cfg, 0.0, 0.0, False, False) == 0.0  # nothing within reach
+
+
 def test_reward_bounds_are_the_configured_terms_extremes():
     assert reward_bounds(SimConfig()) == (-100.0, 100.0)  # today's sparse reward
     cfg = SimConfig(reward_goal=50.0, reward_collision=-70.0, shaping_progress=3.0, shaping_step=-0.05,
@@ -196,6 +214,9 @@ def test_reward_bounds_are_the_configured_terms_extremes():
         pytest.approx(low, abs=1e-8)
     assert step_reward(cfg, MAX_LINEAR_MPS * cfg.control_period_s, 0.0, False, True) == pytest.approx(high, abs=1e-8)
     assert step_reward(cfg, 0.0, 3 * MAX_ANGULAR_RPS, False, False) == pytest.approx(-0.25)  # |w| / w_max <= 1
+    near = SimConfig(shaping_proximity=-0.5)
+    assert reward_bounds(near) == pytest.approx((-100.5, 100.0))
+    assert step_reward(near, 0.0, 0.0, True, False, gap_m=-0.01) == pytest.approx(-100.5)  # reached
 
 
 def test_rewards_of_random_episodes_stay_within_the_bounds():
