@@ -178,9 +178,9 @@ def compute_losses(state: LearnerState, b: Batch) -> Losses:
         a_pi, logp = tanh_gaussian(mean, log_std, noise)
         q1_pi, q2_pi = nets.critic.heads(feat.detach(), b["pos"], a_pi)
         loss_pi = L.actor_loss(q1_pi.float(), q2_pi.float(), logp, alpha)
-        q_pi = torch.min(q1_pi, q2_pi).float().detach()
         loss_bc, bc_share = zero, zero
         if cfg.bc_weight > 0 and "expert" in b:
+            q_pi = torch.min(q1_pi, q2_pi).float().detach()
             # on the stored action of expert items, i.e. the expert's; Q(s, a_E) from the critic pass above
             q_e = torch.min(q1, q2).float().detach() if cfg.bc_q_filter else None
             loss_bc, bc_share = L.bc_loss(torch.tanh(mean.float()), b["action"], b["expert"], q_e, q_pi)
@@ -247,7 +247,8 @@ def _refuse(state: LearnerState, out: Losses, why: str) -> tuple[LearnerState, d
 
 GRAD_NETWORKS = ("critic", "actor", "alpha")  # the optimizer groups of `update`, in order
 TD_QUANTILES = {"p50": 0.5, "p90": 0.9, "p99": 0.99}  # of |TD| over a batch: the tail shows outliers
-METRIC_NAMES = ("loss_critic", "loss_actor", "loss_alpha", "loss_bc", "bc_share", "alpha", "entropy", "q_mean", "q_max", "target_q_mean",
+METRIC_NAMES = ("loss_critic", "loss_actor", "loss_alpha", "loss_bc", "bc_share", "alpha", "entropy", "q_mean",
+                "q_max", "target_q_mean",
                 "td_abs_mean", *(f"td_abs_{q}" for q in TD_QUANTILES), *(f"grad_norm_{n}" for n in GRAD_NETWORKS))
 
 
