@@ -1,8 +1,16 @@
 import json
+import subprocess
 
 import pytest
 
-from services.bench.commits import compare, numbers
+from services.bench.commits import ROOT, compare, numbers, worktree
+
+
+@pytest.fixture
+def head_tree():
+    """The worktree the test makes, removed afterwards (a later commit's test makes its own)."""
+    yield
+    subprocess.run(["git", "worktree", "remove", "--force", str(worktree("HEAD"))], cwd=ROOT, check=True)
 
 
 def test_numbers_are_the_numeric_leaves_by_path():
@@ -10,7 +18,7 @@ def test_numbers_are_the_numeric_leaves_by_path():
     assert numbers(tree) == {"a": 1.0, "b.c": 2.5, "d.0": 3.0, "d.1.e": 4.0}
 
 
-def test_one_bench_on_a_commit_and_on_this_tree(tmp_path):
+def test_one_bench_on_a_commit_and_on_this_tree(tmp_path, head_tree):
     """HEAD against this tree with the env bench: both sides really run; counts agree, the report is kept."""
     out = tmp_path / "report.json"
     res = compare("HEAD", ["env", "--steps", "20", "--repeats", "1", "sim.image_size=16"], rounds=1, out=str(out))
@@ -22,7 +30,7 @@ def test_one_bench_on_a_commit_and_on_this_tree(tmp_path):
     assert saved["command"].startswith("sesa bench commits --before HEAD --rounds 1 env")
 
 
-def test_a_failing_bench_or_a_bad_revision_says_so():
+def test_a_failing_bench_or_a_bad_revision_says_so(head_tree):
     with pytest.raises(RuntimeError, match="failed"):
         compare("HEAD", ["env", "--steps", "0"], rounds=1)
     with pytest.raises(ValueError, match="not a commit"):
