@@ -1,15 +1,17 @@
 # Toward a default preset whose policy alone beats the reactive controller (issue 16, item 6): the
 # reward-shaping candidate (docs/tuning/progress-s0/) plus behaviour cloning of the replay's expert
 # items in the actor loss, with the Q-filter (learner.bc_weight, docs/LEARNER.md), at two weights;
-# then a proximity penalty (sim.shaping_proximity, docs/SIMULATOR.md) at two strengths on top.
+# then a proximity penalty (sim.shaping_proximity, docs/SIMULATOR.md) at two strengths on top, and
+# alone; seed 1 for the variants that earn it (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
 preset: default
 env_steps: 100000
-seeds: [0]
+seeds: [0, 1]
 overrides: [sim.shaping_progress=10, sim.shaping_step=-0.05]
 variants:
   bc1: [learner.bc_weight=1]
   bc4: [learner.bc_weight=4]
   prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3]
   prox1_bc4: [learner.bc_weight=4, sim.shaping_proximity=-1.0]
+  prox03: [sim.shaping_proximity=-0.3]   # is the cloning needed once the proximity term is there?
