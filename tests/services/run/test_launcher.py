@@ -37,11 +37,14 @@ def test_the_bar_counts_toward_the_limit_and_moves_while_evaluating(limits, by_t
 
 
 def test_the_first_signal_asks_to_stop_and_the_second_is_counted(capsys):
+    # what was there before: Python's default_int_handler, or SIG_IGN in a process started in the
+    # background by a non-interactive shell (which ignores SIGINT for its background jobs)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     with Stop().installed() as stop:
         assert signal.getsignal(signal.SIGINT) is stop and signal.getsignal(signal.SIGTERM) is stop
         signal.raise_signal(signal.SIGINT)
         assert stop.count == 1 and stop.event.is_set()
         signal.raise_signal(signal.SIGTERM)
         assert stop.count == 2
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back as it was
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before  # put back as it was
     assert "stopping (SIGINT)" in capsys.readouterr().err
