@@ -21,6 +21,12 @@ from common.transport import Keys
 from common.wire import Schemas, make_schemas
 
 
+# a run directory's files, by name: what the launcher and the services write, what plots and studies read
+CONFIG, PROGRESS, FINAL_EVAL = "config.yaml", "progress.json", "final_eval.json"
+EVAL_CSV, LEARNER_CSV = "eval.csv", "learner.csv"
+EPISODES = "episodes"  # a folder: one CSV per rollout actor
+
+
 @dataclass(frozen=True)
 class RunPaths:
     root: Path         # <run.dir>/<run.name>: the run's config, logs and progress
@@ -35,7 +41,7 @@ class RunPaths:
 
     @property
     def config(self) -> Path:
-        return self.root / "config.yaml"
+        return self.root / CONFIG
 
     @property
     def wal(self) -> Path:
@@ -43,7 +49,7 @@ class RunPaths:
 
     @property
     def learner_csv(self) -> Path:
-        return self.root / "learner.csv"
+        return self.root / LEARNER_CSV
 
     @property
     def tensorboard(self) -> Path:
@@ -51,19 +57,19 @@ class RunPaths:
 
     @property
     def eval_csv(self) -> Path:
-        return self.root / "eval.csv"
+        return self.root / EVAL_CSV
 
     @property
     def episodes(self) -> Path:
-        return self.root / "episodes"
+        return self.root / EPISODES
 
     @property
     def progress(self) -> Path:
-        return self.root / "progress.json"
+        return self.root / PROGRESS
 
     @property
     def final_eval(self) -> Path:
-        return self.root / "final_eval.json"
+        return self.root / FINAL_EVAL
 
 
 def run_paths(cfg: Config) -> RunPaths:

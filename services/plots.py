@@ -21,6 +21,8 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from common.build import CONFIG, EPISODES, EVAL_CSV, FINAL_EVAL  # noqa: E402
+
 
 def _value(text: str) -> float | str:
     try:
@@ -181,7 +183,7 @@ def plot_aggregate(summary: dict, out_dir: str | Path) -> list[Path]:
 def plot_run(run_dir: str | Path) -> list[Path]:
     run_dir = Path(run_dir)
     out = []
-    episodes = sorted((r for p in (run_dir / "episodes").glob("*.csv") for r in read_csv_rows(p)),
+    episodes = sorted((r for p in (run_dir / EPISODES).glob("*.csv") for r in read_csv_rows(p)),
                       key=lambda r: r["wall_s"])
     if episodes:
         means = [sum(r["return"] for r in episodes[i:i + 10]) / len(episodes[i:i + 10])
@@ -194,8 +196,8 @@ def plot_run(run_dir: str | Path) -> list[Path]:
         out.append(run_dir / "train_curve.png")
         fig.savefig(out[-1], dpi=110)
         plt.close(fig)
-    if (run_dir / "eval.csv").exists():
-        ev = read_csv_rows(run_dir / "eval.csv")
+    if (run_dir / EVAL_CSV).exists():
+        ev = read_csv_rows(run_dir / EVAL_CSV)
         steps = [r["env_steps"] for r in ev]
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))
         a1.plot(steps, [r["mean_return"] for r in ev], marker="o")
@@ -215,11 +217,9 @@ def _variant(run_dir: Path) -> str:
     """What a run compares: its learner variant and the depth the policy saw."""
     import yaml
 
-    cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) if (run_dir / "config.yaml").exists() else {}
+    cfg = yaml.safe_load((run_dir / CONFIG).read_text()) if (run_dir / CONFIG).exists() else {}
     return f"{cfg.get('learner', {}).get('variant', '?')}, {cfg.get('sim', {}).get('depth_source', '?')} depth"
 
-
-FINAL_EVAL = "final_eval.json"  # the launcher's final evaluation of a run, in its run directory
 
 
 def read_final_eval(run_dir: str | Path) -> dict | None:
@@ -237,7 +237,7 @@ def read_final_eval(run_dir: str | Path) -> dict | None:
 def _final_score(run_dir: Path, ev: list[dict]) -> tuple[float, str]:
     """A run's final success rate and where it comes from: its final evaluation, else its last eval row."""
     final = read_final_eval(run_dir)
-    return (float(final["success_rate"]), FINAL_EVAL) if final else (ev[-1]["success_rate"], "eval.csv")
+    return (float(final["success_rate"]), FINAL_EVAL) if final else (ev[-1]["success_rate"], EVAL_CSV)
 
 
 def _summary(ev: list[dict], goal: float) -> dict:
@@ -287,9 +287,9 @@ def compare_runs(run_dirs: list[str | Path], out: str | Path, goal: float = 0.8,
     out = Path(out)
     runs = []
     for d in map(Path, run_dirs):  # every run read and checked before anything is drawn or written
-        if not (d / "eval.csv").exists():
+        if not (d / EVAL_CSV).exists():
             raise FileNotFoundError(f"{d}: no eval.csv (is it a run directory?)")
-        if not (ev := read_csv_rows(d / "eval.csv")):
+        if not (ev := read_csv_rows(d / EVAL_CSV)):
             raise ValueError(f"{d / 'eval.csv'}: no evaluations")
         runs.append((d, _variant(d), ev))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))

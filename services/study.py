@@ -38,10 +38,11 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from common.build import CONFIG, EVAL_CSV, FINAL_EVAL, PROGRESS
 from common.config import Config, ConfigError, check_segment, load_config, parse_override, preset_path, to_dict
 from common.durable import atomic_write_bytes
 from common.service import signals_to
-from services.plots import (CONFIDENCE, FINAL_EVAL, REPS, curve_estimates, final_estimates, improvement,
+from services.plots import (CONFIDENCE, REPS, curve_estimates, final_estimates, improvement,
                             plot_aggregate, profiles, read_csv_rows, read_final_eval, write_csv)
 from services.run.launcher import TRANSPORT_FILES
 
@@ -56,7 +57,7 @@ RESERVED = ("run.dir", "run.name", "run.seed", "replay.expert_dir", "train.total
 PATH_KEYS = ("run.dir", "replay.expert_dir", "replay.snapshot_dir", "learner.checkpoint_dir", "metrics.sd_dir",
              *(f"transport.{k}" for k in TRANSPORT_FILES))
 RESUMABLE_KEYS = (*PATH_KEYS, "train.total_env_steps", "train.max_minutes")
-COPIED = ("config.yaml", "eval.csv", "progress.json", FINAL_EVAL)  # and the run's PNG curves
+COPIED = (CONFIG, EVAL_CSV, PROGRESS, FINAL_EVAL)  # and the run's PNG curves
 
 
 @dataclass(frozen=True)
@@ -161,7 +162,7 @@ def run_overrides(study: Study, variant: str, seed: int, runs_root: Path = RUNS_
 def _progress(run_dir: Path) -> dict:
     """progress.json as the launcher leaves it at every stop; {} when there is none (yet) or it is unreadable."""
     try:
-        data = json.loads((run_dir / "progress.json").read_text())
+        data = json.loads((run_dir / PROGRESS).read_text())
     except (OSError, ValueError):
         return {}
     return data if isinstance(data, dict) else {}
@@ -170,7 +171,7 @@ def _progress(run_dir: Path) -> dict:
 def run_state(run_dir: Path, budget: int) -> str:
     """new: no config.yaml; finished: final_eval.json and progress.json at the budget; trained: at the budget
     without a final evaluation (a second Ctrl-C skipped it, or a launcher before it wrote one); else partial."""
-    if not (run_dir / "config.yaml").exists():
+    if not (run_dir / CONFIG).exists():
         return "new"
     if int(_progress(run_dir).get("env_steps", 0)) < budget:
         return "partial"
@@ -222,7 +223,7 @@ def plan(study: Study, runs_root: Path = RUNS_ROOT, only: list[str] | None = Non
                 state, d = "finished", docs_root / study.name / study.run_name(variant, seed)
             if state != "new":  # a run resumed from its saved config must still be the study's run
                 try:
-                    saved = load_config(d / "config.yaml")
+                    saved = load_config(d / CONFIG)
                 except ConfigError as e:
                     raise ConfigError(f"{d / 'config.yaml'}: {e}") from None
                 if diff := _differences(saved, cfg):
@@ -253,9 +254,9 @@ def command(study: Study, run: Planned) -> list[str]:
     sesa = [sys.executable, "-m", "services.cli"]
     train = [*sesa, "train"]
     if run.action == "evaluate":  # the episodes of the launcher's final evaluation: the standard suite's first N
-        episodes = load_config(run.dir / "config.yaml").actor.final_eval_episodes
+        episodes = load_config(run.dir / CONFIG).actor.final_eval_episodes
         return [*sesa, "eval", "--checkpoint", str(run.checkpoint), "--suite", "standard",
-                "--episodes", str(episodes), "--preset", str(run.dir / "config.yaml")]
+                "--episodes", str(episodes), "--preset", str(run.dir / CONFIG)]
     if run.action == "start":
         return [*train, "--preset", study.preset, *run.overrides]
     # the saved config holds the rest; the budget again, so a study whose env_steps grew extends its runs
@@ -382,10 +383,10 @@ def _run_row(study: Study, variant: str, seed: int, d: Path) -> dict:
     row = {"variant": variant, "seed": seed, "run": d.name, "preset": study.preset, "budget": study.env_steps,
            "status": "missing", "env_steps": None, "updates": None, "evaluations": None,
            **dict.fromkeys(FINAL_COLUMNS.values())}
-    if not (d / "config.yaml").exists():
+    if not (d / CONFIG).exists():
         return row
     progress, final = _progress(d), read_final_eval(d)
-    evals = read_csv_rows(d / "eval.csv") if (d / "eval.csv").exists() else []
+    evals = read_csv_rows(d / EVAL_CSV) if (d / EVAL_CSV).exists() else []
     finished = final is not None and int(progress.get("env_steps", 0)) >= study.env_steps
     row.update(status="finished" if finished else "incomplete", env_steps=progress.get("env_steps"),
                updates=progress.get("updates"), evaluations=len(evals))
@@ -395,7 +396,7 @@ def _run_row(study: Study, variant: str, seed: int, d: Path) -> dict:
 
 def _eval_every(d: Path) -> int | None:
     try:
-        return load_config(d / "config.yaml").actor.eval_every_steps
+        return load_config(d / CONFIG).actor.eval_every_steps
     except (ConfigError, OSError):
         return None
 
@@ -408,7 +409,7 @@ def _curves(study: Study, docs: Path, finished: list[dict]) -> tuple[np.ndarray,
     grid = [*range(every, study.env_steps, every), study.env_steps]
     curves: dict[str, list[np.ndarray]] = {}
     for r in finished:
-        ev = read_csv_rows(docs / r["run"] / "eval.csv") if (docs / r["run"] / "eval.csv").exists() else []
+        ev = read_csv_rows(docs / r["run"] / EVAL_CSV) if (docs / r["run"] / EVAL_CSV).exists() else []
         if ev:
             curves.setdefault(r["variant"], []).append(
                 np.interp(grid, [e["env_steps"] for e in ev], [e["success_rate"] for e in ev]))

@@ -26,7 +26,7 @@ import ray
 from tqdm import tqdm
 import zenoh
 
-from common.build import run_paths
+from common.build import CONFIG, run_paths
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
 from common.metrics import target_file_name
 from common.service import signals_to
@@ -62,7 +62,7 @@ TRANSPORT_FILES = ("tls_root_ca", "tls_cert", "tls_key", "auth_password_file", "
 def prepare(preset: str, overrides: list[str], resume: str | None) -> Config:
     """The run's config: fresh from a preset, or the saved one of RUN_DIR with new overrides on top."""
     if resume:
-        saved = Path(resume) / "config.yaml"
+        saved = Path(resume) / CONFIG
         if not saved.exists():
             raise ConfigError(f"--resume {resume}: no config.yaml there (not a run directory)")
         cfg = load_config(saved, overrides)
