@@ -2,7 +2,8 @@
 # reward-shaping candidate (docs/tuning/progress-s0/) plus behaviour cloning of the replay's expert
 # items in the actor loss, with the Q-filter (learner.bc_weight, docs/LEARNER.md), at two weights;
 # then a proximity penalty (sim.shaping_proximity, docs/SIMULATOR.md) at two strengths on top, and
-# alone; seed 1 for the variants that earn it (docs/RESULTS.md says which ran).
+# alone; then 8 depth maps of memory instead of 4 (the reactive controller with 4 scans of memory
+# scores 94% / 5% collisions, with 8: 98% / 1%, docs/RESULTS.md); seed 1 for the variants that earn it (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
 preset: default
@@ -15,3 +16,4 @@ variants:
   prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3]
   prox1_bc4: [learner.bc_weight=4, sim.shaping_proximity=-1.0]
   prox03: [sim.shaping_proximity=-0.3]   # is the cloning needed once the proximity term is there?
+  fs8_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.frame_stack=8]
