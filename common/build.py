@@ -89,9 +89,14 @@ class Built:
     def run(self) -> str:
         return self.keys.run
 
+    def labels(self, service: str, instance: str | None = None) -> dict[str, str]:
+        """A process's identity on /metrics and in its file_sd target's name; `instance` defaults to the
+        run name (one replay, learner, depth, evaluator per run)."""
+        return {"run": self.run, "service": service, "instance": instance or self.run}
+
     def metrics(self, service: str, instance: str | None = None) -> M.Metrics:
-        """This process's metrics; `instance` defaults to the run name (one replay, learner, depth per run)."""
-        return M.Metrics(service, instance or self.run, run=self.run)
+        """This process's metrics, labelled as `labels` says."""
+        return M.Metrics(**self.labels(service, instance))
 
 
 def build(cfg: Config) -> Built:

@@ -22,12 +22,13 @@ import numpy as np
 import torch
 
 from common import metrics as M
-from common.config import Config
+from common.build import Built, build
+from common.config import ActorConfig, Config, SimConfig
 from common.framestack import FrameStack
 from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource
-from common.spec import DEPTH, POS, RGB, make_spec
+from common.spec import DEPTH, POS, RGB, Spec
 from common.stats import wilson
 from common.suites import STANDARD, episode_seed, get_suite, report_episodes, rotation_episodes, suite_sim
 
@@ -88,26 +89,26 @@ def summarise(eps: list[dict]) -> dict:
 
 
 class Evaluator:
-    def __init__(self, cfg: Config, depth: DepthSource, weights=None, csv_path: str | Path | None = None,
-                 metrics: M.Metrics | None = None, policy=None, shield: Shield | None = None):
-        """`policy`: anything with Policy.act (an exported policy, `ReactivePolicy`); else a fresh
-        network that `weights` (a WeightsListener) keeps up to date. `shield`: every action passes
-        through it, and the row says how often it took over. (`sesa eval` runs `evaluate_suite`.)"""
-        self.cfg, self.depth, self.weights, self.shield = cfg, depth, weights, shield
-        self.spec = make_spec(cfg.sim)
-        self.metrics = metrics or M.Metrics("evaluator", cfg.run.name, run=cfg.run.name)
+    def __init__(self, spec: Spec, sim: SimConfig, actor: ActorConfig, policy, depth: DepthSource,
+                 metrics: M.Metrics, weights=None, csv_path: str | Path | None = None, shield: Shield | None = None):
+        """`policy`: anything with Policy.act (a network that `weights`, a WeightsListener, keeps up to
+        date; an exported policy; `ReactivePolicy`). `actor`: its eval_episodes and eval_every_steps.
+        `shield`: every action passes through it, and the row says how often it took over.
+        (`sesa eval` runs `evaluate_suite`; `evaluator_from` builds one from a config.)"""
+        self.spec, self.sim, self.actor, self.depth, self.metrics = spec, sim, actor, depth, metrics
+        self.weights, self.shield = weights, shield
         torch.set_num_threads(1)
-        self.policy = policy if policy is not None else make_policy(self.spec, cfg.learner).eval()
+        self.policy = policy
         self.version = -1
-        self.envs = {STANDARD: NavEnv(cfg.sim)}  # another suite's env is made when first asked for
+        self.envs = {STANDARD: NavEnv(sim)}  # another suite's env is made when first asked for
         self.csv_path = Path(csv_path) if csv_path else None
         self.t0 = time.monotonic()
 
     def episodes(self, env_steps: int, suite: str | None = None, episodes: int | None = None) -> list[int]:
         """Which suite episodes an evaluation runs (see the module docstring)."""
-        n = episodes or self.cfg.actor.eval_episodes
+        n = episodes or self.actor.eval_episodes
         if suite is None:
-            return rotation_episodes(env_steps // self.cfg.actor.eval_every_steps, n)
+            return rotation_episodes(env_steps // self.actor.eval_every_steps, n)
         return list(report_episodes(n))
 
     def evaluate(self, env_steps: int, updates: int = -1, suite: str | None = None,
@@ -119,7 +120,7 @@ class Evaluator:
             self.version, _ = self.weights.apply_newer(self.policy, self.version)
         s = get_suite(suite or STANDARD)
         if s.name not in self.envs:
-            self.envs[s.name] = NavEnv(suite_sim(self.cfg.sim, s))
+            self.envs[s.name] = NavEnv(suite_sim(self.sim, s))
         indices = self.episodes(env_steps, suite, episodes)
         eps = [run_episode(self.envs[s.name], self.depth, self.policy, self.spec.frame_stack, episode_seed(s, i),
                            self.shield) for i in indices]
@@ -149,3 +150,12 @@ class Evaluator:
     def close(self) -> None:
         for env in self.envs.values():
             env.close()
+
+def evaluator_from(cfg: Config, depth: DepthSource, weights=None, csv_path: str | Path | None = None,
+                   metrics: M.Metrics | None = None, policy=None, shield: Shield | None = None,
+                   built: Built | None = None) -> Evaluator:
+    """The evaluator of `cfg`; without `policy`, a fresh network of the learner's shape."""
+    built = built or build(cfg)
+    policy = policy if policy is not None else make_policy(built.spec, cfg.learner).eval()
+    return Evaluator(built.spec, cfg.sim, cfg.actor, policy, depth, metrics or built.metrics("evaluator"), weights,
+                     csv_path, shield)

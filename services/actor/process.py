@@ -15,8 +15,8 @@ from common.build import build
 from common.config import Config
 from common.transport import open_session, weights_key
 from services.actor.depth_source import make_depth_source
-from services.actor.evaluator import Evaluator
-from services.actor.rollout import RolloutWorker
+from services.actor.evaluator import evaluator_from
+from services.actor.rollout import worker_from
 from services.actor.weights import WeightsListener
 from services.replay.client import ReplayClient, TransitionWriter
 
@@ -42,8 +42,8 @@ class Rollout:
         self.http = metrics.serve(cfg.metrics)
         if episode_log:
             Path(episode_log).parent.mkdir(parents=True, exist_ok=True)
-        self.worker = RolloutWorker(cfg, self.actor_id, index, make_depth_source(cfg, self.session), writer,
-                                    None, metrics, episode_log)
+        self.worker = worker_from(cfg, self.actor_id, index, make_depth_source(cfg, self.session), writer,
+                                  None, metrics, episode_log, built)
         self.worker.weights = WeightsListener(self.session, keys, spec, self.worker.policy, cfg.learner.variant,
                                               cfg.transport.max_message_bytes, metrics, weights_key(cfg.transport))
         log.info("%s: metrics at %s, continuing at seq %d", self.actor_id, self.http.url, next_seq)
@@ -72,7 +72,8 @@ class EvaluatorProcess:
         self.built = built = build(cfg)
         metrics = built.metrics("evaluator")
         self.http = metrics.serve(cfg.metrics)
-        self.evaluator = Evaluator(cfg, make_depth_source(cfg, self.session), None, csv_path, metrics)
+        self.evaluator = evaluator_from(cfg, make_depth_source(cfg, self.session), None, csv_path, metrics,
+                                        built=built)
         self.evaluator.weights = WeightsListener(self.session, built.keys, built.spec,
                                                  self.evaluator.policy, cfg.learner.variant,
                                                  cfg.transport.max_message_bytes, metrics,

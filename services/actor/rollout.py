@@ -15,19 +15,22 @@ from __future__ import annotations
 import csv
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from common import metrics as M
-from common.config import Config
+from common.build import Built, build
+from common.config import ActorConfig, Config, SimConfig
 from common.framestack import FrameStack
-from common.networks import make_policy
+from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource
-from common.spec import (ACTION, DEPTH, DEPTH_MM, POS, REWARD, RGB, STACK, TERMINATED, TRUNCATED, make_spec,
+from common.spec import (ACTION, DEPTH, DEPTH_MM, POS, REWARD, RGB, STACK, TERMINATED, TRUNCATED, Spec,
                          dequantize_depth)
 from services.actor.adder import Adder, AckWindow
 from services.actor.reactive import Shield
@@ -55,29 +58,30 @@ class EnvSlot:
 
 
 class RolloutWorker:
-    def __init__(self, cfg: Config, actor_id: str, index: int, depth: DepthSource, writer, weights=None,
-                 metrics: M.Metrics | None = None, episode_log: str | Path | None = None):
-        self.cfg, self.actor_id, self.depth, self.writer, self.weights = cfg, actor_id, depth, writer, weights
-        self.metrics = metrics or M.Metrics("actor", actor_id, run=cfg.run.name)
-        self.spec = make_spec(cfg.sim)
+    def __init__(self, spec: Spec, sim: SimConfig, actor: ActorConfig, policy: Policy, seed: int, actor_id: str,
+                 index: int, depth: DepthSource, writer, metrics: M.Metrics, weights=None,
+                 episode_log: str | Path | None = None, shield: Callable[[], Shield] | None = None):
+        """Actor `index` of the run seeded `seed`; `policy` acts (kept current by `weights`), `shield`
+        makes each episode's safety layer (actor.shield). `worker_from` builds one from a config."""
+        self.actor_id, self.depth, self.writer, self.weights = actor_id, depth, writer, weights
+        self.spec, self.metrics, self.policy, self.new_shield = spec, metrics, policy.eval(), shield
         torch.set_num_threads(1)  # one core per actor process: many small forwards
-        self.policy = make_policy(self.spec, cfg.learner).eval()
         self.version, self.weights_at = -1, time.monotonic()
         epoch = writer.next_seq
-        self.generator = torch.Generator().manual_seed(env_seeds(cfg.run.seed, "policy", index, 1, epoch)[0])
+        self.generator = torch.Generator().manual_seed(env_seeds(seed, "policy", index, 1, epoch)[0])
         self.env_steps = 0
         self.shield_overrides = 0
         self.outcomes = {"success": 0, "collision": 0, "timeout": 0}
         for outcome in self.outcomes:  # every series from 0, so rate() counts the first episode of each too
             self.metrics(M.EPISODES, outcome=outcome)
-        n = cfg.actor.envs_per_actor
-        self.window = AckWindow(writer, cfg.actor, actor_id, self.metrics)
-        self.frames = FrameStack(n, self.spec.frame_stack, self.spec[DEPTH].shape, self.spec[STACK].dtype)
-        self.pos = np.zeros((n, *self.spec[POS].shape), self.spec[POS].dtype)  # P_t of each env
-        self.slots = [EnvSlot(NavEnv(cfg.sim), Adder(self.window, i, self.spec.row_signature, cfg.actor.chunk_rows))
+        n = actor.envs_per_actor
+        self.window = AckWindow(writer, actor, actor_id, self.metrics)
+        self.frames = FrameStack(n, spec.frame_stack, spec[DEPTH].shape, spec[STACK].dtype)
+        self.pos = np.zeros((n, *spec[POS].shape), spec[POS].dtype)  # P_t of each env
+        self.slots = [EnvSlot(NavEnv(sim), Adder(self.window, i, spec.row_signature, actor.chunk_rows))
                       for i in range(n)]
-        for i, seed in enumerate(env_seeds(cfg.run.seed, "train", index, n, epoch)):
-            self._start(i, seed)
+        for i, env_seed in enumerate(env_seeds(seed, "train", index, n, epoch)):
+            self._start(i, env_seed)
         self.t0 = time.monotonic()
         self._log = None
         if episode_log is not None:
@@ -103,7 +107,7 @@ class RolloutWorker:
         self.frames.reset(i, dequantize_depth(d))
         self.pos[i] = obs[POS]
         slot.adder.add_first({DEPTH_MM: d, POS: obs[POS]})
-        slot.shield = Shield(self.cfg.reactive, self.cfg.sim) if self.cfg.actor.shield else None
+        slot.shield = self.new_shield() if self.new_shield is not None else None
 
     # ---- acting ------------------------------------------------------------------------
     def _refresh_weights(self) -> None:
@@ -125,7 +129,7 @@ class RolloutWorker:
         self._refresh_weights()
         t0 = time.perf_counter()
         actions = self.act()
-        if self.cfg.actor.shield:  # what is stored is what was executed: SAC learns off-policy from it
+        if self.new_shield is not None:  # what is stored is what was executed: SAC learns off-policy from it
             before = self.shield_overrides
             for i, (slot, a) in enumerate(zip(self.slots, actions)):
                 a[:] = slot.shield.filter(a, self.frames.newest[i], self.pos[i])
@@ -189,3 +193,14 @@ class RolloutWorker:
             slot.env.close()
         if self._log is not None:
             self._log_file.close()
+
+
+def worker_from(cfg: Config, actor_id: str, index: int, depth: DepthSource, writer, weights=None,
+                metrics: M.Metrics | None = None, episode_log: str | Path | None = None,
+                built: Built | None = None) -> RolloutWorker:
+    """The rollout worker of `cfg`: a fresh policy of the learner's shape, the run's seed, a shield
+    per episode when actor.shield is on."""
+    built = built or build(cfg)
+    return RolloutWorker(built.spec, cfg.sim, cfg.actor, make_policy(built.spec, cfg.learner), cfg.run.seed,
+                         actor_id, index, depth, writer, metrics or built.metrics("actor", actor_id), weights,
+                         episode_log, partial(Shield, cfg.reactive, cfg.sim) if cfg.actor.shield else None)

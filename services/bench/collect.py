@@ -26,7 +26,7 @@ import numpy as np
 from common.config import Config, ConfigError
 from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import make_spec, quantize_depth
-from services.actor.rollout import RolloutWorker
+from services.actor.rollout import worker_from
 from services.replay.client import LocalTransitionWriter
 from services.replay.server import server_from
 from services.replay.table import Table
@@ -112,7 +112,7 @@ def bench_single(cfg: Config, seconds: float) -> tuple[float, str]:
     server = server_from(one, Table(make_spec(one.sim), one.replay))
     depth = InProcessDepth(one) if one.sim.depth_source == "model" else OracleDepth()
     what = depth.what if isinstance(depth, InProcessDepth) else "renderer depth in the actors (no depth server)"
-    worker = RolloutWorker(one, "single", 0, depth, LocalTransitionWriter(server, "single"))
+    worker = worker_from(one, "single", 0, depth, LocalTransitionWriter(server, "single"))
     for _ in range(WARMUP_STEPS):
         worker.step()
     start, t0 = worker.env_steps, time.perf_counter()

@@ -26,7 +26,7 @@ import ray
 from tqdm import tqdm
 import zenoh
 
-from common.build import CONFIG, run_paths
+from common.build import CONFIG, build, run_paths
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
 from common.metrics import target_file_name
 from common.service import signals_to
@@ -169,7 +169,7 @@ class Run:
         if self.last_eval is not None and not ray.wait([self.last_eval], timeout=0)[0]:
             ray.kill(self.evaluator, no_restart=True)
             if self.cfg.metrics.sd_dir:
-                (Path(self.cfg.metrics.sd_dir) / target_file_name(self.cfg.run.name, "evaluator", self.cfg.run.name)
+                (Path(self.cfg.metrics.sd_dir) / target_file_name(**build(self.cfg).labels("evaluator"))
                  ).unlink(missing_ok=True)
         else:
             ray.get(self.evaluator.close.remote())

@@ -13,7 +13,7 @@ import numpy as np
 
 from common.config import load_config
 from common.sim.wrappers import OracleDepth
-from services.actor.rollout import RolloutWorker
+from services.actor.rollout import worker_from
 from services.replay.client import LocalReplayClient, LocalTransitionWriter
 from services.replay.server import build_server
 
@@ -50,7 +50,7 @@ def _fill_and_sample(tmp_path):
     writer, chunks = LocalTransitionWriter(server, "actor-0"), []
     send = writer.send
     writer.send = lambda env, rows: (chunks.append((env, rows)), send(env, rows))[1]  # what went on the wire
-    worker = RolloutWorker(cfg, "actor-0", 0, OracleDepth(), writer)
+    worker = worker_from(cfg, "actor-0", 0, OracleDepth(), writer)
     worker.policy.act = ScriptedPolicy(11)
     for _ in range(400):
         worker.step()

@@ -14,7 +14,7 @@ from common.spec import make_spec
 from common.stats import paired_difference, wilson
 from common.suites import ROTATION_START, episode_seed, get_suite
 from services.actor.evaluate_checkpoint import ReactivePolicy
-from services.actor.evaluator import EVAL_FIELDS, Evaluator, run_episode
+from services.actor.evaluator import EVAL_FIELDS, evaluator_from, run_episode
 from services.actor.reactive import ReactiveController
 from services.actor.sensor_study import reactive_episode
 from services.cli import main
@@ -33,7 +33,7 @@ def checkpoint(tmp_path_factory):
 
 def test_the_periodic_evaluation_rotates_and_a_suite_evaluation_reports(tmp_path):
     path = tmp_path / "eval.csv"
-    ev = Evaluator(CFG, OracleDepth(), csv_path=path, policy=ReactivePolicy(CFG.reactive, CFG.sim))
+    ev = evaluator_from(CFG, OracleDepth(), csv_path=path, policy=ReactivePolicy(CFG.reactive, CFG.sim))
     try:
         first, again = ev.evaluate(0), ev.evaluate(99)     # the same window: env step 99 // 100 = 0
         second = ev.evaluate(250)                           # window 2
@@ -59,7 +59,7 @@ def test_another_suite_is_returned_not_logged_and_an_old_csv_keeps_its_columns(t
     old = ("env_steps", "updates", "weight_version", "mean_return", "success_rate")
     path.write_text(",".join(old) + "\n1,2,3,4.0,0.5\n")  # a run started before the suites: resumed
     cfg = load_config("tiny", ["sim.depth_source=oracle", "sim.arena_size_m=5", "sim.max_episode_steps=20"])
-    ev = Evaluator(cfg, OracleDepth(), csv_path=path, policy=ReactivePolicy(cfg.reactive, cfg.sim))
+    ev = evaluator_from(cfg, OracleDepth(), csv_path=path, policy=ReactivePolicy(cfg.reactive, cfg.sim))
     try:
         hard = ev.evaluate(0, suite="hard", episodes=2)
         ev.evaluate(0)

@@ -8,7 +8,7 @@ from common.config import load_config
 from common.framestack import pad_history
 from common.sim.wrappers import OracleDepth
 from common.spec import STEP_FIRST, STEP_LAST, quantize_depth
-from services.actor.rollout import RolloutWorker
+from services.actor.rollout import RolloutWorker, worker_from
 from tests.services.actor.test_rollout_shield import _Writer
 
 
@@ -20,7 +20,7 @@ def _count(worker: RolloutWorker, outcome: str) -> float | None:
 def test_timeouts_are_in_the_stats_and_every_outcome_series_starts_at_zero():
     cfg = load_config("tiny", ["sim.depth_source=oracle", "sim.max_episode_steps=3", "actor.envs_per_actor=1"])
     metrics = M.Metrics("actor", "actor-0", run="tiny")
-    worker = RolloutWorker(cfg, "actor-0", 0, OracleDepth(), _Writer(), metrics=metrics)
+    worker = worker_from(cfg, "actor-0", 0, OracleDepth(), _Writer(), metrics=metrics)
     try:
         # before any episode ends the series exist at 0: rate() then counts the first timeout too
         assert {o: _count(worker, o) for o in worker.outcomes} == {"success": 0.0, "collision": 0.0, "timeout": 0.0}
@@ -39,7 +39,7 @@ def test_the_stacks_the_policy_acts_on_are_the_ones_the_replay_assembles_from_th
     cfg = load_config("tiny", ["sim.depth_source=oracle", "sim.max_episode_steps=5", "actor.envs_per_actor=2",
                                "actor.chunk_rows=3"])
     writer = _Writer()
-    worker = RolloutWorker(cfg, "actor-0", 0, OracleDepth(), writer)
+    worker = worker_from(cfg, "actor-0", 0, OracleDepth(), writer)
     seen, act = [], worker.policy.act
     worker.policy.act = lambda stacks, pos, **kw: (seen.append(quantize_depth(stacks.numpy())), act(stacks, pos, **kw))[1]
     try:

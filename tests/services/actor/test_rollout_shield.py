@@ -5,7 +5,7 @@ import numpy as np
 from common.config import load_config
 from common.sim.wrappers import OracleDepth
 from common.wire import STEP_LAST
-from services.actor.rollout import RolloutWorker
+from services.actor.rollout import RolloutWorker, worker_from
 
 
 class _Writer:
@@ -28,7 +28,7 @@ def _explore(shield: bool, steps: int = 400) -> tuple[RolloutWorker, _Writer, li
     cfg = load_config("tiny", ["sim.depth_source=oracle", "sim.image_size=32", f"actor.shield={shield}",
                                "actor.envs_per_actor=2", "actor.chunk_rows=16", "sim.obstacles_min=8", "sim.obstacles_max=12"])
     writer = _Writer()
-    worker = RolloutWorker(cfg, "actor-0", 0, OracleDepth(), writer)
+    worker = worker_from(cfg, "actor-0", 0, OracleDepth(), writer)
     executed = []
     step = worker.slots[0].env.step
     worker.slots[0].env.step = lambda a: (executed.append(np.array(a)), step(a))[1]  # what env 0 was told
