@@ -28,6 +28,7 @@ import zenoh
 
 from common.build import CONFIG, build, run_paths
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
+from common.durable import atomic_write_bytes
 from common.metrics import target_file_name
 from common.service import signals_to
 from common.transport import free_port, open_session, weights_key
@@ -252,6 +253,7 @@ def _drive(run: Run, cfg: Config, t0: float, before: int, stop: Stop) -> ray.Obj
         while not stop.count and not _done(cfg, stats["env_steps"], t0):
             stop.event.wait(cfg.train.poll_s)
             stats = run.poll()
+            save_progress(run.paths.progress, stats)
             if pending is not None and ray.wait([pending], timeout=0)[0]:
                 row = ray.get(pending)
                 run.evals.append(row)
@@ -265,6 +267,13 @@ def _drive(run: Run, cfg: Config, t0: float, before: int, stop: Stop) -> ray.Obj
     finally:
         progress.bar.close()
     return pending
+
+
+def save_progress(path: Path, stats: dict) -> None:
+    """The run's env steps and updates so far, replaced atomically at every poll (not only at a stop):
+    a run killed outright (SIGKILL, power loss) resumes counting from its last poll, not from its last
+    stop, so its env-step budget still holds (within one poll's steps)."""
+    atomic_write_bytes(path, json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}).encode())
 
 
 def _done(cfg: Config, steps: int, t0: float) -> bool:
@@ -311,7 +320,7 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
     run.halt()
     stats = run.poll()
     run.save_replay()
-    run.paths.progress.write_text(json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}))
+    save_progress(run.paths.progress, stats)
     final = final_evaluation(run, stats, stop, pending)
     run.close()
     return {"run_dir": str(run.paths.root), "env_steps": stats["env_steps"], "updates": stats["updates"],

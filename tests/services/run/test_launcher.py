@@ -1,12 +1,15 @@
-"""The launcher's progress bar and stop requests, without starting a run."""
+"""The launcher's progress bar, its progress file and stop requests, without starting a run."""
 
+import json
 import signal
 import time
+from types import SimpleNamespace
 
 import pytest
 
 from common.config import load_config
-from services.run.launcher import Progress, Stop
+from common.build import run_paths
+from services.run.launcher import Progress, Stop, _drive
 
 STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250, "timeouts": 4}
 
@@ -48,3 +51,30 @@ def test_the_first_signal_asks_to_stop_and_the_second_is_counted(capsys):
         assert stop.count == 2
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before  # put back as it was
     assert "stopping (SIGINT)" in capsys.readouterr().err
+
+
+class _Killed(Exception):
+    pass
+
+
+def test_a_run_killed_outright_has_left_its_last_polled_env_steps_to_resume_from(tmp_path):
+    """No stop, no `finish`: the process just ends (here: its 6th poll raises). What a resume reads
+    (progress.json) is the count of the last poll, not of a stop long before."""
+    cfg = load_config("tiny", [f"run.dir={tmp_path}", "train.total_env_steps=100000", "train.max_minutes=0",
+                               "train.poll_s=0.1", "actor.eval_every_steps=1000000"])
+    paths = run_paths(cfg)
+    paths.root.mkdir(parents=True)
+    paths.progress.write_text(json.dumps({"env_steps": 2484, "updates": 333}))  # an earlier stop's
+    polls = []
+
+    def poll():
+        if len(polls) == 6:
+            raise _Killed
+        polls.append({**STATS, "env_steps": 2484 + 1000 * len(polls), "updates": 333 + 400 * len(polls)})
+        return polls[-1]
+
+    run = SimpleNamespace(paths=paths, poll=poll, evals=[])
+    with pytest.raises(_Killed):
+        _drive(run, cfg, time.monotonic(), 2484, Stop())
+    assert json.loads(paths.progress.read_text()) == {"env_steps": 7484, "updates": 2333}
+    assert [p.name for p in paths.root.iterdir()] == [paths.progress.name]  # replaced in place, no temp left
