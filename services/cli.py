@@ -19,7 +19,7 @@
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
     sesa depth export   --format onnx|torchscript --out FILE [--weights FILE] [--preset NAME] [section.key=value ...]
     sesa compare        RUN_DIR [RUN_DIR ...] [--out PATH] [--goal 0.8] [--by-variant] [--reps N]
-    sesa study run      STUDY_FILE [--only VARIANT ...] [--dry-run]
+    sesa study run      STUDY_FILE [--only VARIANT ...] [--seed N ...] [--dry-run]
     sesa study report   NAME
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
@@ -205,7 +205,7 @@ def _cmd_study(args: argparse.Namespace, cfg: Config) -> int:
             out = report(args.study, reps=args.reps)
             print(json.dumps({k: out[k] for k in ("runs_csv", "summary_json", "figures", "runs")}))
             return 0
-        out = run_study(load_study(args.study), args.only, args.dry_run, reps=args.reps)
+        out = run_study(load_study(args.study), args.only, args.dry_run, reps=args.reps, seeds=args.seed)
     except (FileNotFoundError, ValueError) as e:  # ConfigError is a ValueError: a bad study file
         print(f"sesa study: {e}", file=sys.stderr)
         return 1
@@ -439,6 +439,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "report: rebuild runs.csv, summary.json and the figures from docs/studies/NAME alone")
     p.add_argument("study", help="run: the study file (deploy/studies/NAME.yaml); report: the study's NAME")
     p.add_argument("--only", action="append", metavar="VARIANT", help="run: only this variant's runs (repeatable)")
+    p.add_argument("--seed", action="append", type=int, metavar="SEED", help="run: only this seed's runs "
+                   "(repeatable; one study process per seed runs two seeds side by side)")
     p.add_argument("--dry-run", action="store_true", help="run: print the plan (start / resume / skip) and each "
                    "run's command, start nothing")
     p.add_argument("--reps", type=int, help="bootstrap replications of every interval (default: services.plots.REPS)")

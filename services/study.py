@@ -198,7 +198,7 @@ def _check_config(cfg: Config, where: str) -> None:
 
 
 def plan(study: Study, runs_root: Path = RUNS_ROOT, only: list[str] | None = None,
-         docs_root: Path = DOCS_ROOT) -> list[Planned]:
+         docs_root: Path = DOCS_ROOT, seeds: list[int] | None = None) -> list[Planned]:
     """Every run of the study in order, each config validated and each run directory on disk classified,
     before anything starts; a ConfigError names the run at fault. Seed by seed, every variant of a seed
     before the next seed: a study stopped half way still compares all its variants on the same seeds.
@@ -206,6 +206,9 @@ def plan(study: Study, runs_root: Path = RUNS_ROOT, only: list[str] | None = Non
     run directory long gone) is finished: what a study keeps across machines is docs/studies/."""
     if only and (unknown := [v for v in only if v not in study.variants]):
         raise ConfigError(f"--only {unknown[0]}: not a variant of {study.name}; variants: {', '.join(study.variants)}")
+    if seeds and (unknown := [x for x in seeds if x not in study.seeds]):
+        raise ConfigError(f"--seed {unknown[0]}: not a seed of {study.name}; seeds: "
+                          f"{', '.join(map(str, study.seeds))}")
     runs = []
     for seed in study.seeds:
         for variant in study.variants:
@@ -230,7 +233,7 @@ def plan(study: Study, runs_root: Path = RUNS_ROOT, only: list[str] | None = Non
                     raise ConfigError(f"{d} was started with another config than the study's now: {diff[0]}"
                                       f"{f' and {len(diff) - 1} more' if len(diff) > 1 else ''}; restore the "
                                       "study file or move the run directory away")
-            if not only or variant in only:
+            if (not only or variant in only) and (not seeds or seed in seeds):
                 ckpt = _latest_checkpoint(d, saved) if state == "trained" else None
                 # trained without its checkpoint (none kept): a resume ends in the launcher's final evaluation
                 action = {"new": "start", "partial": "resume", "trained": "evaluate" if ckpt else "resume",
@@ -319,11 +322,11 @@ def _write_final_eval(run: Planned, eval_stdout: str) -> None:
 
 
 def run_study(study: Study, only: list[str] | None = None, dry_run: bool = False, runs_root: Path = RUNS_ROOT,
-              docs_root: Path = DOCS_ROOT, reps: int | None = None) -> dict:
+              docs_root: Path = DOCS_ROOT, reps: int | None = None, seeds: list[int] | None = None) -> dict:
     """Run the study's plan one run at a time (each run wants the machine); returns what happened to each
     run and the report. `dry_run`: the plan and its commands only."""
     _check_reps(reps)
-    runs = plan(study, runs_root, only, docs_root)
+    runs = plan(study, runs_root, only, docs_root, seeds)
     if dry_run:
         for r in runs:
             print(f"{r.action:6s} {r.name} ({r.state})" + ("" if r.action == "skip" else

@@ -90,6 +90,15 @@ def test_only_names_a_variant_of_the_study(tmp_path, monkeypatch):
     assert [r.name for r in plan(study, only=["sac"])] == ["sac-s0", "sac-s1"]
 
 
+def test_seed_names_a_seed_of_the_study(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    study = load_study(_study_file(tmp_path))
+    with pytest.raises(ConfigError, match="--seed 7: not a seed of mini; seeds: 0, 1"):
+        plan(study, seeds=[7])
+    assert [r.name for r in plan(study, seeds=[1])] == ["sesa-s1", "sac-s1"]
+    assert [r.name for r in plan(study, only=["sac"], seeds=[0])] == ["sac-s0"]
+
+
 def _fake_run(study, variant, seed, steps=None, final=True, **cfg_overrides):
     """A run directory as the launcher leaves it: resolved config.yaml, progress.json, final_eval.json."""
     overrides = [*run_overrides(study, variant, seed), *(f"{k}={v}" for k, v in cfg_overrides.items())]
