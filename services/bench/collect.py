@@ -168,7 +168,8 @@ def bench_distributed(cfg: Config, seconds: float) -> tuple[float, dict | None]:
         served = None
         if d0 is not None:
             delta = {k: d1[k] - d0[k] for k in ("requests", "frames", "batches", "busy")}
-            served = {**delta, "mean_batch_frames": delta["frames"] / max(1, delta["batches"])}
+            # beside the actors' env steps of the same window: each step is one frame served (resets add some)
+            served = {**delta, "mean_batch_frames": delta["frames"] / max(1, delta["batches"]), "env_steps": s1 - s0}
         return rate, served
     finally:
         ray.shutdown()

@@ -49,7 +49,8 @@ def test_bench_collect_measures_both_sides_end_to_end(source, tmp_path, capsys, 
         served = res["depth_server"]
         # (the window's start and end counters are read while requests are in flight: one per actor)
         assert served["busy"] == 0 and served["frames"] >= served["requests"] - res["actors"] > 0
-        assert 0.8 <= served["frames"] / (distributed * res["seconds"]) <= 2.0
+        assert 0.8 <= served["frames"] / served["env_steps"] <= 2.0  # the same window (not the nominal seconds,
+        # which a loaded machine's slower stats polls stretch)
     else:
         assert res["depth_server"] is None and res["depth"].startswith("renderer")
     assert list(tmp_path.iterdir()) == []  # the replay's log and snapshot went to scratch, not the run's dir
