@@ -14,14 +14,13 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from common.config import Config, TransportConfig, load_config
+from common.config import Config, TransportConfig
 from common.service import tune_allocator
 from common.spec import make_spec
 from common.transport import Keys, free_port, open_session
