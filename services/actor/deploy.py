@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from common.config import Config
+from common.config import Config, ConfigError
 from common.durable import atomic_write_bytes, sha256_file
 from common.export import export_network, onnx_session
 from common.networks import Policy, make_policy
@@ -59,6 +59,7 @@ class DeployedPolicy(nn.Module):
 
 
 POLICY_PREFIX = "policy."  # the policy's share of the learner's `nets` state dict
+FIRST_CONV = "encoder.convs.0.weight"  # (channels, stacked maps, 3, 3) in every variant
 
 
 def load_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
@@ -67,6 +68,11 @@ def load_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
     from services.learner.checkpoint import SHAPE_FIELDS, read_checkpoint, saved_field
 
     body = read_checkpoint(path)
+    first = body["nets"].get(POLICY_PREFIX + FIRST_CONV)
+    if first is not None and first.shape[1] != cfg.sim.frame_stack:  # the stack is the sim's, not the learner's
+        raise ConfigError(f"{path} reads {first.shape[1]} stacked depth maps, sim.frame_stack={cfg.sim.frame_stack}: "
+                          f"evaluate it with its run's config (--preset <run dir>/config.yaml) or "
+                          f"sim.frame_stack={first.shape[1]}")
     learner_cfg = dataclasses.replace(cfg.learner, **{k: saved_field(body["config"], k) for k in SHAPE_FIELDS},
                                       device="cpu")
     policy = make_policy(make_spec(cfg.sim), learner_cfg)

@@ -9,7 +9,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from common.config import load_config
+from common.config import ConfigError, load_config
 from common.spec import POS, STACK, make_spec, scale_action
 from services.actor.deploy import load_policy
 from services.cli import main
@@ -127,3 +127,17 @@ def test_load_policy_is_the_learners_policy_without_a_learner(tmp_path, monkeypa
     for w, g in zip(want, got):
         torch.testing.assert_close(g, w, rtol=0, atol=0)
     assert body["config"]["variant"] == variant
+
+
+def test_a_checkpoint_of_another_frame_stack_is_refused_in_one_line(tmp_path, capsys):
+    """Its network reads 8 maps; the preset stacks 4: a clear error naming both, not a shape traceback."""
+    cfg8 = load_config("tiny", ["sim.depth_source=oracle", "learner.device=cpu", "sim.frame_stack=8"])
+    ckpt = save_checkpoint(tmp_path, make_learner_state(make_spec(cfg8.sim), cfg8.learner, seed=1))
+    with pytest.raises(ConfigError, match="reads 8 stacked depth maps, sim.frame_stack=4"):
+        load_policy(CFG, ckpt)
+    assert main(["eval", "--checkpoint", str(ckpt), "--episodes", "1", "--preset", "tiny",
+                 "sim.depth_source=oracle"]) == 1
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert err.startswith("sesa eval: ") and err.endswith("sim.frame_stack=8"), err
+    policy, _ = load_policy(cfg8, ckpt)  # with its own stack it loads
+    assert policy.encoder.convs[0].weight.shape[1] == 8
