@@ -23,6 +23,7 @@ from common.wire import Schemas, make_schemas
 
 # a run directory's files, by name: what the launcher and the services write, what plots and studies read
 CONFIG, PROGRESS, FINAL_EVAL = "config.yaml", "progress.json", "final_eval.json"
+FINAL_EPISODES = "final_episodes.csv"  # the final evaluation's episodes, one row each (`sesa eval --paired`)
 EVAL_CSV, LEARNER_CSV = "eval.csv", "learner.csv"
 EPISODES = "episodes"  # a folder: one CSV per rollout actor
 
@@ -70,6 +71,10 @@ class RunPaths:
     @property
     def final_eval(self) -> Path:
         return self.root / FINAL_EVAL
+
+    @property
+    def final_episodes(self) -> Path:
+        return self.root / FINAL_EPISODES
 
 
 def run_paths(cfg: Config) -> RunPaths:

@@ -3,6 +3,7 @@
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
     sesa eval           --checkpoint PATH | --policy FILE | --driver reactive [--against CKPT|FILE|reactive]
                         [--suite standard|hard] [--episodes N] [--shield] [--out CSV] [--preset NAME] [k=v ...]
+    sesa eval           --paired FIRST.csv SECOND.csv   (two episodes files: `--out`, a run's final_episodes.csv)
     sesa export-policy  --checkpoint PATH --format onnx|torchscript --out FILE [--preset NAME] [k=v ...]
     sesa sensors        [--episodes N] [--checkpoint CKPT ...] [--shield] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
@@ -65,8 +66,11 @@ def _cmd_train(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
-    from services.actor.evaluate_checkpoint import evaluate_suite, make_driver
+    from services.actor.evaluate_checkpoint import evaluate_suite, make_driver, paired_runs
 
+    if args.paired:  # two episodes files written before: nothing is run
+        print(json.dumps(paired_runs(*args.paired)))
+        return 0
     kind, spec = next((k, v) for k, v in (("checkpoint", args.checkpoint), ("policy", args.policy),
                                           ("reactive", args.driver)) if v)
     drivers = [make_driver(cfg, spec, kind, args.shield)] + ([make_driver(cfg, args.against)] if args.against else [])
@@ -270,6 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--checkpoint", help="a ckpt-*.sesa file written by the learner")
     which.add_argument("--policy", help="a policy file written by `sesa export-policy` (its .json card beside it)")
+    which.add_argument("--paired", nargs=2, metavar=("FIRST", "SECOND"), help="pair two episodes files already "
+                       "written (`sesa eval --out`, or two runs' final_episodes.csv; any two configs, e.g. frame "
+                       "stacks) on the episodes both hold: each one's rates and the paired success difference; runs "
+                       "nothing")
     which.add_argument("--driver", choices=("reactive",), help="reactive: the reactive controller on the camera, "
                        "through the depth model (the renderer's depth with sim.depth_source=oracle)")
     p.add_argument("--against", help="a second driver on the same episodes (a checkpoint, a policy file or "

@@ -38,7 +38,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from common.build import CONFIG, EVAL_CSV, FINAL_EVAL, PROGRESS
+from common.build import CONFIG, EVAL_CSV, FINAL_EPISODES, FINAL_EVAL, PROGRESS
 from common.config import Config, ConfigError, check_segment, load_config, parse_override, preset_path, to_dict
 from common.durable import atomic_write_bytes
 from common.service import signals_to
@@ -57,7 +57,7 @@ RESERVED = ("run.dir", "run.name", "run.seed", "replay.expert_dir", "train.total
 PATH_KEYS = ("run.dir", "replay.expert_dir", "replay.snapshot_dir", "learner.checkpoint_dir", "metrics.sd_dir",
              *(f"transport.{k}" for k in TRANSPORT_FILES))
 RESUMABLE_KEYS = (*PATH_KEYS, "train.total_env_steps", "train.max_minutes")
-COPIED = (CONFIG, EVAL_CSV, PROGRESS, FINAL_EVAL)  # and the run's PNG curves
+COPIED = (CONFIG, EVAL_CSV, PROGRESS, FINAL_EVAL, FINAL_EPISODES)  # and the run's PNG curves
 
 
 @dataclass(frozen=True)
@@ -160,7 +160,7 @@ def run_overrides(study: Study, variant: str, seed: int, runs_root: Path = RUNS_
 
 
 def _progress(run_dir: Path) -> dict:
-    """progress.json as the launcher leaves it at every stop; {} when there is none (yet) or it is unreadable."""
+    """progress.json as the launcher leaves it at every poll and stop; {} when there is none (yet) or it is unreadable."""
     try:
         data = json.loads((run_dir / PROGRESS).read_text())
     except (OSError, ValueError):

@@ -11,25 +11,22 @@ episode: the success difference comes with Newcombe's paired interval (common/st
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from common.config import Config, ReactiveConfig, SimConfig
+from common.config import Config, ConfigError, ReactiveConfig, SimConfig
 from common.sim.env import NavEnv
 from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import make_spec
 from common.stats import paired_difference
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
 from services.actor.deploy import ExportedPolicy, card_path, load_policy
-from services.actor.evaluator import run_episode, summarise
+from services.actor.evaluator import read_episodes, run_episode, summarise, write_episodes
 from services.actor.reactive import ReactiveController, Shield, depth_points
 
-EPISODE_FIELDS = ("driver", "suite", "episode", "seed", "success", "collision", "timeout", "hit", "steps",
-                  "return", "path_length_m", "optimal_path_m", "spl", "overrides")
 REACTIVE = "reactive"
 
 
@@ -113,24 +110,13 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
         if server is not None:
             server.close()
     if out is not None:
-        _write_episodes(out, s.name, indices, [d.name for d in drivers], runs)
+        write_episodes(out, s.name, indices, [d.name for d in drivers], runs)
     head = {"suite": s.name, "first_episode": indices[0], "depth_source": cfg.sim.depth_source}
     result = {**head, "driver": drivers[0].name, **drivers[0].facts, **summarise(runs[0])}
     if len(drivers) == 2:
         result["against"] = {"driver": drivers[1].name, **drivers[1].facts, **summarise(runs[1])}
         result["paired"] = paired_difference([e["success"] for e in runs[0]], [e["success"] for e in runs[1]])
     return result
-
-
-def _write_episodes(out: str | Path, suite: str, indices: range, names: list[str], runs: list[list[dict]]) -> None:
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "w", newline="") as f:
-        w = csv.DictWriter(f, EPISODE_FIELDS, extrasaction="ignore", restval="")
-        w.writeheader()
-        for name, eps in zip(names, runs):
-            for i, e in zip(indices, eps):
-                w.writerow({**e, "driver": name, "suite": suite, "episode": i,
-                            "seed": episode_seed(get_suite(suite), i), "hit": e["hit"] or ""})
 
 
 def evaluate_checkpoint(cfg: Config, path: str | Path, episodes: int | None = None, shield: bool = False,
@@ -145,3 +131,22 @@ def evaluate_exported(cfg: Config, path: str | Path, episodes: int | None = None
     """An exported policy file alone on a suite (default: actor.eval_episodes episodes)."""
     return evaluate_suite(cfg, [make_driver(cfg, str(path), "policy", shield)], suite,
                           episodes or cfg.actor.eval_episodes)
+
+
+def paired_runs(first: str | Path, second: str | Path) -> dict:
+    """Two episodes files (`sesa eval --out`, or two runs' final_episodes.csv: any configs, e.g. two
+    frame stacks) paired on the episodes both hold: each one's figures, and the success difference
+    first - second with Newcombe's paired interval. They must share at least one suite episode."""
+    a, b = read_episodes(first), read_episodes(second)
+    both = sorted(a.keys() & b.keys())
+    if not both:
+        raise ConfigError(f"{first} and {second} share no suite episode")
+    if moved := [e for e in both if a[e]["seed"] != b[e]["seed"]]:  # suites defined differently when written
+        raise ConfigError(f"{first} and {second}: {moved[0][0]} episode {moved[0][1]} has another seed in each")
+    out = {"episodes": len(both), "suites": sorted({s for s, _ in both})}
+    for name, rows in (("first", a), ("second", b)):
+        eps = [{k: rows[e][k] == "True" for k in ("success", "collision", "timeout")} for e in both]
+        out[name] = {"file": str(first if name == "first" else second), "driver": rows[both[0]]["driver"],
+                     **{f"{k}_rate": sum(x[k] for x in eps) / len(eps) for k in ("success", "collision", "timeout")}}
+    out["paired"] = paired_difference([a[e]["success"] == "True" for e in both], [b[e]["success"] == "True" for e in both])
+    return out

@@ -23,7 +23,7 @@ import torch
 
 from common import metrics as M
 from common.build import Built, build
-from common.config import ActorConfig, Config, SimConfig
+from common.config import ActorConfig, Config, ConfigError, SimConfig
 from common.framestack import FrameStack
 from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
@@ -39,6 +39,9 @@ if TYPE_CHECKING:
 EVAL_FIELDS = ("env_steps", "updates", "weight_version", "mean_return", "success_rate", "collision_rate",
                "mean_path_length_m", "spl", "wall_s", "episodes", "first_episode", "success_lo", "success_hi")
 OUTCOMES = ("success", "collision", "timeout")
+# one row per driver and episode: `sesa eval --out`, and a run's final evaluation (final_episodes.csv)
+EPISODE_FIELDS = ("driver", "suite", "episode", "seed", "success", "collision", "timeout", "hit", "steps",
+                  "return", "path_length_m", "optimal_path_m", "spl", "overrides")
 
 
 def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy, k: int, seed: int,
@@ -88,6 +91,30 @@ def summarise(eps: list[dict]) -> dict:
     return out
 
 
+def write_episodes(out: str | Path, suite: str, indices, names: list[str], runs: list[list[dict]]) -> None:
+    """Each driver's episodes (`run_episode`'s dicts, in `indices` order) as EPISODE_FIELDS rows."""
+    s = get_suite(suite)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", newline="") as f:
+        w = csv.DictWriter(f, EPISODE_FIELDS, extrasaction="ignore", restval="")
+        w.writeheader()
+        for name, eps in zip(names, runs):
+            for i, e in zip(indices, eps):
+                w.writerow({**e, "driver": name, "suite": s.name, "episode": i, "seed": episode_seed(s, i),
+                            "hit": e["hit"] or ""})
+
+
+def read_episodes(path: str | Path) -> dict[tuple[str, int], dict]:
+    """One driver's rows of a file `write_episodes` made, by (suite, episode); a file of two drivers
+    (`sesa eval --against ... --out`) gives its first driver's."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or not set(EPISODE_FIELDS) <= set(rows[0]):
+        raise ConfigError(f"{path}: not an episodes file (`sesa eval --out`, a run's final_episodes.csv)")
+    first = rows[0]["driver"]
+    return {(r["suite"], int(r["episode"])): r for r in rows if r["driver"] == first}
+
+
 class Evaluator:
     def __init__(self, spec: Spec, sim: SimConfig, actor: ActorConfig, policy, depth: DepthSource,
                  metrics: M.Metrics, weights=None, csv_path: str | Path | None = None, shield: Shield | None = None):
@@ -112,7 +139,7 @@ class Evaluator:
         return list(report_episodes(n))
 
     def evaluate(self, env_steps: int, updates: int = -1, suite: str | None = None,
-                 episodes: int | None = None) -> dict:
+                 episodes: int | None = None, episodes_csv: str | Path | None = None) -> dict:
         """suite=None: the periodic evaluation (the standard suite's rotation). A suite's name: its
         first `episodes` (default actor.eval_episodes) reported episodes. The learning curve (the
         CSV row and the /metrics gauges) is the standard suite's; another suite's row is returned only."""
@@ -124,6 +151,8 @@ class Evaluator:
         indices = self.episodes(env_steps, suite, episodes)
         eps = [run_episode(self.envs[s.name], self.depth, self.policy, self.spec.frame_stack, episode_seed(s, i),
                            self.shield) for i in indices]
+        if episodes_csv is not None:  # a run's final evaluation: its episodes, to pair with another run's
+            write_episodes(episodes_csv, s.name, indices, [f"weights:{self.version}"], [eps])
         row = {"env_steps": env_steps, "updates": updates, "weight_version": self.version, "suite": s.name,
                "first_episode": indices[0], **summarise(eps), "wall_s": round(time.monotonic() - self.t0, 1)}
         if s.name == STANDARD:

@@ -269,11 +269,13 @@ def _drive(run: Run, cfg: Config, t0: float, before: int, stop: Stop) -> ray.Obj
     return pending
 
 
-def save_progress(path: Path, stats: dict) -> None:
+def save_progress(path: Path, stats: dict, saved: bool = False) -> None:
     """The run's env steps and updates so far, replaced atomically at every poll (not only at a stop):
     a run killed outright (SIGKILL, power loss) resumes counting from its last poll, not from its last
-    stop, so its env-step budget still holds (within one poll's steps)."""
-    atomic_write_bytes(path, json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"]}).encode())
+    stop, so its env-step budget still holds (within one poll's steps). `saved`: written by a stop,
+    after the learner's checkpoint and the replay's snapshot of this very count."""
+    atomic_write_bytes(path, json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"],
+                                         "saved": saved}).encode())
 
 
 def _done(cfg: Config, steps: int, t0: float) -> bool:
@@ -303,7 +305,7 @@ def final_evaluation(run: Run, stats: dict, stop: Stop, pending: ray.ObjectRef |
     if stop.count < 2:
         tqdm.write(f"final evaluation: {episodes} episodes of update {stats['updates']} (Ctrl-C skips it)")
         ref = run.evaluate(stats["env_steps"], stats["updates"], min_version=stats["updates"], suite="standard",
-                           episodes=episodes)
+                           episodes=episodes, episodes_csv=str(run.paths.final_episodes))
         if (row := _unless_stopped(ref, stop)) is not None:
             row = {**row, "episodes": episodes}
             run.paths.final_eval.write_text(json.dumps(row, indent=1))
@@ -320,7 +322,7 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
     run.halt()
     stats = run.poll()
     run.save_replay()
-    save_progress(run.paths.progress, stats)
+    save_progress(run.paths.progress, stats, saved=True)
     final = final_evaluation(run, stats, stop, pending)
     run.close()
     return {"run_dir": str(run.paths.root), "env_steps": stats["env_steps"], "updates": stats["updates"],

@@ -4,6 +4,7 @@ skips the final evaluation and says so (a SIGTERM, as docker or Ray send, counts
 handler would end the driver uncleanly), the process exits 0 within seconds, and the run resumes.
 While it runs, each service's process is titled after it (`ray::actor-0`, not `ray::RolloutActor`)."""
 
+import csv
 import json
 import os
 import re
@@ -63,6 +64,14 @@ def _wait_for(pred, timeout_s: float, what: str, proc: subprocess.Popen):
     raise AssertionError(f"no {what} within {timeout_s} s")
 
 
+def _saved(progress: Path) -> bool:
+    """progress.json as a stop leaves it, after the checkpoint and the snapshot (each poll writes one too)."""
+    try:
+        return json.loads(progress.read_text())["saved"]
+    except (FileNotFoundError, json.JSONDecodeError):
+        return False
+
+
 def test_ctrl_c_halts_at_once_saves_and_a_second_skips_the_final_evaluation(tmp_path):
     run, sd_dir = tmp_path / "tiny", tmp_path / "prometheus"
     # No step limit, and a final evaluation long enough that only the second Ctrl-C ends it in time.
@@ -76,7 +85,7 @@ def test_ctrl_c_halts_at_once_saves_and_a_second_skips_the_final_evaluation(tmp_
         at_signal = _learner_updates(sd_dir)
         t0 = time.monotonic()
         os.killpg(proc.pid, signal.SIGINT)
-        _wait_for(lambda: (run / "progress.json").exists(), EXIT_WITHIN_S, "progress.json", proc)
+        _wait_for(lambda: _saved(run / "progress.json"), EXIT_WITHIN_S, "the stop's progress.json", proc)
         os.killpg(proc.pid, signal.SIGTERM)  # during the final evaluation (docker stop, ray job stop): skip it
         out, err = proc.communicate(timeout=EXIT_WITHIN_S)
         took = time.monotonic() - t0
@@ -110,3 +119,6 @@ def test_ctrl_c_halts_at_once_saves_and_a_second_skips_the_final_evaluation(tmp_
     assert after["rows_stored"] == after["rows_sent"] + summary["rows_sent"]
     final = json.loads((run / "final_eval.json").read_text())
     assert final["episodes"] == 2 and final["weight_version"] == after["updates"]  # the last policy evaluated
+    episodes = list(csv.DictReader(open(run / "final_episodes.csv")))  # its episodes, to pair with another run's
+    assert [(e["suite"], e["episode"]) for e in episodes] == [("standard", "0"), ("standard", "1")]
+    assert sum(e["success"] == "True" for e in episodes) / 2 == final["success_rate"]

@@ -107,6 +107,40 @@ def test_sesa_eval_pairs_two_drivers_on_the_same_episodes(checkpoint, tmp_path, 
     assert res["paired"] == paired_difference(wins[res["driver"]], wins[res["against"]["driver"]])
     assert "step" in res["against"] and "step" not in res
 
+    # the same two drivers evaluated apart, in two configs (the controller reads only the newest map),
+    # then paired from their files: the same pairing
+    one, two = tmp_path / "reactive.csv", tmp_path / "policy.csv"
+    assert main(["eval", "--driver", "reactive", "--episodes", "4", "--out", str(one), "--preset", "tiny",
+                 "sim.depth_source=oracle", "sim.frame_stack=2"]) == 0
+    assert main(["eval", "--checkpoint", str(checkpoint), "--episodes", "6", "--out", str(two), "--preset", "tiny",
+                 "sim.depth_source=oracle"]) == 0
+    capsys.readouterr()
+    assert main(["eval", "--paired", str(one), str(two)]) == 0
+    apart = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert apart["episodes"] == 4 and apart["suites"] == ["standard"]  # the episodes both files hold
+    assert apart["paired"] == res["paired"]
+    assert apart["first"]["success_rate"] == res["success_rate"]
+    assert apart["second"]["success_rate"] == res["against"]["success_rate"]
+
+
+def test_sesa_eval_paired_refuses_files_that_do_not_pair(tmp_path, capsys):
+    def write(name, rows):
+        f = tmp_path / name
+        f.write_text("driver,suite,episode,seed,success,collision,timeout,hit,steps,return,path_length_m,"
+                     "optimal_path_m,spl,overrides\n" + "".join(f"d,{s},{e},{seed},True,False,False,,9,1,1,1,1,\n"
+                                                          for s, e, seed in rows))
+        return str(f)
+
+    a = write("a.csv", [("standard", 0, 10), ("standard", 1, 11)])
+    for other, message in ((write("b.csv", [("standard", 5, 15)]), "share no suite episode"),
+                           (write("c.csv", [("standard", 1, 99)]), "standard episode 1 has another seed in each"),
+                           (str(tmp_path / "eval.csv"), "not an episodes file")):
+        if other.endswith("eval.csv"):
+            (tmp_path / "eval.csv").write_text("env_steps,success_rate\n5000,0.5\n")
+        assert main(["eval", "--paired", a, other]) == 1
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith("sesa eval: ") and message in err, err
+
 
 def test_sesa_eval_refuses_a_suite_that_does_not_fit_and_bad_counts(checkpoint, capsys):
     base = ["--checkpoint", str(checkpoint), "--preset", "tiny", "sim.depth_source=oracle"]

@@ -76,5 +76,5 @@ def test_a_run_killed_outright_has_left_its_last_polled_env_steps_to_resume_from
     run = SimpleNamespace(paths=paths, poll=poll, evals=[])
     with pytest.raises(_Killed):
         _drive(run, cfg, time.monotonic(), 2484, Stop())
-    assert json.loads(paths.progress.read_text()) == {"env_steps": 7484, "updates": 2333}
+    assert json.loads(paths.progress.read_text()) == {"env_steps": 7484, "updates": 2333, "saved": False}
     assert [p.name for p in paths.root.iterdir()] == [paths.progress.name]  # replaced in place, no temp left
