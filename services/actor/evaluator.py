@@ -180,6 +180,7 @@ class Evaluator:
         for env in self.envs.values():
             env.close()
 
+
 def evaluator_from(cfg: Config, depth: DepthSource, weights=None, csv_path: str | Path | None = None,
                    metrics: M.Metrics | None = None, policy=None, shield: Shield | None = None,
                    built: Built | None = None) -> Evaluator:
