@@ -144,9 +144,11 @@ def paired_runs(first: str | Path, second: str | Path) -> dict:
     if moved := [e for e in both if a[e]["seed"] != b[e]["seed"]]:  # suites defined differently when written
         raise ConfigError(f"{first} and {second}: {moved[0][0]} episode {moved[0][1]} has another seed in each")
     out = {"episodes": len(both), "suites": sorted({s for s, _ in both})}
-    for name, rows in (("first", a), ("second", b)):
-        eps = [{k: rows[e][k] == "True" for k in ("success", "collision", "timeout")} for e in both]
-        out[name] = {"file": str(first if name == "first" else second), "driver": rows[both[0]]["driver"],
-                     **{f"{k}_rate": sum(x[k] for x in eps) / len(eps) for k in ("success", "collision", "timeout")}}
-    out["paired"] = paired_difference([a[e]["success"] == "True" for e in both], [b[e]["success"] == "True" for e in both])
+    wins = {}
+    for name, path, rows in (("first", first, a), ("second", second, b)):
+        flags = {k: [rows[e][k] == "True" for e in both] for k in ("success", "collision", "timeout")}
+        out[name] = {"file": str(path), "driver": rows[both[0]]["driver"],
+                     **{f"{k}_rate": sum(v) / len(both) for k, v in flags.items()}}
+        wins[name] = flags["success"]
+    out["paired"] = paired_difference(wins["first"], wins["second"])
     return out
