@@ -89,6 +89,12 @@ class SimConfig:
     lidar_beams: int = opt(24, "beams of the simulated cheap 2D LiDAR over 360 degrees", lo=1, hi=1440)
     lidar_range_m: float = opt(3.5, "LiDAR max range in metres (returned when there is no echo)", lo=0.2, hi=50.0)
     frame_stack: int = opt(4, "depth maps stacked into the state S_t (paper: 4)", lo=1, hi=16)
+    memory_bins: int = opt(0, "sectors of the scan memory appended to P_t (common/sim/memory.py): per sector of "
+                           "bearing around the robot, the gap to the nearest obstacle the camera saw in the last "
+                           "sim.memory_steps steps, moved by odometry (0 = the paper's P_t of 4)", lo=0, hi=360)
+    memory_steps: int = opt(16, "depth maps the scan memory keeps (with sim.memory_bins > 0)", lo=1, hi=1000)
+    memory_range_m: float = opt(1.0, "largest gap the scan memory reports; farther or unseen = this", lo=0.05,
+                                hi=20.0)
     depth_source: str = opt("oracle", "where the policy's depth maps come from: the depth model (the paper's "
                             "setting; the default and paper presets) or the renderer (oracle: the ablation, "
                             "and the tests' fast path)", choices=("oracle", "model"))

@@ -142,7 +142,7 @@ def mlp(n_in: int, cfg: LearnerConfig, n_out: int) -> nn.Sequential:
 
 
 def pos_net(spec: S.Spec, cfg: LearnerConfig, vd: VariantDef) -> tuple[nn.Module, int]:
-    n = spec[S.POS].shape[0]  # P_t = (d, theta, v_prev, w_prev)
+    n = spec[S.POS].shape[0]  # P_t = (d, theta, v_prev, w_prev), then the scan memory (sim.memory_bins)
     if vd.pos_fc:
         return nn.Sequential(nn.Linear(n, cfg.pos_features), nn.ReLU()), cfg.pos_features
     return nn.Identity(), n

@@ -33,7 +33,8 @@ CAMERA_NEAR_M = 0.05
 # Observation keys (the env's dict observation and the wire/replay field names).
 RGB = "rgb"          # (H, W, 3) uint8, the camera image the depth model reads
 DEPTH = "depth"      # (H, W) float32 metres; ground truth from the renderer
-POS = "pos"          # (4,) float32: P_t = (d_t, theta_t, v_{t-1}, w_{t-1})
+POS = "pos"          # (4 + sim.memory_bins,) float32: P_t = (d_t, theta_t, v_{t-1}, w_{t-1}), then the scan
+                     # memory's gaps (common/sim/memory.py); the env gives the first 4 (`Spec.env_pos`)
 LIDAR = "lidar"      # (beams,) float32 metres; max range where there is no echo
 STACK = "stack"      # (K, H, W) float32 metres: S_t, the K most recent depth maps, oldest first
 ACTION = "action"    # (2,) float32 in [-1, 1]: scaled to (v, w)
@@ -161,6 +162,12 @@ class Spec:
         raise KeyError(f"row signature has no field {name!r}")
 
     @property
+    def env_pos(self) -> Field:
+        """P_t as the env gives it, (4,): the policy's P_t without the scan memory."""
+        f = self.fields[POS]
+        return Field((POS_DIM,), f.dtype, f.low, f.high)
+
+    @property
     def policy_obs(self) -> tuple[str, str]:
         """What the policy reads: the depth stack and P_t (never RGB or ground truth directly)."""
         return (STACK, POS)
@@ -172,7 +179,7 @@ def make_spec(sim: SimConfig) -> Spec:
     fields = {
         RGB: Field((h, w, 3), np.dtype(np.uint8), 0, 255),
         DEPTH: Field((h, w), np.dtype(np.float32), 0.0, sim.depth_max_m),
-        POS: Field((POS_DIM,), np.dtype(np.float32), -float(pos_high), float(pos_high)),
+        POS: Field((POS_DIM + sim.memory_bins,), np.dtype(np.float32), -float(pos_high), float(pos_high)),
         LIDAR: Field((sim.lidar_beams,), np.dtype(np.float32), 0.0, sim.lidar_range_m),
         STACK: Field((sim.frame_stack, h, w), np.dtype(np.float32), 0.0, sim.depth_max_m),
         ACTION: Field((ACTION_DIM,), np.dtype(np.float32), -1.0, 1.0),

@@ -90,10 +90,9 @@ class NavEnv(gym.Env):
         self.render_mode = render_mode
         self.render_camera = render_camera
         self.obs_spec = make_spec(self.cfg)
+        fields = {key: self.obs_spec[key] for key in (RGB, DEPTH, LIDAR)} | {POS: self.obs_spec.env_pos}
         self.observation_space = gym.spaces.Dict({
-            key: gym.spaces.Box(self.obs_spec[key].low, self.obs_spec[key].high, self.obs_spec[key].shape,
-                                self.obs_spec[key].dtype)
-            for key in (RGB, DEPTH, POS, LIDAR)})
+            key: gym.spaces.Box(f.low, f.high, f.shape, f.dtype) for key, f in fields.items()})
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.client = p.connect(p.DIRECT)
         self.camera = Camera(self.client, self.cfg)

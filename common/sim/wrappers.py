@@ -10,8 +10,9 @@ from RGB. Swapping one for the other changes nothing else.
 
 `DepthStack` keeps the K most recent maps, oldest first, in a `common.framestack.FrameStack`
 (the one the rollout worker, the evaluator and the replay's padding share): at reset the first
-map fills all K slots. Its observation is {stack: (K, H, W) float32 m, pos: (4,) float32}: the
-policy never reads RGB or ground-truth depth directly.
+map fills all K slots. Its observation is {stack: (K, H, W) float32 m, pos: (4 + sim.memory_bins,)
+float32: P_t and its scan memory, common/sim/memory.py}: the policy never reads RGB or
+ground-truth depth directly.
 """
 
 from __future__ import annotations
@@ -21,9 +22,10 @@ import abc
 import gymnasium as gym
 import numpy as np
 
-from common.config import SimConfig
+from common.config import ReactiveConfig, SimConfig
 from common.framestack import FrameStack
 from common.sim.env import NavEnv
+from common.sim.memory import MemoryRing
 from common.spec import DEPTH, POS, RGB, STACK, dequantize_depth, make_spec, quantize_depth
 
 
@@ -52,10 +54,12 @@ class OracleDepth(DepthSource):
 
 
 class DepthStack(gym.Wrapper):
-    def __init__(self, env: gym.Env, depth_source: DepthSource, sim: SimConfig):
+    def __init__(self, env: gym.Env, depth_source: DepthSource, sim: SimConfig, reactive: ReactiveConfig | None = None):
+        """`reactive`: the scan the memory of P_t is made with (needed when sim.memory_bins > 0)."""
         super().__init__(env)
         spec = make_spec(sim)
         self.depth_source = depth_source
+        self._memory = MemoryRing(sim, reactive) if reactive is not None else MemoryRing.bare(sim)
         self.observation_space = gym.spaces.Dict({
             key: gym.spaces.Box(spec[key].low, spec[key].high, spec[key].shape, spec[key].dtype)
             for key in spec.policy_obs})
@@ -69,21 +73,23 @@ class DepthStack(gym.Wrapper):
             raise ValueError(f"depth source returned {depth.shape}, expected {want}")
         return depth
 
-    def _policy_obs(self, obs: dict) -> dict:
-        return {STACK: self._frames.stack[0].copy(), POS: obs[POS]}
+    def _policy_obs(self, pos: np.ndarray) -> dict:
+        return {STACK: self._frames.stack[0].copy(), POS: pos}
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         self._frames.reset(0, self._depth(obs)[0])
-        return self._policy_obs(obs), info
+        return self._policy_obs(self._memory.reset(0, self._frames.newest[0], obs[POS])), info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._frames.push(self._depth(obs))
-        return self._policy_obs(obs), reward, terminated, truncated, info
+        pos = self._memory.step(0, self._frames.newest[0], obs[POS])
+        return self._policy_obs(pos), reward, terminated, truncated, info
 
 
-def make_env(sim: SimConfig, depth_source: DepthSource | None = None, **env_kwargs) -> DepthStack:
+def make_env(sim: SimConfig, depth_source: DepthSource | None = None, reactive: ReactiveConfig | None = None,
+             **env_kwargs) -> DepthStack:
     """The policy env: NavEnv + DepthStack. Without a depth source, sim.depth_source decides
     ("oracle" -> OracleDepth; "model" needs the depth service's client passed in)."""
     if depth_source is None:
@@ -91,4 +97,4 @@ def make_env(sim: SimConfig, depth_source: DepthSource | None = None, **env_kwar
             raise ValueError(f"sim.depth_source={sim.depth_source!r} needs a DepthSource instance "
                              "(the depth service client); only 'oracle' is built in")
         depth_source = OracleDepth()
-    return DepthStack(NavEnv(sim, **env_kwargs), depth_source, sim)
+    return DepthStack(NavEnv(sim, **env_kwargs), depth_source, sim, reactive)

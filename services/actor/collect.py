@@ -21,21 +21,27 @@ from tqdm import tqdm
 from common.config import Config, to_dict
 from common.episodes import MANIFEST, Episode, EpisodeWriter, read_manifest
 from common.sim.env import NavEnv
-from common.spec import DEPTH, POS, RGB, make_spec, quantize_depth
+from common.sim.memory import MemoryRing
+from common.spec import DEPTH, POS, RGB, dequantize_depth, make_spec, quantize_depth
 from services.actor.expert import Expert, ExpertStats, expert_seeds
 from services.actor.reactive import CameraDriver
 
 
-def record_episode(env: NavEnv, expert: Expert | CameraDriver, seed: int, store_rgb: bool) -> tuple[Episode, dict]:
+def record_episode(env: NavEnv, expert: Expert | CameraDriver, seed: int, store_rgb: bool,
+                   memory: MemoryRing | None = None) -> tuple[Episode, dict]:
+    """One expert episode; `memory` appends the scan memory to the stored P_t (sim.memory_bins), made
+    from the maps the episode stores (ground truth, to the mm), as a rollout's is from the ones it sends."""
+    memory = memory or MemoryRing.bare(env.cfg)
     obs, _ = env.reset(seed=seed)
     expert.reset(env)
-    depth, pos, rgb = [quantize_depth(obs[DEPTH])], [obs[POS]], [obs[RGB]]
+    depth, rgb = [quantize_depth(obs[DEPTH])], [obs[RGB]]
+    pos = [memory.reset(0, dequantize_depth(depth[-1]), obs[POS])]
     actions, rewards, terms, truncs = [], [], [], []
     while True:
         action = expert.act(env, obs)
         obs, reward, terminated, truncated, info = env.step(action)
         depth.append(quantize_depth(obs[DEPTH]))
-        pos.append(obs[POS])
+        pos.append(memory.step(0, dequantize_depth(depth[-1]), obs[POS]))
         if store_rgb:
             rgb.append(obs[RGB])
         actions.append(action)
@@ -76,6 +82,11 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
     else:
         meta["expert"].pop("driver")  # data sets written before there was a choice stay valid
     meta["sim"].pop("depth_source")  # the stored depth is ground truth, whichever source the policy will see
+    if cfg.sim.memory_bins:  # P_t holds the scan memory, made with the reactive config's scan
+        meta["reactive"] = to_dict(cfg.reactive)
+    else:  # P_t as before: data sets written before there was a scan memory stay valid
+        for key in ("memory_bins", "memory_steps", "memory_range_m"):
+            meta["sim"].pop(key)
     if (Path(out) / MANIFEST).exists() and not overwrite:
         manifest = read_manifest(out, spec)
         manifest["meta"].get("sim", {}).pop("depth_source", None)  # data sets written before it was left out
@@ -84,7 +95,7 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
         raise FileExistsError(f"{out} holds {manifest['episode_count']} episodes that are not these "
                               f"{episodes} (other count or config); pass --overwrite to replace them "
                               "or --out to write elsewhere")
-    env, server = NavEnv(cfg.sim), None
+    env, server, memory = NavEnv(cfg.sim), None, MemoryRing(cfg.sim, cfg.reactive)
     if cfg.expert.driver == "reactive":
         from services.actor.evaluate_checkpoint import local_depth
 
@@ -97,7 +108,7 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
         with EpisodeWriter(out, spec, cfg.expert.store_rgb, meta, overwrite=overwrite) as writer, \
                 tqdm(total=episodes, desc="expert episodes", unit="ep") as bar:
             for seed in expert_seeds(cfg.run.seed, episodes):
-                episode, facts = record_episode(env, expert, seed, cfg.expert.store_rgb)
+                episode, facts = record_episode(env, expert, seed, cfg.expert.store_rgb, memory)
                 writer.add(episode, **facts)
                 stats.episodes += 1
                 stats.steps += episode.steps

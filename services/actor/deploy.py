@@ -6,13 +6,16 @@ TensorRT, ...) or TorchScript, with a JSON card beside it (`<file>.json`) that s
 in and what comes out:
 
     inputs   stack (N, K, H, W) float32  the K most recent depth maps in metres, oldest first
-             pos   (N, 4) float32        P_t = (goal distance m, goal angle rad, last v m/s, last w rad/s)
+             pos   (N, 4 + B) float32    P_t = (goal distance m, goal angle rad, last v m/s, last w rad/s),
+                                         then B = sim.memory_bins gaps of the scan memory (the card's sim)
     outputs  action (N, 2) float32       tanh(mean) in [-1, 1]^2, the evaluation action
              twist  (N, 2) float32       (v m/s in [0, 0.22], w rad/s in [-2.84, 2.84]): `spec.scale_action`
 
 A robot keeps the stack as training did, in `common.framestack.FrameStack(1, K, (H, W))`
 (no simulator needed to import it): `reset(0, map)` with an episode's first map, which fills all
-K slots, then `push(map[None])` of each new one, and `stack` is the `stack` input.
+K slots, then `push(map[None])` of each new one, and `stack` is the `stack` input; with a scan
+memory, `common.sim.memory.MemoryRing(sim, reactive).reset/step` of each map and the odometry's
+P_t gives the `pos` input.
 
 `sesa eval --policy FILE` drives the simulator's evaluation episodes with the file itself, fed
 through that same frame stack (`evaluator.run_episode`), so the exported artifact, not the
@@ -75,8 +78,15 @@ def load_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
                           f"sim.frame_stack={first.shape[1]}")
     learner_cfg = dataclasses.replace(cfg.learner, **{k: saved_field(body["config"], k) for k in SHAPE_FIELDS},
                                       device="cpu")
-    policy = make_policy(make_spec(cfg.sim), learner_cfg)
-    policy.load_state_dict({k[len(POLICY_PREFIX):]: v for k, v in body["nets"].items() if k.startswith(POLICY_PREFIX)})
+    spec = make_spec(cfg.sim)
+    policy = make_policy(spec, learner_cfg)
+    try:
+        policy.load_state_dict({k[len(POLICY_PREFIX):]: v for k, v in body["nets"].items()
+                                if k.startswith(POLICY_PREFIX)})
+    except RuntimeError:  # a size mismatch: P_t's width is the sim's (sim.memory_bins), not the learner's
+        raise ConfigError(f"{path} does not read this sim's P_t of {spec[POS].shape[0]} "
+                          f"(sim.memory_bins={cfg.sim.memory_bins}): evaluate it with its run's config "
+                          "(--preset <run dir>/config.yaml)") from None
     return policy.eval(), body
 
 
@@ -89,7 +99,9 @@ def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict) -> di
             "outputs": {"action": [None, *spec[ACTION].shape], "twist": [None, *spec[ACTION].shape]},  # (v, w)
             "sim": {"image_size": cfg.sim.image_size, "frame_stack": cfg.sim.frame_stack,
                     "depth_max_m": cfg.sim.depth_max_m, "fov_deg": cfg.sim.fov_deg,
-                    "camera_height_m": cfg.sim.camera_height_m, "control_period_s": cfg.sim.control_period_s},
+                    "camera_height_m": cfg.sim.camera_height_m, "control_period_s": cfg.sim.control_period_s,
+                    **({"memory_bins": cfg.sim.memory_bins, "memory_steps": cfg.sim.memory_steps,
+                        "memory_range_m": cfg.sim.memory_range_m} if cfg.sim.memory_bins else {})},
             "twist_limits": {"v_mps": [0.0, MAX_LINEAR_MPS], "w_rps": [-MAX_ANGULAR_RPS, MAX_ANGULAR_RPS]}}
 
 
@@ -129,6 +141,9 @@ class ExportedPolicy:
         if card["inputs"][STACK] != want:
             raise PolicyExportError(f"{path}: exported for depth stacks {card['inputs'][STACK][1:]}, "
                                     f"the configured sim gives {want[1:]}")
+        if card["inputs"][POS] != [None, *spec[POS].shape]:
+            raise PolicyExportError(f"{path}: exported for P_t of {card['inputs'][POS][1:]}, the configured sim "
+                                    f"gives {list(spec[POS].shape)} (sim.memory_bins)")
         self.card, self.name = card, f"{card['file_format']}:{path}"
         if card["file_format"] == "onnx":
             try:

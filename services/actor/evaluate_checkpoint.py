@@ -19,6 +19,7 @@ import torch
 
 from common.config import Config, ConfigError, ReactiveConfig, SimConfig
 from common.sim.env import NavEnv
+from common.sim.memory import MemoryRing
 from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import make_spec
 from common.stats import paired_difference
@@ -95,14 +96,15 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
     sim, indices = suite_sim(cfg.sim, s), report_episodes(episodes)
     torch.set_num_threads(1)  # batch-1 forwards, as the evaluator runs them
     depth, server = local_depth(cfg, cfg.sim.depth_source)
-    env = NavEnv(sim)
+    env, memory = NavEnv(sim), MemoryRing(cfg.sim, cfg.reactive)
     runs = []
     try:
         with tqdm(total=len(drivers) * len(indices), desc=f"eval {s.name}", unit="ep", disable=None) as bar:
             for d in drivers:
                 eps = []
                 for i in indices:
-                    eps.append(run_episode(env, depth, d.policy, cfg.sim.frame_stack, episode_seed(s, i), d.shield))
+                    eps.append(run_episode(env, depth, d.policy, cfg.sim.frame_stack, episode_seed(s, i), d.shield,
+                                           memory))
                     bar.update()
                 runs.append(eps)
     finally:

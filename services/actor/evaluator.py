@@ -27,6 +27,7 @@ from common.config import ActorConfig, Config, ConfigError, SimConfig
 from common.framestack import FrameStack
 from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
+from common.sim.memory import MemoryRing
 from common.sim.wrappers import DepthSource
 from common.spec import DEPTH, POS, RGB, Spec
 from common.stats import wilson
@@ -45,13 +46,16 @@ EPISODE_FIELDS = ("driver", "suite", "episode", "seed", "success", "collision", 
 
 
 def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy, k: int, seed: int,
-                shield: Shield | None = None) -> dict:
+                shield: Shield | None = None, memory: MemoryRing | None = None) -> dict:
     """One deterministic episode from `seed`; returns its return, outcome, path length and SPL.
     With a `shield`, each action passes through it (and `overrides` counts the ones it replaced).
-    A driver with state of its own across an episode (the reactive controller) has `reset()`."""
+    A driver with state of its own across an episode (the reactive controller) has `reset()`.
+    `memory` appends the scan memory to P_t (needed when sim.memory_bins > 0)."""
+    memory = memory or MemoryRing.bare(env.cfg)
     obs, _ = env.reset(seed=seed)
     d = depth.predict(obs[RGB][None], obs[DEPTH][None])
     frames, total = FrameStack.of(d, k), 0.0  # the rollout worker's stack, one env
+    pos = memory.reset(0, d[0], obs[POS])
     if hasattr(policy, "reset"):
         policy.reset()
     if shield is not None:
@@ -59,11 +63,12 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
         overridden = shield.overrides
     while True:
         with torch.no_grad():
-            a = policy.act(torch.from_numpy(frames.stack), torch.from_numpy(obs[POS][None]), deterministic=True)
+            a = policy.act(torch.from_numpy(frames.stack), torch.from_numpy(pos[None]), deterministic=True)
         a = a[0].numpy() if shield is None else shield.filter(a[0].numpy(), frames.newest[0], obs[POS])
         obs, reward, term, trunc, info = env.step(a)
         total += reward
         frames.push(depth.predict(obs[RGB][None], obs[DEPTH][None]))
+        pos = memory.step(0, frames.newest[0], obs[POS])
         if term or trunc:
             break
     shortest, taken = info["optimal_path_m"], info["path_length_m"]
@@ -117,13 +122,15 @@ def read_episodes(path: str | Path) -> dict[tuple[str, int], dict]:
 
 class Evaluator:
     def __init__(self, spec: Spec, sim: SimConfig, actor: ActorConfig, policy, depth: DepthSource,
-                 metrics: M.Metrics, weights=None, csv_path: str | Path | None = None, shield: Shield | None = None):
+                 metrics: M.Metrics, weights=None, csv_path: str | Path | None = None, shield: Shield | None = None,
+                 memory: MemoryRing | None = None):
         """`policy`: anything with Policy.act (a network that `weights`, a WeightsListener, keeps up to
         date; an exported policy; `ReactivePolicy`). `actor`: its eval_episodes and eval_every_steps.
         `shield`: every action passes through it, and the row says how often it took over.
+        `memory`: the scan memory appended to P_t (sim.memory_bins).
         (`sesa eval` runs `evaluate_suite`; `evaluator_from` builds one from a config.)"""
         self.spec, self.sim, self.actor, self.depth, self.metrics = spec, sim, actor, depth, metrics
-        self.weights, self.shield = weights, shield
+        self.weights, self.shield, self.memory = weights, shield, memory
         torch.set_num_threads(1)
         self.policy = policy
         self.version = -1
@@ -150,7 +157,7 @@ class Evaluator:
             self.envs[s.name] = NavEnv(suite_sim(self.sim, s))
         indices = self.episodes(env_steps, suite, episodes)
         eps = [run_episode(self.envs[s.name], self.depth, self.policy, self.spec.frame_stack, episode_seed(s, i),
-                           self.shield) for i in indices]
+                           self.shield, self.memory) for i in indices]
         if episodes_csv is not None:  # a run's final evaluation: its episodes, to pair with another run's
             write_episodes(episodes_csv, s.name, indices, [f"weights:{self.version}"], [eps])
         row = {"env_steps": env_steps, "updates": updates, "weight_version": self.version, "suite": s.name,
@@ -188,4 +195,4 @@ def evaluator_from(cfg: Config, depth: DepthSource, weights=None, csv_path: str 
     built = built or build(cfg)
     policy = policy if policy is not None else make_policy(built.spec, cfg.learner).eval()
     return Evaluator(built.spec, cfg.sim, cfg.actor, policy, depth, metrics or built.metrics("evaluator"), weights,
-                     csv_path, shield)
+                     csv_path, shield, MemoryRing(cfg.sim, cfg.reactive))

@@ -21,7 +21,8 @@ import math
 import numpy as np
 
 from common.config import ReactiveConfig, SimConfig
-from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M, integrate
+from common.sim.memory import ScanMemory, depth_points
+from common.sim.robot import LIDAR_XYZ_M, integrate
 from common.spec import (DEPTH, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, ROBOT_RADIUS_M, scale_action,
                          unscale_action)
 
@@ -34,20 +35,6 @@ def lidar_points(scan: np.ndarray, sim: SimConfig) -> np.ndarray:
     echo = scan < 0.999 * sim.lidar_range_m
     r = scan[echo].astype(np.float64)
     return np.stack([LIDAR_XYZ_M[0] + r * np.cos(a[echo]), LIDAR_XYZ_M[1] + r * np.sin(a[echo])], 1)
-
-
-def depth_points(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
-    """(H, W) depth along the optical axis -> (N, 2): per column, the nearest pixel whose point lies
-    between rc.floor_m and rc.top_m above the floor (background, at the far clip, is no point)."""
-    n = depth.shape[1]
-    f = 0.5 * n / math.tan(math.radians(sim.fov_deg) / 2)
-    slope = (0.5 * n - (np.arange(n) + 0.5)) / f  # per row: up; per column: left (square pixels)
-    height = sim.camera_height_m + depth * slope[:, None]
-    obstacle = (height > rc.floor_m) & (height < rc.top_m) & (depth < 0.99 * sim.depth_max_m)
-    near = np.where(obstacle, depth, np.inf).min(axis=0)
-    seen = np.isfinite(near)
-    z = near[seen].astype(np.float64)
-    return np.stack([CAMERA_X_M + z, z * slope[seen]], 1)
 
 
 def free_run(points: np.ndarray, headings: np.ndarray, half_width: float) -> np.ndarray:
@@ -75,22 +62,12 @@ class ReactiveController:
         h = math.radians(rc.max_heading_deg)
         self.headings = np.linspace(-h, h, rc.headings)
         self.half_width = ROBOT_RADIUS_M + rc.margin_m
+        self.memory = ScanMemory(rc.memory_steps, sim.control_period_s)  # what has left the camera's view
         self.reset()
 
     def reset(self) -> None:
         self._turn, self._commit, self._escaping = 0.0, 0.0, False
-        self._pose = (0.0, 0.0, 0.0)  # dead-reckoned from P_t's executed twist, in the episode's start frame
-        self._memory: list[np.ndarray] = []
-
-    def _remember(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """The last `reactive.memory_steps` scans, in the current robot frame: what has left a forward
-        camera's view (an obstacle beside the robot) still blocks a corridor."""
-        x, y, yaw = self._pose = integrate(*self._pose, float(pos[2]), float(pos[3]), self.dt)
-        c, s = math.cos(yaw), math.sin(yaw)
-        rot = np.array([[c, s], [-s, c]])  # rows: world -> robot axes
-        self._memory.append(points @ rot + (x, y))
-        del self._memory[:-self.rc.memory_steps]
-        return (np.concatenate(self._memory) - (x, y)) @ rot.T
+        self.memory.reset()
 
     def _drive(self, run: np.ndarray, i: int, goal_m: float) -> np.ndarray:
         v = MAX_LINEAR_MPS * float(np.clip(min(run[i], goal_m) / self.rc.slow_m, MIN_SPEED, 1.0))
@@ -100,7 +77,7 @@ class ReactiveController:
 
     def act(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
         goal_m, bearing = float(pos[0]), float(pos[1])
-        self.points = self._remember(points, pos)
+        self.points = self.memory.update(points, pos)
         run = free_run(self.points, self.headings, self.half_width)
         ok = run >= min(goal_m, self.rc.lookahead_m)
         if ok.any() and self._commit > 0:  # after an escape: away from the obstacle first

@@ -29,6 +29,7 @@ from common.config import ActorConfig, Config, SimConfig
 from common.framestack import FrameStack
 from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
+from common.sim.memory import MemoryRing
 from common.sim.wrappers import DepthSource
 from common.spec import (ACTION, DEPTH, DEPTH_MM, POS, REWARD, RGB, STACK, TERMINATED, TRUNCATED, Spec,
                          dequantize_depth)
@@ -60,9 +61,11 @@ class EnvSlot:
 class RolloutWorker:
     def __init__(self, spec: Spec, sim: SimConfig, actor: ActorConfig, policy: Policy, seed: int, actor_id: str,
                  index: int, depth: DepthSource, writer, metrics: M.Metrics, weights=None,
-                 episode_log: str | Path | None = None, shield: Callable[[], Shield] | None = None):
+                 episode_log: str | Path | None = None, shield: Callable[[], Shield] | None = None,
+                 memory: MemoryRing | None = None):
         """Actor `index` of the run seeded `seed`; `policy` acts (kept current by `weights`), `shield`
-        makes each episode's safety layer (actor.shield). `worker_from` builds one from a config."""
+        makes each episode's safety layer (actor.shield), `memory` appends the scan memory to P_t
+        (sim.memory_bins). `worker_from` builds one from a config."""
         self.actor_id, self.depth, self.writer, self.weights = actor_id, depth, writer, weights
         self.spec, self.metrics, self.policy, self.new_shield = spec, metrics, policy.eval(), shield
         torch.set_num_threads(1)  # one core per actor process: many small forwards
@@ -75,6 +78,7 @@ class RolloutWorker:
         for outcome in self.outcomes:  # every series from 0, so rate() counts the first episode of each too
             self.metrics(M.EPISODES, outcome=outcome)
         n = actor.envs_per_actor
+        self.memory = memory or MemoryRing.bare(sim, n)
         self.window = AckWindow(writer, actor, actor_id, self.metrics)
         self.frames = FrameStack(n, spec.frame_stack, spec[DEPTH].shape, spec[STACK].dtype)
         self.pos = np.zeros((n, *spec[POS].shape), spec[POS].dtype)  # P_t of each env
@@ -105,8 +109,8 @@ class RolloutWorker:
         obs, _ = slot.env.reset(seed=seed)
         d = self._depth([obs])[0]
         self.frames.reset(i, dequantize_depth(d))
-        self.pos[i] = obs[POS]
-        slot.adder.add_first({DEPTH_MM: d, POS: obs[POS]})
+        self.pos[i] = self.memory.reset(i, self.frames.newest[i], obs[POS])
+        slot.adder.add_first({DEPTH_MM: d, POS: self.pos[i]})
         slot.shield = self.new_shield() if self.new_shield is not None else None
 
     # ---- acting ------------------------------------------------------------------------
@@ -142,9 +146,9 @@ class RolloutWorker:
         for i, (slot, a, (obs, reward, term, trunc, info), d) in enumerate(zip(self.slots, actions, results, frames)):
             slot.ep_return += reward
             slot.ep_len += 1
-            self.pos[i] = obs[POS]
+            self.pos[i] = self.memory.step(i, self.frames.newest[i], obs[POS])
             step = {ACTION: a, REWARD: reward, TERMINATED: term, TRUNCATED: trunc}
-            observation = {DEPTH_MM: d, POS: obs[POS]}
+            observation = {DEPTH_MM: d, POS: self.pos[i]}
             if term or trunc:
                 slot.adder.add_last(step, observation)
                 self._episode_done(i, slot, info)
@@ -203,4 +207,5 @@ def worker_from(cfg: Config, actor_id: str, index: int, depth: DepthSource, writ
     built = built or build(cfg)
     return RolloutWorker(built.spec, cfg.sim, cfg.actor, make_policy(built.spec, cfg.learner), cfg.run.seed,
                          actor_id, index, depth, writer, metrics or built.metrics("actor", actor_id), weights,
-                         episode_log, partial(Shield, cfg.reactive, cfg.sim) if cfg.actor.shield else None)
+                         episode_log, partial(Shield, cfg.reactive, cfg.sim) if cfg.actor.shield else None,
+                         MemoryRing(cfg.sim, cfg.reactive, cfg.actor.envs_per_actor))

@@ -23,6 +23,7 @@ import numpy as np
 
 from common.config import Config
 from common.sim.env import NavEnv
+from common.sim.memory import MemoryRing
 from common.sim.layout import BLACK, MATTE, MIRROR
 from common.sim.wrappers import DepthSource
 from common.spec import DEPTH, LIDAR, POS, RGB
@@ -101,7 +102,8 @@ def run_sensor_study(cfg: Config, episodes: int, checkpoints: list[str] = (), se
                     rows.append(summarise("reactive", sensor, material, eps))
                     progress(_line(rows[-1]))
                 for name, policy, guard in drives:
-                    eps = _episodes(lambda s: run_episode(env, model, policy, cfg.sim.frame_stack, s, guard),
+                    eps = _episodes(lambda s: run_episode(env, model, policy, cfg.sim.frame_stack, s, guard,
+                                                               MemoryRing(cfg.sim, cfg.reactive)),
                                     seeds, bar)
                     rows.append(summarise(name, "camera-model", material, eps))
                     progress(_line(rows[-1]))

@@ -56,3 +56,59 @@ def test_the_stacks_the_policy_acts_on_are_the_ones_the_replay_assembles_from_th
         stacks = np.stack([depth[h] for h in hist[::-1]], axis=1)
         assert (st == STEP_FIRST).sum() >= 4 and len(acted) >= 12
         assert np.array_equal(stacks, np.stack([s[env] for s in seen[:len(acted)]]))
+
+
+def test_a_scan_memory_is_stored_as_acted_on_trained_on_and_evaluated_with(tmp_path):
+    """sim.memory_bins: the P_t the policy acts on is the one stored (the ring recomputed from the stored
+    maps and the env's P_t), batches carry it to a learner that trains, and its checkpoint is evaluated
+    with it, and refused by a config without it."""
+    import threading
+
+    import pytest
+
+    from common.config import ConfigError
+    from common.sim.memory import MemoryRing
+    from common.spec import POS, POS_DIM, dequantize_depth
+    from services.actor.deploy import load_policy
+    from services.actor.evaluate_checkpoint import evaluate_checkpoint
+    from services.learner.service import BatchSource, learner_from
+    from services.replay.client import LocalReplayClient, LocalTransitionWriter
+    from services.replay.server import build_server
+
+    base = ["sim.depth_source=oracle", "sim.max_episode_steps=25", "actor.envs_per_actor=2", "actor.chunk_rows=8",
+            "replay.expert_dir=", f"replay.snapshot_dir={tmp_path}", "replay.wal=false", "replay.samples_per_insert=0",
+            "replay.min_size=20", "learner.max_updates=3", "learner.checkpoint_every=0", "learner.device=cpu",
+            "learner.precision=fp32", f"run.dir={tmp_path}"]
+    cfg = load_config("tiny", base + ["sim.memory_bins=6"])
+    server = build_server(cfg)
+    writer, chunks = LocalTransitionWriter(server, "actor-0"), []
+    send = writer.send
+    writer.send = lambda env, rows: (chunks.append((env, rows)), send(env, rows))[1]
+    worker = worker_from(cfg, "actor-0", 0, OracleDepth(), writer)
+    seen, act = [], worker.policy.act
+    worker.policy.act = lambda stacks, pos, **kw: (seen.append(pos.numpy().copy()), act(stacks, pos, **kw))[1]
+    for _ in range(60):
+        worker.step()
+    worker.close()
+    for env in range(2):
+        rows = [r for e, r in chunks if e == env]
+        depth, pos, st = (np.concatenate([r[k] for r in rows]) for k in ("depth_mm", POS, "step_type"))
+        assert pos.shape[1] == POS_DIM + 6 and (st == STEP_FIRST).sum() >= 2
+        ring = MemoryRing(cfg.sim, cfg.reactive)
+        again = [(ring.reset if t == STEP_FIRST else ring.step)(0, dequantize_depth(d), p[:POS_DIM])
+                 for d, p, t in zip(depth, pos, st)]
+        np.testing.assert_array_equal(pos, np.stack(again))
+        assert (pos[:, POS_DIM:] < cfg.sim.memory_range_m).any()  # obstacles and walls were in it
+        acted = np.flatnonzero(st != STEP_LAST)
+        np.testing.assert_array_equal(pos[acted], np.stack([s[env] for s in seen[:len(acted)]]))
+
+    source = BatchSource(LocalReplayClient(server), cfg.learner.batch_size, depth=1)
+    learner = learner_from(cfg, source, lambda state: state.step)
+    learner.run(threading.Event())
+    source.close()
+    assert learner.state.step == 3
+    ckpt = sorted((tmp_path / "tiny" / "learner").glob("ckpt-*.sesa"))[-1]
+    result = evaluate_checkpoint(cfg, ckpt, episodes=2)
+    assert result["episodes"] == 2
+    with pytest.raises(ConfigError, match="memory_bins=0"):
+        load_policy(load_config("tiny", base), ckpt)

@@ -1,0 +1,116 @@
+"""What the camera saw a moment ago: scans moved by odometry into the robot's frame, and the
+policy's view of them (`sim.memory_bins`), appended to P_t.
+
+A forward camera of 80 degrees loses an obstacle as the robot passes it, and the robot's side
+then clips it: 15 of the 17 collisions of a 100k-step SESA-SAC policy on the `standard` suite
+(docs/RESULTS.md) were at a bearing of 50-90 degrees, out of view. The reactive controller keeps
+its last `reactive.memory_steps` scans, moved by dead reckoning from P_t's executed twist (4 scans:
+94% success, 16: 99%). `MemoryRing` gives a learned policy the same memory as numbers it can
+read: per sector of bearing around the robot, the gap from the footprint to the nearest
+remembered point, the way a rolling local costmap (ROS nav2's) marks a depth camera's obstacles.
+
+- `depth_points(depth, sim, rc)`: a depth map -> obstacle points in the robot frame (per image
+  column, the nearest pixel at obstacle height, as ROS's depthimage_to_laserscan does).
+- `ScanMemory(steps, dt)`: the last `steps` scans in the current robot frame; the reactive
+  controller and `MemoryRing` both keep theirs in one.
+- `ring(points, bins, range_m)`: points -> (bins,) gaps.
+- `MemoryRing(sim, rc, n)`: P_t (4,) -> P_t with the ring, (4 + sim.memory_bins,), for n envs;
+  with `sim.memory_bins = 0` (the paper's P_t) it hands P_t back unchanged.
+
+Only P_t's twist and the depth maps the policy already sees go in: no map, no true pose. The
+depth is the policy's own (the depth model's for rollouts and evaluations; the expert data's
+ground truth for expert episodes, as their stored frames are).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from common.config import ReactiveConfig, SimConfig
+from common.sim.robot import CAMERA_X_M, integrate
+from common.spec import POS_DIM, ROBOT_RADIUS_M
+
+
+def depth_points(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
+    """(H, W) depth along the optical axis -> (N, 2): per column, the nearest pixel whose point lies
+    between rc.floor_m and rc.top_m above the floor (background, at the far clip, is no point)."""
+    n = depth.shape[1]
+    f = 0.5 * n / math.tan(math.radians(sim.fov_deg) / 2)
+    slope = (0.5 * n - (np.arange(n) + 0.5)) / f  # per row: up; per column: left (square pixels)
+    height = sim.camera_height_m + depth * slope[:, None]
+    obstacle = (height > rc.floor_m) & (height < rc.top_m) & (depth < 0.99 * sim.depth_max_m)
+    near = np.where(obstacle, depth, np.inf).min(axis=0)
+    seen = np.isfinite(near)
+    z = near[seen].astype(np.float64)
+    return np.stack([CAMERA_X_M + z, z * slope[seen]], 1)
+
+
+class ScanMemory:
+    """The last `steps` scans, in the current robot frame (x ahead, y left, metres from the axle).
+
+    Each `update(points, pos)` first moves the robot by P_t's executed twist (pos[2], pos[3]: the
+    last step's v, w) over `dt`, then adds the new scan; `reset()` at an episode's start."""
+
+    def __init__(self, steps: int, dt: float):
+        if steps < 1:
+            raise ValueError(f"ScanMemory needs steps >= 1, not {steps}")
+        self.steps, self.dt = steps, dt
+        self.reset()
+
+    def reset(self) -> None:
+        self._pose = (0.0, 0.0, 0.0)  # dead-reckoned, in the episode's start frame
+        self._scans: list[np.ndarray] = []
+
+    def update(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        x, y, yaw = self._pose = integrate(*self._pose, float(pos[2]), float(pos[3]), self.dt)
+        c, s = math.cos(yaw), math.sin(yaw)
+        rot = np.array([[c, s], [-s, c]])  # rows: world -> robot axes
+        self._scans.append(points @ rot + (x, y))
+        del self._scans[:-self.steps]
+        return (np.concatenate(self._scans) - (x, y)) @ rot.T
+
+
+def ring(points: np.ndarray, bins: int, range_m: float) -> np.ndarray:
+    """(N, 2) robot-frame points -> (bins,) float32: per sector of 360 / bins degrees (sector 0
+    centred straight ahead, then counter-clockwise), the gap from the footprint's circumscribed
+    disc to the nearest point, clipped to [0, range_m]; range_m where the sector holds none."""
+    out = np.full(bins, range_m, np.float32)
+    if len(points):
+        bearing = np.arctan2(points[:, 1], points[:, 0])
+        sector = np.floor((bearing / (2 * np.pi) + 0.5 / bins) * bins).astype(np.int64) % bins
+        gap = np.clip(np.hypot(points[:, 0], points[:, 1]) - ROBOT_RADIUS_M, 0.0, range_m)
+        np.minimum.at(out, sector, gap.astype(np.float32))
+    return out
+
+
+class MemoryRing:
+    """P_t of `n` envs with each one's scan memory appended (`sim.memory_bins` sectors of
+    `ring`, over its last `sim.memory_steps` scans): `reset(i, depth, pos)` at env i's episode
+    start, `step(i, depth, pos)` after each of its steps; both return the policy's P_t."""
+
+    def __init__(self, sim: SimConfig, rc: ReactiveConfig, n: int = 1):
+        self.sim, self.rc, self.bins = sim, rc, sim.memory_bins
+        self.memories = [ScanMemory(sim.memory_steps, sim.control_period_s) for _ in range(n)]
+
+    @classmethod
+    def bare(cls, sim: SimConfig, n: int = 1) -> "MemoryRing":
+        """For a caller given no ring: P_t as the env gives it, refused when sim.memory_bins > 0."""
+        if sim.memory_bins:
+            raise ValueError(f"sim.memory_bins={sim.memory_bins}: P_t needs the scan memory, and no MemoryRing "
+                             "(built with the run's reactive config) was given")
+        return cls(sim, ReactiveConfig(), n)
+
+    def reset(self, i: int, depth: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        self.memories[i].reset()
+        return self.step(i, depth, pos)
+
+    def step(self, i: int, depth: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        pos = np.asarray(pos, np.float32)
+        if pos.shape != (POS_DIM,):
+            raise ValueError(f"MemoryRing: P_t of shape {pos.shape}, expected ({POS_DIM},) from the env")
+        if not self.bins:
+            return pos
+        points = self.memories[i].update(depth_points(depth, self.sim, self.rc), pos)
+        return np.concatenate([pos, ring(points, self.bins, self.sim.memory_range_m)])

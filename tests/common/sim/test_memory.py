@@ -1,0 +1,92 @@
+"""The scan memory of P_t (sim.memory_bins): sectors where the points are, an obstacle the camera
+has passed still in its sector at its true gap, and the same P_t from every producer."""
+
+import numpy as np
+import pytest
+
+from common.config import ConfigError, ReactiveConfig, SimConfig
+from common.sim.env import NavEnv
+from common.sim.layout import BOX, MATTE, Layout, Obstacle
+from common.sim.memory import MemoryRing, ring
+from common.sim.wrappers import OracleDepth, make_env
+from common.spec import DEPTH, POS, POS_DIM, RGB, ROBOT_RADIUS_M, make_spec, unscale_action
+
+SIM = SimConfig(image_size=32, memory_bins=12, memory_steps=60)
+RC = ReactiveConfig()
+# the robot at the origin facing +x drives past a 0.2 m box whose inner face is 0.25 m to its left
+PASS_BY = Layout((Obstacle(BOX, 1.0, 0.35, 0.0, (0.1, 0.1), 0.4, MATTE, (0.5, 0.5, 0.5, 1.0)),),
+                 (0.0, 0.0, 0.0), (2.2, 0.0))
+AHEAD = unscale_action(0.2, 0.0)
+
+
+def test_ring_sectors_and_gaps():
+    points = np.array([[1.0, 0.0], [0.0, 0.5], [-0.3, 0.0], [0.0, 0.2], [3.0, -3.0]])
+    got = ring(points, 8, 1.0)
+    # sector 0 straight ahead, counter-clockwise; the nearest point of a sector wins; far = range
+    want = np.array([1.0 - ROBOT_RADIUS_M, 1.0, 0.2 - ROBOT_RADIUS_M, 1.0, 0.3 - ROBOT_RADIUS_M, 1.0, 1.0, 1.0],
+                    np.float32)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(ring(np.zeros((0, 2)), 5, 0.7), np.full(5, 0.7, np.float32))
+    assert ring(np.array([[0.05, 0.0]]), 4, 1.0)[0] == 0.0  # inside the footprint: a gap of 0, not below
+
+
+def test_a_passed_obstacle_stays_in_its_sector_at_its_gap():
+    env = NavEnv(SIM)
+    memory = MemoryRing(SIM, RC)
+    try:
+        obs, _ = env.reset(options={"layout": PASS_BY})
+        pos = memory.reset(0, obs[DEPTH], obs[POS])
+        assert pos.shape == (POS_DIM + SIM.memory_bins,) and pos.dtype == np.float32
+        np.testing.assert_array_equal(pos[:POS_DIM], obs[POS])
+        assert pos[POS_DIM + 1] < SIM.memory_range_m  # the box, ahead-left, is seen from the start
+        for _ in range(50):  # 1 m at 0.2 m/s: the robot's axle beside the box's centre
+            obs, _, term, trunc, _ = env.step(AHEAD)
+            assert not (term or trunc)
+            pos = memory.step(0, obs[DEPTH], obs[POS])
+        x, y, _ = env.pose
+        assert abs(x - 1.0) < 0.02 and abs(y) < 1e-6
+        bare = MemoryRing(SIM, RC)  # the current view alone: the box has left the camera's view
+        now = bare.reset(0, obs[DEPTH], np.zeros(POS_DIM, np.float32))[POS_DIM:]
+        assert (now == SIM.memory_range_m).all()
+        gaps = pos[POS_DIM:]
+        # sector 3 is centred on 90 degrees (left): the box's inner face, 0.25 m beside the axle (a
+        # 32-pixel image's columns are 2.5 degrees wide: a few cm at the range it was seen from)
+        assert abs(gaps[3] - (0.25 - ROBOT_RADIUS_M)) < 0.04
+        assert (np.delete(gaps, [2, 3, 4]) == SIM.memory_range_m).all()  # behind-left too; nothing else
+    finally:
+        env.close()
+
+
+def test_the_policy_env_and_the_episode_loop_give_the_same_pos():
+    env = make_env(SIM, OracleDepth(), RC)
+    raw, memory, depth = NavEnv(SIM), MemoryRing(SIM, RC), OracleDepth()  # the maps as the wrapper's source gives them
+    mm = lambda o: depth.predict(o[RGB][None], o[DEPTH][None])[0]  # noqa: E731
+    try:
+        obs, _ = env.reset(options={"layout": PASS_BY})
+        o, _ = raw.reset(options={"layout": PASS_BY})
+        assert env.observation_space[POS].shape == (POS_DIM + SIM.memory_bins,)
+        assert raw.observation_space[POS].shape == (POS_DIM,)
+        np.testing.assert_array_equal(obs[POS], memory.reset(0, mm(o), o[POS]))
+        for _ in range(20):
+            obs, *_ = env.step(AHEAD)
+            o, *_ = raw.step(AHEAD)
+            np.testing.assert_array_equal(obs[POS], memory.step(0, mm(o), o[POS]))
+    finally:
+        env.close()
+        raw.close()
+
+
+def test_without_sectors_pos_is_the_env_s_and_with_them_a_ring_is_required():
+    plain = SimConfig(image_size=32)
+    assert make_spec(plain)[POS].shape == (POS_DIM,)
+    assert make_spec(SIM)[POS].shape == (POS_DIM + SIM.memory_bins,)
+    p = np.arange(POS_DIM, dtype=np.float32)
+    np.testing.assert_array_equal(MemoryRing.bare(plain).reset(0, np.zeros((32, 32), np.float32), p), p)
+    with pytest.raises(ValueError, match="memory_bins=12"):
+        MemoryRing.bare(SIM)
+    with pytest.raises(ValueError, match="P_t of shape"):
+        MemoryRing(SIM, RC).reset(0, np.zeros((32, 32), np.float32), np.zeros(POS_DIM + 1, np.float32))
+    with pytest.raises(ConfigError):
+        from common.config import load_config
+        load_config(None, ["sim.memory_bins=-1"])
