@@ -9,7 +9,8 @@ Observation (shapes and bounds from `common.spec.make_spec`):
 Action: Box([-1, 1]^2) -> `spec.scale_action` -> (v in [0, 0.22] m/s, w in [-2.84, 2.84] rad/s).
 Reward (sparse by default; `step_reward`, bounds of one step: `reward_bounds`): +sim.reward_goal
 on reaching the goal (terminated), sim.reward_collision on touching an obstacle or wall
-(terminated; info["hit"] names what was touched: "wall", "matte", "black" or "mirror"), else 0;
+(terminated; info["hit"] names what was touched: "wall", "matte", "black" or "mirror", and
+info["hit_bearing_deg"] where on the robot, from its heading), else 0;
 plus the optional shaping sim.shaping_progress per metre of straight-line progress to the goal,
 sim.shaping_step per step (a time penalty when negative), sim.shaping_proximity times how far the
 footprint is inside sim.proximity_m of a surface, and sim.shaping_angular times
@@ -178,6 +179,7 @@ class NavEnv(gym.Env):
                                  physicsClientId=self.client)
         near = min(pts, key=lambda pt: pt[8], default=None)
         self._near_link = -1 if near is None else near[4]  # the scene body's link: 4 walls, then the obstacles
+        self._near_xy = None if near is None else near[6][:2]  # the nearest point on that surface
         return CLOSEST_QUERY_M if near is None else near[8]
 
     def _hit(self) -> str:
@@ -199,4 +201,11 @@ class NavEnv(gym.Env):
     def _info(self, success: bool, collision: bool, closest: float) -> dict[str, Any]:
         return {"success": success, "collision": collision, "steps": self._steps,
                 "path_length_m": self._path_m, "closest_obstacle_m": float(closest),
-                "optimal_path_m": self._layout.optimal_path_m, "hit": self._hit() if collision else None}
+                "optimal_path_m": self._layout.optimal_path_m, "hit": self._hit() if collision else None,
+                "hit_bearing_deg": self._hit_bearing_deg() if collision else None}
+
+    def _hit_bearing_deg(self) -> float:
+        """Where on the robot it touched: the contact point's bearing from the heading, degrees in
+        [-180, 180], left positive (the camera sees sim.fov_deg / 2 either side)."""
+        x, y = self._near_xy
+        return math.degrees(_wrap(math.atan2(y - self._y, x - self._x) - self._yaw))

@@ -42,7 +42,8 @@ EVAL_FIELDS = ("env_steps", "updates", "weight_version", "mean_return", "success
 OUTCOMES = ("success", "collision", "timeout")
 # one row per driver and episode: `sesa eval --out`, and a run's final evaluation (final_episodes.csv)
 EPISODE_FIELDS = ("driver", "suite", "episode", "seed", "success", "collision", "timeout", "hit", "steps",
-                  "return", "path_length_m", "optimal_path_m", "spl", "overrides")
+                  "return", "path_length_m", "optimal_path_m", "spl", "overrides", "hit_bearing_deg")
+NEWER_FIELDS = ("hit_bearing_deg",)  # absent from files written before it; empty where nothing was hit
 
 
 def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy, k: int, seed: int,
@@ -75,7 +76,8 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
     spl = float(info["success"]) * shortest / max(taken, shortest, 1e-9)
     return {"return": total, "success": bool(info["success"]), "collision": bool(info["collision"]),
             "timeout": not info["success"] and not info["collision"], "path_length_m": taken,
-            "optimal_path_m": shortest, "spl": spl, "hit": info["hit"], "steps": info["steps"],
+            "optimal_path_m": shortest, "spl": spl, "hit": info["hit"], "hit_bearing_deg": info["hit_bearing_deg"],
+            "steps": info["steps"],
             **({"overrides": shield.overrides - overridden} if shield is not None else {})}
 
 
@@ -106,7 +108,8 @@ def write_episodes(out: str | Path, suite: str, indices, names: list[str], runs:
         for name, eps in zip(names, runs):
             for i, e in zip(indices, eps):
                 w.writerow({**e, "driver": name, "suite": s.name, "episode": i, "seed": episode_seed(s, i),
-                            "hit": e["hit"] or ""})
+                            "hit": e["hit"] or "",
+                            "hit_bearing_deg": "" if e["hit_bearing_deg"] is None else round(e["hit_bearing_deg"], 1)})
 
 
 def read_episodes(path: str | Path) -> dict[tuple[str, int], dict]:
@@ -114,7 +117,7 @@ def read_episodes(path: str | Path) -> dict[tuple[str, int], dict]:
     (`sesa eval --against ... --out`) gives its first driver's."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    if not rows or not set(EPISODE_FIELDS) <= set(rows[0]):
+    if not rows or not set(EPISODE_FIELDS) - set(NEWER_FIELDS) <= set(rows[0]):
         raise ConfigError(f"{path}: not an episodes file (`sesa eval --out`, a run's final_episodes.csv)")
     first = rows[0]["driver"]
     return {(r["suite"], int(r["episode"])): r for r in rows if r["driver"] == first}

@@ -12,7 +12,7 @@ from common.sim.layout import BLACK, BOX, MATTE, MIRROR, Layout, Obstacle
 from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M
 from common.sim.wrappers import DepthSource, OracleDepth, make_env
 from common.spec import (DEPTH, LIDAR, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, STACK, ROBOT_RADIUS_M,
-                         dequantize_depth, make_spec, quantize_depth)
+                         dequantize_depth, make_spec, quantize_depth, unscale_action)
 
 FORWARD = np.array([1.0, 0.0], np.float32)      # full speed ahead, no turn
 SPIN = np.array([-1.0, 1.0], np.float32)        # v = 0, full turn rate
@@ -127,8 +127,23 @@ def test_a_collision_names_what_was_hit(material):
         _, _, terminated, truncated, info = env.step(FORWARD)
         if terminated or truncated:
             break
-        assert info["hit"] is None
+        assert info["hit"] is None and info["hit_bearing_deg"] is None
     assert info["collision"] and info["hit"] == material
+    assert abs(info["hit_bearing_deg"]) < 1.0  # driven straight into it: touched dead ahead
+    env.close()
+
+
+def test_a_collision_says_where_on_the_robot_it_touched():
+    """A wall-like box along the path, the robot drifting left into it: the contact is on its left
+    side, out of a forward camera's view (sim.fov_deg / 2 = 40 degrees either side)."""
+    env = NavEnv(SimConfig(image_size=16))
+    face = Obstacle(BOX, 0.35, 0.25, 0.0, (0.65, 0.05), 0.5, MATTE, (0.5, 0.5, 0.5, 1.0))  # inner face y = 0.2
+    env.reset(options={"layout": Layout((face,), (0.0, 0.0, 0.0), (2.0, 0.0))})
+    for _ in range(100):  # v = 0.22, w = 0.3: an arc of radius 0.73 m; the disc reaches y = 0.2 at a heading
+        _, _, terminated, truncated, info = env.step(unscale_action(0.22, 0.3))  # of ~30 deg, the wall at ~60
+        if terminated or truncated:
+            break
+    assert info["collision"] and 50.0 < info["hit_bearing_deg"] < 70.0
     env.close()
 
 

@@ -94,6 +94,7 @@ def test_sesa_eval_pairs_two_drivers_on_the_same_episodes(checkpoint, tmp_path, 
     assert res["driver"] == "reactive:camera-oracle" and res["against"]["driver"] == f"checkpoint:{checkpoint}"
     assert (res["suite"], res["episodes"], res["first_episode"]) == ("standard", 4, 0)
     rows = list(csv.DictReader(open(out)))
+    assert all((r["hit_bearing_deg"] != "") == (r["collision"] == "True") for r in rows)  # where it touched
     by = {d: [r for r in rows if r["driver"] == d] for d in (res["driver"], res["against"]["driver"])}
     assert [r["seed"] for r in by[res["driver"]]] == [r["seed"] for r in by[res["against"]["driver"]]] == \
         [str(episode_seed(get_suite("standard"), i)) for i in range(4)]
@@ -124,7 +125,7 @@ def test_sesa_eval_pairs_two_drivers_on_the_same_episodes(checkpoint, tmp_path, 
 
 
 def test_sesa_eval_paired_refuses_files_that_do_not_pair(tmp_path, capsys):
-    def write(name, rows):
+    def write(name, rows):  # as files were written before hit_bearing_deg: still episodes files
         f = tmp_path / name
         f.write_text("driver,suite,episode,seed,success,collision,timeout,hit,steps,return,path_length_m,"
                      "optimal_path_m,spl,overrides\n" + "".join(f"d,{s},{e},{seed},True,False,False,,9,1,1,1,1,\n"
