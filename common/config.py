@@ -382,6 +382,10 @@ class TransportConfig:
     weights_publishers: list = opt([], "user names (of auth_dictionary_file) allowed to publish policy weights: a "
                                    "router then drops weights from every other session, so an actor's "
                                    "credentials cannot push a policy (Zenoh access control; [] = any session)")
+    actor_publishers: list = opt([], "user names (of auth_dictionary_file) of the actors: a router then lets each "
+                                 "publish transitions only on the stream named after it (actor-0 runs as user "
+                                 "'actor-0') and drops transitions from every other session, so one actor's "
+                                 "credentials cannot speak for another ([] = any session)")
     weights_key_file: str = opt("", "file holding a secret shared by the learner and the actors (16 bytes or "
                                 "more): the learner signs every weights message with HMAC-SHA256 and actors "
                                 "drop any that does not verify, whoever sent it and whatever path it took "
@@ -397,9 +401,15 @@ class TransportConfig:
         if self.weights_publishers and not self.auth_dictionary_file:
             raise ConfigError("transport.weights_publishers names users: it needs transport.auth_dictionary_file "
                               "(without authentication the router cannot tell who publishes)")
-        if any(not u.strip() or ":" in u for u in self.weights_publishers):
-            raise ConfigError(f"transport.weights_publishers={self.weights_publishers!r}: user names must be "
-                              "non-empty and without ':'")
+        if self.actor_publishers and not self.auth_dictionary_file:
+            raise ConfigError("transport.actor_publishers names users: it needs transport.auth_dictionary_file "
+                              "(without authentication the router cannot tell who publishes)")
+        for option in ("weights_publishers", "actor_publishers"):
+            if any(not u.strip() or ":" in u for u in getattr(self, option)):
+                raise ConfigError(f"transport.{option}={getattr(self, option)!r}: user names must be "
+                                  "non-empty and without ':'")
+        for u in self.actor_publishers:
+            check_segment(u, "transport.actor_publishers user (an actor's stream name)")
         for ep in [*self.connect, *self.listen]:
             if ep.startswith("tls/") and not self.tls_root_ca:
                 raise ConfigError(f"endpoint {ep}: tls/ endpoints need transport.tls_root_ca (and a listener "

@@ -58,34 +58,58 @@ def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
         usrpwd["dictionary_file"] = t.auth_dictionary_file
     if usrpwd:
         conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
-    if t.mode == "router" and t.weights_publishers:
-        conf.insert_json5("access_control", json.dumps(weights_acl(t)))
+    if t.mode == "router" and (t.weights_publishers or t.actor_publishers):
+        conf.insert_json5("access_control", json.dumps(router_acl(t)))
     return conf
 
 
-def weights_acl(t: TransportConfig) -> dict:
-    """Zenoh access control for a router: only `t.weights_publishers` may publish weights through it.
+def router_acl(t: TransportConfig) -> dict:
+    """Zenoh access control for a router: least privilege for what the learner and the actors publish.
+
+    - `t.weights_publishers` (the learner's users) alone may publish weights and replay priorities:
+      an actor's credentials can neither push a policy nor reorder the replay.
+    - with `t.actor_publishers`, each of those users may publish transitions only on its own stream,
+      the one named after it (`.../replay/insert/<user>`, so actor-0 runs as user `actor-0`), and
+      no other session may publish transitions at all.
 
     Zenoh 1.x (checked with 1.10.2, tests/common/test_tls.py) decides per subject a session matches, a deny
     rule beating an allow rule within one subject, and lets a message pass if any of its subjects allows
-    it. So every session (a subject without properties matches all) is denied weights puts and deletes
-    on ingress, and the publishers' own subject allows them, which wins for those users only. Everything
-    else keeps the default, allow; egress is not filtered, so subscribers still get the weights."""
+    it. So every session (a subject without properties matches all) is denied puts and deletes on the
+    guarded keys on ingress, and each owner's own subject allows its keys, which wins for that user only.
+    Everything else keeps the default, allow; egress is not filtered, so subscribers still get them."""
     if not t.auth_dictionary_file:
-        raise ConfigError("transport.weights_publishers needs transport.auth_dictionary_file")
+        raise ConfigError("transport.weights_publishers / actor_publishers need transport.auth_dictionary_file")
     users = _dictionary_users(t.auth_dictionary_file)
-    unknown = [u for u in t.weights_publishers if u not in users]
-    if unknown:
-        raise ConfigError(f"transport.weights_publishers: {', '.join(map(repr, unknown))} not in "
-                          f"transport.auth_dictionary_file={t.auth_dictionary_file!r}")
-    weights = {"flows": ["ingress"], "messages": ["put", "delete"], "key_exprs": [Keys.weights_of_every_run()]}
-    return {"enabled": True, "default_permission": "allow",
-            "rules": [{"id": "weights-denied", "permission": "deny", **weights},
-                      {"id": "weights-allowed", "permission": "allow", **weights}],
-            "subjects": [{"id": "every-session"},
-                         {"id": "weights-publishers", "usernames": list(t.weights_publishers)}],
-            "policies": [{"rules": ["weights-denied"], "subjects": ["every-session"]},
-                         {"rules": ["weights-allowed"], "subjects": ["weights-publishers"]}]}
+    for option in ("weights_publishers", "actor_publishers"):
+        unknown = [u for u in getattr(t, option) if u not in users]
+        if unknown:
+            raise ConfigError(f"transport.{option}: {', '.join(map(repr, unknown))} not in "
+                              f"transport.auth_dictionary_file={t.auth_dictionary_file!r}")
+
+    def rule(rid: str, permission: str, keys: list[str]) -> dict:
+        return {"id": rid, "permission": permission, "flows": ["ingress"], "messages": ["put", "delete"],
+                "key_exprs": keys}
+
+    learner_keys = [Keys.weights_of_every_run(), Keys.priorities_of_every_run()]
+    streams = {u: Keys.transitions_of_every_run(u) for u in t.actor_publishers}
+    everyone = learner_keys + ([Keys.transitions_of_every_run()] if t.actor_publishers else [])
+    rules = [rule("every-session-denied", "deny", everyone)]
+    subjects = [{"id": "every-session"}]
+    policies = [{"rules": ["every-session-denied"], "subjects": ["every-session"]}]
+    if t.weights_publishers:
+        rules.append(rule("learner-allowed", "allow", learner_keys))
+        subjects.append({"id": "learner", "usernames": list(t.weights_publishers)})
+        policies.append({"rules": ["learner-allowed"], "subjects": ["learner"]})
+    # An actor's own subject allows its stream; what the subject has no rule for would pass by the
+    # default, so it denies again what the actor must not publish: the learner's keys and the other
+    # actors' streams (a stream no actor owns is not guarded from the actors: its rows are its own).
+    for i, (user, own) in enumerate(streams.items()):
+        others = [k for u, k in streams.items() if u != user]
+        rules += [rule(f"actor-{i}-allowed", "allow", [own]), rule(f"actor-{i}-denied", "deny", learner_keys + others)]
+        subjects.append({"id": f"actor-{i}", "usernames": [user]})
+        policies.append({"rules": [f"actor-{i}-allowed", f"actor-{i}-denied"], "subjects": [f"actor-{i}"]})
+    return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
+            "policies": policies}
 
 
 def _dictionary_users(path: str) -> set[str]:
@@ -185,6 +209,16 @@ class Keys:
     def weights_of_every_run(cls) -> str:
         """`weights` of any run: the pattern the router's access control guards (transport.weights_publishers)."""
         return f"{cls._ROOT}/*/{cls._WEIGHTS}"
+
+    @classmethod
+    def priorities_of_every_run(cls) -> str:
+        """`priorities` of any run (guarded by transport.weights_publishers)."""
+        return f"{cls._ROOT}/*/replay/priorities"
+
+    @classmethod
+    def transitions_of_every_run(cls, actor: str = "*") -> str:
+        """`transitions(actor)` of any run (guarded by transport.actor_publishers)."""
+        return f"{cls._ROOT}/*/replay/insert/{actor}"
 
     def transitions(self, actor: str = "*") -> str:
         return f"{self.prefix}/replay/insert/{actor}"

@@ -49,7 +49,10 @@ DEFAULT_MAX_BYTES = 64 * 2**20
 STEP_FIRST, STEP_MID, STEP_LAST = S.STEP_FIRST, S.STEP_MID, S.STEP_LAST  # the spec's; senders import them here
 
 # Reasons a message is rejected (the label values of the reject counters).
-REASONS = ("size", "msgpack", "version", "kind", "fields", "dtype", "shape", "nonfinite", "range", "signature")
+# semantic limits (common/limits.py): well formed, but not what a run could have sent
+SEMANTIC_REASONS = ("reward", "action", "pos", "depth", "order", "stream", "priority", "weights")
+REASONS = ("size", "msgpack", "version", "kind", "fields", "dtype", "shape", "nonfinite", "range", "signature",
+           *SEMANTIC_REASONS)
 
 
 class WireError(ValueError):

@@ -15,6 +15,8 @@
     sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--frames F] [--image-size 64] [k=v ...]
     sesa bench fuzz     [--rate R] [--seconds S] [--rounds N] [--kinds ...] [--preset NAME] [k=v ...]
     sesa bench stall    [--rounds N] [--messages N] [--rate R] [--stall-s S] [--hogs H]
+    sesa bench chaos    [--minutes M] [--every-s S] [--seed N] [--out FILE] [--preset NAME] [k=v ...]
+    sesa router         [--preset NAME] train.router_listen=tcp/HOST:PORT [k=v ...]
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
@@ -62,6 +64,20 @@ def _cmd_train(args: argparse.Namespace, cfg: Config) -> int:
 
     cfg = prepare(args.preset, args.overrides, args.resume)
     print(json.dumps(train(cfg)))
+    return 0
+
+
+def _cmd_router(args: argparse.Namespace, cfg: Config) -> int:
+    from common.service import stop_on_signals
+    from services.run.launcher import start_router
+
+    if cfg.train.router_listen.endswith(":0"):
+        raise ConfigError("sesa router: give train.router_listen a port (services connect to it by address)")
+    stop = stop_on_signals()
+    router, client = start_router(cfg)
+    print(json.dumps({"router": client.connect[0]}), flush=True)
+    stop.wait()
+    router.close()
     return 0
 
 
@@ -174,6 +190,20 @@ def _cmd_bench_fuzz(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _cmd_bench_chaos(args: argparse.Namespace, cfg: Config) -> int:
+    from services.bench.chaos import run_chaos, write_result
+    from services.run.launcher import prepare
+
+    if args.minutes <= 0 or args.every_s <= 0:
+        raise ConfigError("sesa bench chaos: --minutes and --every-s must be positive")
+    cfg = prepare(args.preset, args.overrides, None)
+    res = run_chaos(cfg, args.minutes, args.every_s, args.seed, log=lambda line: print(line, file=sys.stderr))
+    if args.out:
+        write_result(res, args.out, "sesa " + " ".join(sys.argv[1:]))
+    print(json.dumps(res))
+    return 0 if res["ok"] else 1
+
+
 def _cmd_bench_stall(args: argparse.Namespace, cfg: Config) -> int:
     from services.bench.stall import run_stall_bench
     print(json.dumps(run_stall_bench(args.rounds, args.messages, args.rate, args.stall_s, args.hogs)))
@@ -268,6 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR (its config, checkpoints, snapshots)")
     _config_args(p)
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("router", help="the run's Zenoh router on its own, until SIGTERM: train.router_listen, with the "
+                       "run's transport settings (block-don't-drop, TLS, authentication, access control), as "
+                       "`sesa train` embeds it")
+    _config_args(p)
+    p.set_defaults(func=_cmd_router)
 
     p = sub.add_parser("eval", help="a driver (a checkpoint's or exported policy, or the reactive controller) on a "
                        "held-out suite: rates with Wilson 95%% intervals, SPL; paired against a second driver")
@@ -389,6 +425,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma list of endpoints to attack one at a time before all at once ('' for only all)")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_fuzz)
+
+    p = bsub.add_parser("chaos", help="a run whose services (actors, depth, replay, learner, evaluator) are SIGKILLed "
+                        "at random; checks published == stored, no gaps, the learner's step back <= its "
+                        "checkpoint interval")
+    p.add_argument("--minutes", type=float, default=10.0, help="minutes of kills (the run then finishes and is checked)")
+    p.add_argument("--every-s", type=float, default=20.0, help="mean seconds between a service back and the next kill")
+    p.add_argument("--seed", type=int, default=0, help="seed of which service dies when")
+    p.add_argument("--out", default="", help="also write the summary (with the command) to this JSON file")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_chaos)
 
     p = bsub.add_parser("stall", help="messages lost in transit when a receiver stalls, with Zenoh's "
                         "default shared-memory transport against ours (replies only)")

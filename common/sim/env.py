@@ -7,7 +7,7 @@ Observation (shapes and bounds from `common.spec.make_spec`):
                           heading in [-pi, pi], v_{t-1} m/s, w_{t-1} rad/s: the executed twist)
   lidar (beams,) float32  cheap 2D LiDAR, max range where black/mirror surfaces give no echo
 Action: Box([-1, 1]^2) -> `spec.scale_action` -> (v in [0, 0.22] m/s, w in [-2.84, 2.84] rad/s).
-Reward (sparse by default; `step_reward`, bounds of one step: `reward_bounds`): +sim.reward_goal
+Reward (sparse by default; `step_reward`, bounds of one step: `common.limits.reward_bounds`): +sim.reward_goal
 on reaching the goal (terminated), sim.reward_collision on touching an obstacle or wall
 (terminated; info["hit"] names what was touched: "wall", "matte", "black" or "mirror", and
 info["hit_bearing_deg"] where on the robot, from its heading), else 0;
@@ -61,22 +61,6 @@ def step_reward(cfg: SimConfig, progress_m: float, w: float, collision: bool, su
     # linear in how far inside proximity_m: a gradient toward clearance before the cliff of a collision
     reward += cfg.shaping_proximity * min(1.0, max(0.0, 1.0 - gap_m / cfg.proximity_m))
     return reward + (cfg.reward_collision if collision else cfg.reward_goal if success else 0.0)
-
-
-def reward_bounds(cfg: SimConfig) -> tuple[float, float]:
-    """(lowest, highest) reward one step can give under `cfg`: every `step_reward` lies within.
-
-    Each term's own extremes are reachable, their sum at once not always (the bound is not tight).
-    The goal distance changes by at most the distance driven, v_max * control_period_s (exact
-    arcs, wheel-clipped twists never exceed v_max); 1e-9 of slack covers the rounding of the two
-    distances it is the difference of.
-    """
-    progress = abs(cfg.shaping_progress) * MAX_LINEAR_MPS * cfg.control_period_s * (1.0 + 1e-9)
-    terminal = (0.0, cfg.reward_goal, cfg.reward_collision)  # 0: any step that does not end on contact/goal
-    dense = (cfg.shaping_angular, cfg.shaping_proximity)  # each times a factor in [0, 1]
-    low = cfg.shaping_step - progress + sum(min(0.0, d) for d in dense) + min(terminal)
-    high = cfg.shaping_step + progress + sum(max(0.0, d) for d in dense) + max(terminal)
-    return low, high
 
 
 class NavEnv(gym.Env):

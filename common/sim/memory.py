@@ -2,8 +2,8 @@
 policy's view of them (`sim.memory_bins`), appended to P_t.
 
 A forward camera of 80 degrees loses an obstacle as the robot passes it, and the robot's side
-then clips it: 15 of the 17 collisions of a 100k-step SESA-SAC policy on the `standard` suite
-(docs/RESULTS.md) were at a bearing of 50-90 degrees, out of view. The reactive controller keeps
+then clips it: 14 of the 15 collisions of a 100k-step SESA-SAC policy on the `standard` suite
+touched at 48-86 degrees from the heading, out of view (docs/SIMULATOR.md). The reactive controller keeps
 its last `reactive.memory_steps` scans, moved by dead reckoning from P_t's executed twist (4 scans:
 94% success, 16: 99%). `MemoryRing` gives a learned policy the same memory as numbers it can
 read: per sector of bearing around the robot, the gap from the footprint to the nearest

@@ -13,6 +13,7 @@ from common.networks import Policy, load_policy_params
 from common.spec import Spec
 from common.transport import Keys
 from common import metrics as M
+from common.limits import WEIGHT_ABS_MAX
 from common.wire import MAC_BYTES, RejectLog, WireError, decode, make_schemas, unseal
 
 log = logging.getLogger("sesa.actor")
@@ -78,6 +79,9 @@ class WeightsListener:
             shapes = {k: tuple(v.shape) for k, v in msg["params"].items()}
             if shapes != self.shapes:
                 raise WireError("shape", "weights do not fit this policy")
+            if (big := max((float(np.abs(v).max(initial=0.0)) for v in msg["params"].values()), default=0.0)) \
+                    > WEIGHT_ABS_MAX:  # finite (the decoder checks) but no training run's (common/limits.py)
+                raise WireError("weights", f"a weight of magnitude {big:.3g} > {WEIGHT_ABS_MAX:g}")
         except WireError as e:
             self.rejects(e)
             if self.metrics is not None:

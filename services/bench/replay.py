@@ -37,7 +37,7 @@ def _chunks(rng: np.random.Generator, n_chunks: int, rows: int, size: int) -> li
         st = np.full(rows, STEP_MID, np.uint8)
         st[0] = STEP_FIRST if c == 0 else STEP_MID
         out.append({"step_type": st, "depth_mm": rng.integers(0, 5000, (rows, size, size), dtype=np.uint16),
-                    "pos": rng.standard_normal((rows, 4)).astype(np.float32),
+                    "pos": (rng.uniform(0, 1, (rows, 4)) * [5.0, 3.14, 0.22, 2.84]).astype(np.float32),  # within limits
                     "action": rng.uniform(-1, 1, (rows, 2)).astype(np.float32),
                     "reward": np.zeros(rows, np.float32), "terminated": np.zeros(rows, bool),
                     "truncated": np.zeros(rows, bool)})

@@ -55,9 +55,10 @@ class DepthClient:
         self.send_truth = send_truth
         self.schemas = make_schemas(spec)
         self.size = spec.image_size
+        self.depth_mm_max = int(np.ceil(spec.depth_max_m * 1000.0)) + 1  # the camera's far clip (common/limits.py)
         # ids unique per client (pid and a random base), increasing per request
         self._ids = itertools.count((os.getpid() << 32 | random.getrandbits(24) << 8) & (2**62 - 1))
-        self.counts = {"requests": 0, "retries": 0, "busy": 0, "timeouts": 0}
+        self.counts = {"requests": 0, "retries": 0, "busy": 0, "timeouts": 0, "rejected": 0}
 
     @classmethod
     def from_config(cls, session: zenoh.Session, cfg: Config, built: Built | None = None) -> "DepthClient":
@@ -99,7 +100,14 @@ class DepthClient:
             if reply["id"] != rid or len(reply["depth_mm"]) != len(rgb):
                 raise WireError("fields", f"reply for request {reply['id']} with {len(reply['depth_mm'])} maps, "
                                           f"expected request {rid} with {len(rgb)}")
+            if reply["depth_mm"].max(initial=0) > self.depth_mm_max:  # no camera of this spec sees that far
+                self.counts["rejected"] += 1
+                last = "rejected"
+                continue
             return reply["depth_mm"]
+        if last == "rejected":
+            raise WireError("depth", f"depth replies beyond the camera's {self.depth_mm_max} mm through "
+                                     f"{self.retries + 1} tries")
         if last == "busy":
             raise DepthBusy(f"depth server busy through {self.retries + 1} tries")
         raise TimeoutError(f"no depth reply from {self.key} in {self.retries + 1} tries of {self.timeout_s}s")

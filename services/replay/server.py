@@ -34,6 +34,9 @@ from common import metrics as M
 from common.build import Built, build
 from common.config import Config, ReplayConfig, TransportConfig
 from common.durable import CorruptFileError
+from common.episodes import EpisodeFormatError
+from common.limits import RowLimits, priority_cap
+from common.spec import Spec, episode_rows
 from common.transport import KEY_SEGMENT, Keys, open_session, reliable_publisher
 from common.wire import DEFAULT_MAX_BYTES, STEP_LAST, RejectLog, Schemas, WireError, decode, encode
 from services.replay.rate_limiter import RateLimiter
@@ -48,13 +51,22 @@ class ReplayServer:
     """Transport-free core: `handle_*` take wire bytes and return wire bytes (tests call them directly)."""
 
     def __init__(self, r: ReplayConfig, table: Table, schemas: Schemas, metrics: M.Metrics, seed: int,
-                 max_message_bytes: int = DEFAULT_MAX_BYTES, wal: WriteAheadLog | None = None):
+                 max_message_bytes: int = DEFAULT_MAX_BYTES, wal: WriteAheadLog | None = None,
+                 limits: RowLimits | None = None, window: int | None = None, priority_cap: float = float("inf")):
+        """`limits`: the rows' semantic bounds (common/limits.py; None: none checked); `window`: the most
+        chunks a sender may have unacknowledged (actor.ack_window), so a sequence number beyond a
+        stream's watermark plus it, or a gap the server knows cannot be, is refused (None: not
+        checked); `priority_cap`: the largest priority taken."""
         self.r, self.table, self.schemas, self.metrics, self.wal = r, table, schemas, metrics, wal
+        self.limits, self.window, self.priority_cap = limits, window, priority_cap
         self.max_message_bytes = max_message_bytes
         self.limiter = RateLimiter(r.min_size, r.samples_per_insert, r.error_buffer)
         self.rng = np.random.default_rng(seed + 7)
         self.cond = threading.Condition()
         self.watermarks: dict[str, int] = {}
+        # streams whose watermark is what their sender was acknowledged: stored in this incarnation, or
+        # restored with the write-ahead log after the snapshot (a snapshot alone may be behind its acks)
+        self.exact: set[str] = set()
         self.counts = {"gaps": 0, "duplicates": 0, "out_of_order": 0, "rejected": 0, "inserted_chunks": 0,
                        "sampled_batches": 0, "not_ready": 0}
         self.restored: dict = {}
@@ -84,6 +96,11 @@ class ReplayServer:
             return None
         actor = msg["actor"]
         with self.cond:
+            try:
+                self._check_stream(msg)
+            except WireError as e:
+                self._reject("insert", e)
+                return None
             verdict = self._admit(msg)
             if verdict == "duplicate":  # a resend of something already stored: drop it, ack again
                 self.counts["duplicates"] += 1
@@ -115,6 +132,23 @@ class ReplayServer:
             log.warning("actor %s: sequence gap %d..%d", actor, last + 1, held - 1)
         return "store"
 
+    def _check_stream(self, msg: dict) -> None:
+        """A chunk of a stream whose watermark W is exact: its sender holds nothing from before W + 1
+        and has sent at most `window` chunks past W. Anything else is a stranger speaking for it,
+        refused so that it can neither skip the real chunks (a gap) nor silence them (a watermark
+        far ahead). A stream with no exact watermark yet (new, or restored from a snapshot alone)
+        takes its first chunk as it comes (caller holds the lock)."""
+        actor, seq, held = msg["actor"], msg["seq"], msg["held_from"]
+        if self.window is None or actor not in self.exact:
+            return
+        last = self.watermarks[actor]
+        if held > last + 1:
+            raise WireError("stream", f"actor {actor!r}: held_from {held} claims chunks {last + 1}..{held - 1} "
+                                      f"lost, but the server acknowledged only up to {last}")
+        if seq > last + self.window:
+            raise WireError("stream", f"actor {actor!r}: seq {seq} is beyond the watermark {last} plus the "
+                                      f"senders' window of {self.window}")
+
     def _ack(self, actor: str, resend: int = 0) -> bytes:
         return encode(self.schemas["ack"], {"actor": actor, "seq": self.watermarks.get(actor, -1),
                                             "epoch": self.epoch, "resend": resend})
@@ -124,6 +158,7 @@ class ReplayServer:
         n = self.table.insert((msg["actor"], msg["env"]), msg)
         self.limiter.inserted(n)
         self.watermarks[msg["actor"]] = msg["seq"]
+        self.exact.add(msg["actor"])
         self.counts["inserted_chunks"] += 1
         self.metrics(M.REPLAY_ROWS).inc(n)
         self.cond.notify_all()
@@ -138,6 +173,8 @@ class ReplayServer:
             raise WireError("shape", f"chunk of {n} rows outside [1, {self.r.max_chunk_rows}]")
         if msg["step_type"].max() > STEP_LAST:
             raise WireError("range", "step_type must be FIRST, MID or LAST")
+        if self.limits is not None:
+            self.limits.check(msg)
 
     def _wait_insert_slot(self) -> None:
         """Block (holding nothing but the condition) until the rate limiter admits an insert."""
@@ -181,6 +218,9 @@ class ReplayServer:
             msg = decode(self.schemas["priorities"], raw, self.max_message_bytes)
             if (msg["priority"] < 0).any():
                 raise WireError("range", "priorities must be >= 0")
+            if (msg["priority"] > self.priority_cap).any():
+                raise WireError("priority", f"a priority of {msg['priority'].max():.6g} is above the cap "
+                                            f"{self.priority_cap:.6g} (common/limits.priority_cap)")
         except WireError as e:
             self._reject("priorities", e)
             return 0
@@ -266,6 +306,7 @@ class ReplayServer:
                 replayed += 1
         for problem in report.bad_tails:
             log.warning("write-ahead log: %s (its chunk was never acknowledged; the sender resends it)", problem)
+        self.exact.update(self.watermarks)  # snapshot + log: every acknowledged chunk is back
         self.restored.update({"wal_replayed_chunks": replayed, "wal_bad_records": len(report.bad_tails)})
         log.info("write-ahead log: %d segments, %d chunks replayed", report.segments, replayed)
         return report
@@ -346,7 +387,18 @@ def server_from(cfg: Config, table: Table, built: Built | None = None,
     """The transport-free server of `cfg` over `table`, as it starts: no snapshot restored, no log."""
     built = built or build(cfg)
     return ReplayServer(cfg.replay, table, built.schemas, metrics or built.metrics("replay"), cfg.run.seed,
-                        cfg.transport.max_message_bytes)
+                        cfg.transport.max_message_bytes, limits=RowLimits.of(cfg.sim), window=cfg.actor.ack_window,
+                        priority_cap=priority_cap(cfg.sim, cfg.learner.gamma))
+
+
+def check_expert(episodes: list[dict], limits: RowLimits, spec: Spec, where: str) -> None:
+    """The expert episodes within the rows' semantic limits, as every insert is: data recorded under
+    another reward (or arena, or camera) is refused at start, not sampled into the learner."""
+    for i, ep in enumerate(episodes):
+        try:
+            limits.check(episode_rows(spec.row_signature, ep))
+        except WireError as e:
+            raise EpisodeFormatError(f"{where}: episode {i} is outside this config's limits: {e}") from None
 
 
 def build_server(cfg: Config, built: Built | None = None, metrics: M.Metrics | None = None) -> ReplayServer:
@@ -356,6 +408,7 @@ def build_server(cfg: Config, built: Built | None = None, metrics: M.Metrics | N
     if cfg.replay.expert_dir:
         from common.episodes import read_episodes  # the expert format's reader
         episodes = read_episodes(cfg.replay.expert_dir, built.spec)
+        check_expert(episodes, RowLimits.of(cfg.sim), built.spec, cfg.replay.expert_dir)
     expert_rows = sum(len(ep["action"]) + 1 for ep in episodes)
     server = server_from(cfg, Table(built.spec, cfg.replay, expert_rows=expert_rows), built, metrics)
     if not server.restore(built.paths.snapshots):

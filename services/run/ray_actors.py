@@ -113,6 +113,9 @@ class EvaluatorActor:
     def close(self) -> None:
         self.process.close()
 
+    def pid(self) -> int:
+        return os.getpid()
+
     def __repr__(self) -> str:
         return type(self).__name__
 

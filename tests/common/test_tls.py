@@ -14,7 +14,7 @@ from services.replay.client import ReplayClient, TransitionWriter
 from services.replay.server import ReplayServer, ZenohReplay, server_from
 from services.replay.table import Table
 from tests.services.replay.helpers import SPEC
-from tests.services.replay.test_server import send_chunks
+from tests.services.replay.test_server import chunk, send_chunks
 
 
 def _openssl(*args, cwd):
@@ -144,16 +144,18 @@ def test_the_run_router_applies_the_run_authentication(tmp_path):
         router.close()
 
 
-def test_only_the_weights_publishers_may_publish_weights_through_the_router(tmp_path):
-    (tmp_path / "accepted.txt").write_text("learner:pw-l\nactor:pw-a\nreplay:pw-r\n")
-    for user in ("learner", "actor", "replay"):
-        (tmp_path / f"{user}.pw").write_text(f"pw-{user[0]}\n")
+def _accounts(tmp_path, users):
+    """A router's dictionary of `users` and each one's password file; (endpoint, user -> client config)."""
+    (tmp_path / "accepted.txt").write_text("".join(f"{u}:pw-{u}\n" for u in users))
+    for user in users:
+        (tmp_path / f"{user}.pw").write_text(f"pw-{user}\n")
     ep = f"tcp/127.0.0.1:{free_port()}"
+    return ep, lambda user: TransportConfig(mode="client", connect=[ep], auth_user=user,
+                                            auth_password_file=str(tmp_path / f"{user}.pw"))
 
-    def client(user):
-        return TransportConfig(mode="client", connect=[ep], auth_user=user,
-                               auth_password_file=str(tmp_path / f"{user}.pw"))
 
+def test_only_the_weights_publishers_may_publish_weights_through_the_router(tmp_path):
+    ep, client = _accounts(tmp_path, ("learner", "actor", "replay"))
     router = open_session(TransportConfig(mode="router", listen=[ep], weights_publishers=["learner"],
                                           auth_dictionary_file=str(tmp_path / "accepted.txt")))
     server, replay = _replay_server(client("replay"))
@@ -186,6 +188,47 @@ def test_only_the_weights_publishers_may_publish_weights_through_the_router(tmp_
         router.close()
 
 
+def test_an_actor_publishes_only_its_own_stream_and_the_learner_alone_priorities(tmp_path):
+    ep, client = _accounts(tmp_path, ("learner", "actor-0", "actor-1", "replay"))
+    router = open_session(TransportConfig(mode="router", listen=[ep], weights_publishers=["learner"],
+                                          actor_publishers=["actor-0", "actor-1"],
+                                          auth_dictionary_file=str(tmp_path / "accepted.txt")))
+    server, replay = _replay_server(client("replay"))
+    learner, a0, a1 = (open_session(client(u)) for u in ("learner", "actor-0", "actor-1"))
+    try:
+        time.sleep(0.5)
+        forged = TransitionWriter(a1, Keys("t"), SPEC, "actor-0")  # actor-1's credentials, actor-0's stream
+        forged.send(0, chunk(0, 10, first=True))
+        assert not forged.wait_acked(0, 1.5) and server.stats()["agent_rows_total"] == 0  # dropped at the router
+        forged.close()
+        assert send_chunks(TransitionWriter(a0, Keys("t"), SPEC, "actor-0"), range(2))  # each its own: stored
+        assert send_chunks(TransitionWriter(a1, Keys("t"), SPEC, "actor-1"), range(2))
+        got = []
+        sub = a0.declare_subscriber(Keys("t").weights, lambda sample: got.append(sample.payload.to_bytes()))
+        time.sleep(0.3)
+        a1.put(Keys("t").weights, b"v999")  # an actor's own subject does not let it push a policy either
+        learner.put(Keys("t").weights, b"v1")
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        sub.undeclare()
+        assert got == [b"v1"]
+        keys = ReplayClient(a1, Keys("t"), SPEC, timeout_s=5).sample(4)["key"]
+        ReplayClient(a1, Keys("t"), SPEC).update_priorities(keys, np.full(4, 9.0))  # dropped: not the learner
+        ReplayClient(learner, Keys("t"), SPEC).update_priorities(keys, np.full(4, 7.0))
+        deadline = time.monotonic() + 5
+        while server.table.max_priority != 7.0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        assert server.table.max_priority == 7.0 and server.stats()["agent_rows_total"] == 40
+    finally:
+        for s in (a1, a0, learner):
+            s.close()
+        replay.close()
+        router.close()
+
+
 def test_weights_publishers_settings_are_checked(tmp_path):
     with pytest.raises(ConfigError, match="auth_dictionary_file"):
         load_config(None, ["transport.weights_publishers=[learner]"])
@@ -193,6 +236,15 @@ def test_weights_publishers_settings_are_checked(tmp_path):
     with pytest.raises(ConfigError, match="non-empty"):
         load_config(None, ["transport.weights_publishers=['']",
                            f"transport.auth_dictionary_file={tmp_path / 'accepted.txt'}"])
+    with pytest.raises(ConfigError, match="auth_dictionary_file"):
+        load_config(None, ["transport.actor_publishers=[actor-0]"])
+    with pytest.raises(ConfigError, match="stream name"):
+        load_config(None, ["transport.actor_publishers=['actor 0']",
+                           f"transport.auth_dictionary_file={tmp_path / 'accepted.txt'}"])
+    with pytest.raises(ConfigError, match="actor_publishers: 'actor-9' not in"):
+        open_session(TransportConfig(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"],
+                                     actor_publishers=["actor-9"],
+                                     auth_dictionary_file=str(tmp_path / "accepted.txt")))
     with pytest.raises(ConfigError, match="'lerner' not in"):  # a typo would silence the learner
         open_session(TransportConfig(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"],
                                      weights_publishers=["lerner"],

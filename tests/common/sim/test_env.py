@@ -7,7 +7,8 @@ from gymnasium.utils.env_checker import check_env
 
 import common.sim  # noqa: F401  (registers SesaNav-v0)
 from common.config import SimConfig
-from common.sim.env import NavEnv, reward_bounds, step_reward
+from common.limits import reward_bounds
+from common.sim.env import NavEnv, step_reward
 from common.sim.layout import BLACK, BOX, MATTE, MIRROR, Layout, Obstacle
 from common.sim.robot import CAMERA_X_M, LIDAR_XYZ_M
 from common.sim.wrappers import DepthSource, OracleDepth, make_env

@@ -109,3 +109,26 @@ def test_with_a_weights_key_only_the_learners_signed_weights_are_taken(zenoh_rou
         weights_key(cfg.transport)
     with pytest.raises(ConfigError, match="cannot read"):
         weights_key(dataclasses.replace(cfg.transport, weights_key_file=str(tmp_path / "missing")))
+
+
+def test_weights_beyond_any_training_run_are_refused_and_counted(zenoh_router):
+    from common import metrics as M
+    from common.limits import WEIGHT_ABS_MAX
+
+    spec, lcfg, policy, session, listener, pub = _setup(zenoh_router)
+    listener.metrics = M.Metrics("actor", "actor-0", run="w")
+    schema = make_schemas(spec)["weights"]
+    params = policy_params(make_policy(spec, lcfg))
+    huge = {k: v.copy() for k, v in params.items()}
+    name = next(iter(huge))
+    huge[name].flat[0] = 10 * WEIGHT_ABS_MAX  # finite, well formed, and nothing a learner sends
+    try:
+        pub.put(encode(schema, {"version": 7, "variant": lcfg.variant, "params": huge}))
+        pub.put(encode(schema, {"version": 6, "variant": lcfg.variant, "params": params}))
+        _until(lambda: listener.rejects.total == 1 and listener.latest_version == 6)
+        assert listener.metrics.registry.get_sample_value(
+            "sesa_wire_rejects_total", {"run": "w", "service": "actor", "instance": "actor-0",
+                                        "endpoint": "weights", "reason": "weights"}) == 1.0
+    finally:
+        listener.close()
+        session.close()

@@ -87,7 +87,7 @@ def in_parallel(fns):
 
 def keeps_answering(sessions, cfg, frames):
     c = client(sessions[0], cfg)
-    truth = truth_for(7, 2)
+    truth = truth_for(3, 2)  # 3.1-4 m: within the camera's 5 m (the client refuses depth beyond)
     got = c.predict_mm(frames.rgb[:2], truth)
     if cfg.depth.model == "oracle":
         np.testing.assert_array_equal(got, quantize_depth(truth))
@@ -326,3 +326,17 @@ def test_a_user_onnx_model_serves_what_the_shipped_model_would(zenoh_router, fra
     for k in range(2):
         want = quantize_depth(shipped(parts[k])).astype(np.int32)
         assert np.abs(got[k].astype(np.int32) - want).max() <= 1, f"client {k}"  # within the 1 mm quantum
+
+
+@pytest.mark.parametrize("served", [{}], indirect=True)
+def test_a_reply_beyond_the_camera_s_range_is_retried_then_refused(served, frames):
+    """Well-formed depth no camera of this spec reports (the oracle server echoes the truth it is
+    given: 60 m, past the 5 m far clip) is not handed to the policy (common/limits.py)."""
+    from common.wire import WireError
+
+    _, sessions, cfg = served
+    c = client(sessions[0], cfg, retries=1)
+    with pytest.raises(WireError, match="depth: depth replies beyond the camera's 5001 mm"):
+        c.predict_mm(frames.rgb[:1], np.full((1, N, N), 60.0, np.float32))
+    assert c.counts["rejected"] == 2
+    keeps_answering(sessions, cfg, frames)

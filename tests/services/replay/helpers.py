@@ -23,7 +23,7 @@ def expert_episode(length, base):
 def rows(values, step_types, terminated=None):
     n = len(values)
     term = np.zeros(n, bool) if terminated is None else np.asarray(terminated, bool)
-    return {"depth_mm": frames(values), "pos": np.asarray(values, np.float32)[:, None].repeat(4, 1),
+    return {"depth_mm": frames(values), "pos": np.zeros((n, 4), np.float32),  # the frames say which row
             "action": np.zeros((n, 2), np.float32), "reward": np.asarray(values, np.float32),
             "terminated": term, "truncated": np.zeros(n, bool), "step_type": np.asarray(step_types, np.uint8)}
 

@@ -24,7 +24,9 @@ ROOT = Path(__file__).resolve().parents[3]
 
 def config(router, **replay):
     over = [f"replay.{k}={v}" for k, v in replay.items()]
-    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "learner.batch_size=16"] + over)
+    # the helpers' rows carry their value as reward: a reward range wide enough for them (common/limits.py)
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "learner.batch_size=16",
+                             "sim.reward_goal=100000"] + over)
     cfg.transport = router
     return cfg
 
@@ -76,38 +78,44 @@ def test_gaps_duplicates_and_garbage_are_counted_and_serving_goes_on(replay):
     server, session = replay
     w = TransitionWriter(session, Keys("t"), SPEC, "a0")
     w.send(0, chunk(0, 3, first=True))      # seq 0
-    assert w.wait_acked(0, 5.0)
-    w.next_seq = 2                           # seq 1 is gone for good: seq 2 says it holds nothing older
-    w.send(0, chunk(3, 3))
-    assert w.wait_acked(2, 5.0)
-    w.next_seq = 2
-    w.send(0, chunk(3, 3))                   # seq 2 again: duplicate
+    w.send(0, chunk(3, 3))                   # seq 1
+    assert w.wait_acked(1, 5.0)
+    w.next_seq = 1
+    w.send(0, chunk(3, 3))                   # seq 1 again: duplicate
     pub = session.declare_publisher(Keys("t").transitions("evil"))
     for raw in (b"", b"\x00\xff" * 50, os.urandom(300)):
         pub.put(raw)
-    w.send(0, chunk(6, 3))                   # seq 3 still stored after the garbage
-    assert w.wait_acked(3, 5.0)
+    w.send(0, chunk(6, 3))                   # seq 2 still stored after the garbage
+    assert w.wait_acked(2, 5.0)
     st = ReplayClient(session, Keys("t"), SPEC).stats()
-    assert (st["gaps"], st["duplicates"], st["out_of_order"], st["agent_rows_total"]) == (1, 1, 0, 9)
+    assert (st["gaps"], st["duplicates"], st["out_of_order"], st["agent_rows_total"]) == (0, 1, 0, 9)
     assert st["rejected"] >= 2  # the empty payload may not count as a message at all
 
 
-def test_chunks_are_stored_in_sequence_and_a_missing_one_is_asked_for():
-    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''"])
+def test_chunks_are_stored_in_sequence_and_a_missing_one_is_asked_for(tmp_path):
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.wal=false"])
     server = server_from(cfg, Table(SPEC, cfg.replay))
 
-    def insert(seq, held):
-        raw = encode(server.schemas["transitions"], {"actor": "a0", "seq": seq, "held_from": held, "env": 0,
-                                                     **chunk(10 * seq, 10, first=seq == 0)})
-        return decode(server.schemas["ack"], server.handle_insert(raw)[1])
+    def insert(seq, held, into=server):
+        raw = encode(into.schemas["transitions"], {"actor": "a0", "seq": seq, "held_from": held, "env": 0,
+                                                   **chunk(10 * seq, 10, first=seq == 0)})
+        done = into.handle_insert(raw)
+        return None if done is None else decode(into.schemas["ack"], done[1])
 
     assert insert(0, 0)["seq"] == 0
     ack = insert(2, 1)                       # seq 1 was lost on the way; its sender still holds it
     assert (ack["seq"], ack["resend"]) == (0, 1) and server.table.agent_total == 10
     assert insert(1, 1)["resend"] == 0 and insert(2, 1)["seq"] == 2
     assert (server.counts["out_of_order"], server.counts["gaps"], server.table.agent_total) == (1, 0, 30)
-    assert insert(9, 5)["seq"] == 2          # 3, 4 are gone for good, 5 .. 8 are still held: wait
-    assert insert(5, 5)["seq"] == 5 and server.counts["gaps"] == 2
+    # the server acknowledged up to 2: a sender claiming 3 and 4 are lost is not a2's (common/limits.py)
+    assert insert(9, 5) is None and server.counts["rejected"] == 1
+    # a server restarted from a snapshot alone may be behind what a0 was acknowledged: a gap is believed
+    server.snapshot(tmp_path)
+    restarted = server_from(cfg, Table(SPEC, cfg.replay))
+    assert restarted.restore(tmp_path)
+    assert insert(9, 5, restarted)["seq"] == 2  # 3, 4 are gone for good, 5 .. 8 are still held: wait
+    assert insert(5, 5, restarted)["seq"] == 5 and restarted.counts["gaps"] == 2
+    server = restarted
     ask = encode(server.schemas["watermark_request"], {"actor": "a0"})
     assert decode(server.schemas["ack"], server.handle_watermark(ask, pipeline_empty=True))["resend"] == 1
     assert decode(server.schemas["ack"], server.handle_watermark(ask, pipeline_empty=False))["resend"] == 0  # busy

@@ -44,6 +44,7 @@ def test_a_new_log_never_appends_after_an_old_tail_and_rotation_drops_covered_se
 
 def _cfg(tmp_path):
     return load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1",
+                              "sim.reward_goal=100000",  # the helpers' rows carry their value as reward
                               f"replay.snapshot_dir={tmp_path}"])
 
 

@@ -1,0 +1,91 @@
+"""The router as a fault: a standalone `sesa router` (as a deployment runs it, its own process)
+is killed mid-run and started again on its address; the replay server, an actor's writer and a
+learner's sampling reconnect by themselves, and every chunk the actor published is stored once."""
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common import metrics as M
+from common.config import TransportConfig, load_config
+from common.transport import Keys, free_port, open_session
+from services.actor.adder import AckWindow
+from services.replay.client import ReplayClient, ReplayNotReady, TransitionWriter
+from services.replay.server import ZenohReplay, server_from
+from services.replay.table import Table
+from tests.services.replay.helpers import SPEC
+from tests.services.replay.test_server import chunk
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _router(listen: str) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--preset", "tiny",
+                             f"train.router_listen={listen}"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    assert json.loads(proc.stdout.readline()) == {"router": listen}  # listening
+    return proc
+
+
+def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost():
+    listen = f"tcp/127.0.0.1:{free_port()}"
+    router = _router(listen)
+    cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1",
+                             "sim.reward_goal=100000", "actor.ack_timeout_s=1"])  # rows carry their value as reward
+    cfg.transport = TransportConfig(mode="client", connect=[listen])
+    server = server_from(cfg, Table(SPEC, cfg.replay))
+    replay = ZenohReplay(server, Keys("t"), cfg.transport)
+    actor, learner = open_session(cfg.transport), open_session(cfg.transport)
+    writer = TransitionWriter(actor, Keys("t"), SPEC, "actor-0")
+    window = AckWindow(writer, cfg.actor, "actor-0", M.Metrics("actor", "actor-0", run="t"))
+    chunks, sampled, stop = 60, [], threading.Event()
+
+    def act():
+        for c in range(chunks):
+            window.send(0, chunk(10 * c, 10, first=c == 0))
+            time.sleep(0.05)
+
+    def learn():
+        client = ReplayClient(learner, Keys("t"), SPEC, timeout_s=1.0)
+        while not stop.is_set():
+            try:
+                sampled.append((time.monotonic(), client.sample(4)["frames"].shape[0]))
+            except (ReplayNotReady, TimeoutError):
+                time.sleep(0.1)
+
+    threads = [threading.Thread(target=act), threading.Thread(target=learn, daemon=True)]
+    try:
+        time.sleep(0.5)
+        for t in threads:
+            t.start()
+        time.sleep(1.0)
+        router.send_signal(signal.SIGKILL)  # mid-run: chunks in flight, a sample query outstanding
+        router.wait(10)
+        killed_at, acked_at_kill = time.monotonic(), writer.acked
+        assert 0 <= acked_at_kill < chunks - 1  # some stored before the kill, the rest to come after
+        time.sleep(2.0)
+        router = _router(listen)
+        threads[0].join(120)
+        assert not threads[0].is_alive()
+        assert window.wait_stored(chunks - 1, 60.0)
+        deadline = time.monotonic() + 30
+        while not any(t > killed_at + 2.0 for t, _ in sampled) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        st = server.stats()
+        assert st["agent_rows_total"] == 10 * chunks and st["gaps"] == 0 and st["duplicates"] >= 0
+        assert server.watermarks["actor-0"] == chunks - 1
+        assert any(t > killed_at + 2.0 for t, _ in sampled)  # the learner samples again after the restart
+    finally:
+        stop.set()
+        if threads[1].is_alive():
+            threads[1].join(10)  # its sample query ends within its timeout, before the session closes
+        for s in (actor, learner):
+            s.close()
+        replay.close()
+        router.send_signal(signal.SIGTERM)
+        router.wait(10)
