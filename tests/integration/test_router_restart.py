@@ -1,6 +1,7 @@
 """The router as a fault: a standalone `sesa router` (as a deployment runs it, its own process)
-is killed mid-run and started again on its address; the replay server, an actor's writer and a
-learner's sampling reconnect by themselves, and every chunk the actor published is stored once."""
+is killed mid-run and started again on its address; the replay server, the depth server, an
+actor's writer, a learner's sampling and its weights broadcast reconnect by themselves, and every
+chunk the actor published is stored once."""
 
 import json
 import signal
@@ -16,6 +17,8 @@ from common import metrics as M
 from common.config import TransportConfig, load_config
 from common.transport import Keys, free_port, open_session
 from services.actor.adder import AckWindow
+from services.depth.client import DepthClient
+from services.depth.server import ZenohDepth, build_server
 from services.replay.client import ReplayClient, ReplayNotReady, TransitionWriter
 from services.replay.server import ZenohReplay, server_from
 from services.replay.table import Table
@@ -40,6 +43,8 @@ def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost():
     cfg.transport = TransportConfig(mode="client", connect=[listen])
     server = server_from(cfg, Table(SPEC, cfg.replay))
     replay = ZenohReplay(server, Keys("t"), cfg.transport)
+    depth_server = build_server(load_config(None, ["sim.image_size=16", "run.name=t", "depth.model=oracle"])).start()
+    depth = ZenohDepth(depth_server, Keys("t"), cfg.transport)
     actor, learner = open_session(cfg.transport), open_session(cfg.transport)
     writer = TransitionWriter(actor, Keys("t"), SPEC, "actor-0")
     window = AckWindow(writer, cfg.actor, "actor-0", M.Metrics("actor", "actor-0", run="t"))
@@ -73,13 +78,24 @@ def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost():
         threads[0].join(120)
         assert not threads[0].is_alive()
         assert window.wait_stored(chunks - 1, 60.0)
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60  # each session reconnects on its own schedule: within a minute
         while not any(t > killed_at + 2.0 for t, _ in sampled) and time.monotonic() < deadline:
             time.sleep(0.1)
         st = server.stats()
         assert st["agent_rows_total"] == 10 * chunks and st["gaps"] == 0 and st["duplicates"] >= 0
         assert server.watermarks["actor-0"] == chunks - 1
         assert any(t > killed_at + 2.0 for t, _ in sampled)  # the learner samples again after the restart
+        truth = np.full((2, 16, 16), 1.5, np.float32)  # the actor's depth requests are answered again
+        client = DepthClient(actor, Keys("t"), SPEC, timeout_s=5.0, retries=11, send_truth=True)  # up to 60 s
+        np.testing.assert_array_equal(client.predict_mm(np.zeros((2, 16, 16, 3), np.uint8), truth), 1500)
+        heard = []  # and the learner's weights reach the actor's session
+        sub = actor.declare_subscriber(Keys("t").weights, lambda sample: heard.append(sample.payload.to_bytes()))
+        deadline = time.monotonic() + 60
+        while not heard and time.monotonic() < deadline:
+            learner.put(Keys("t").weights, b"v1")
+            time.sleep(0.2)
+        sub.undeclare()
+        assert heard and heard[0] == b"v1"
     finally:
         stop.set()
         if threads[1].is_alive():
@@ -87,5 +103,7 @@ def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost():
         for s in (actor, learner):
             s.close()
         replay.close()
+        depth.close()
+        depth_server.close()
         router.send_signal(signal.SIGTERM)
         router.wait(10)
