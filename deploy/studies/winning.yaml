@@ -8,8 +8,9 @@
 # the camera instead of the planner on the map (expert.driver=reactive), and the renderer's true depth in place
 # of the depth model's (sim.depth_source=oracle: is it perception or control?); then, since the collisions left are
 # side strikes on obstacles the camera has just passed, the reactive controller's memory given to the policy: 24
-# sectors of the last 16 scans appended to P_t (sim.memory_bins, docs/SIMULATOR.md) on 4 depth maps; seed 1 for the
-# variants that earn it (docs/RESULTS.md says which ran).
+# sectors of the last 16 scans appended to P_t (sim.memory_bins, docs/SIMULATOR.md) on 4 depth maps, and of the last
+# 30 (the controller's own memory: the collisions left are still side strikes); seed 1 for the variants that earn it
+# (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
 preset: default
@@ -27,3 +28,4 @@ variants:
   fs8_prox03_bc4_rdemo: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.frame_stack=8, expert.driver=reactive]
   fs8_prox03_bc4_oracle: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.frame_stack=8, sim.depth_source=oracle]
   mem24_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24]
+  mem24s30_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_steps=30]

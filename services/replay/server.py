@@ -38,7 +38,7 @@ from common.episodes import EpisodeFormatError
 from common.limits import RowLimits, priority_cap
 from common.spec import Spec, episode_rows
 from common.transport import KEY_SEGMENT, Keys, open_session, reliable_publisher
-from common.wire import DEFAULT_MAX_BYTES, STEP_LAST, RejectLog, Schemas, WireError, decode, encode
+from common.wire import DEFAULT_MAX_BYTES, STEP_FIRST, STEP_LAST, RejectLog, Schemas, WireError, decode, encode
 from services.replay.rate_limiter import RateLimiter
 from services.replay.snapshot import latest_good_snapshot, save_snapshot
 from services.replay.table import Table
@@ -148,6 +148,12 @@ class ReplayServer:
         if seq > last + self.window:
             raise WireError("stream", f"actor {actor!r}: seq {seq} is beyond the watermark {last} plus the "
                                       f"senders' window of {self.window}")
+        prev = self.table.streams.get((actor, msg["env"]), -1)
+        if seq == last + 1 and prev >= 0 and self.table.live(np.array([prev]))[0] and \
+                self.table.step_type[self.table.slot(np.array([prev]))[0]] == STEP_LAST and \
+                msg["step_type"][0] != STEP_FIRST:  # (a FIRST after an unfinished episode: a restarted actor)
+            raise WireError("order", f"actor {actor!r} env {msg['env']}: its episode ended, and this chunk "
+                                     f"goes on with step_type {int(msg['step_type'][0])}, not FIRST")
 
     def _ack(self, actor: str, resend: int = 0) -> bytes:
         return encode(self.schemas["ack"], {"actor": actor, "seq": self.watermarks.get(actor, -1),

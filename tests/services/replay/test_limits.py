@@ -33,6 +33,10 @@ def _rejects(server, endpoint: str) -> dict[str, float]:
     return out
 
 
+def len_rows(rows: dict) -> int:
+    return len(rows["step_type"])
+
+
 def _hostile(chunk: dict, what: str) -> dict:
     c = {k: v.copy() for k, v in chunk.items()}
     if what == "reward":
@@ -72,6 +76,13 @@ def test_hostile_rows_are_refused_by_reason_and_the_real_stream_stores_every_row
         assert forge(_hostile(real, what)) is None, what
     last = server.watermarks["actor-0"]
     assert forge(real, seq=10**12) is None                        # a watermark far ahead would silence actor-0
+    for _ in range(200):  # to an episode's end: the stream's last stored row a LAST
+        if sent[-1]["step_type"][-1] == STEP_LAST and server.table.agent_total == sum(map(len_rows, sent)):
+            break
+        worker.step()
+    assert sent[-1]["step_type"][-1] == STEP_LAST
+    stored, last = server.table.agent_total, server.watermarks["actor-0"]
+    assert forge(real) is None                                    # MID rows right after the LAST row
     assert forge(real, seq=last + 3) is None                      # a gap would skip its next two chunks
     assert server.table.agent_total == stored
     keys = LocalReplayClient(server).sample(8)["key"]
@@ -79,7 +90,7 @@ def test_hostile_rows_are_refused_by_reason_and_the_real_stream_stores_every_row
         "key": keys, "priority": np.full(len(keys), 1e300)})) == 0
     assert server.table.max_priority < priority_cap(cfg.sim, cfg.learner.gamma)
 
-    want = {"reward": 1, "action": 1, "pos": 1, "depth": 1, "order": 2, "stream": 2}
+    want = {"reward": 1, "action": 1, "pos": 1, "depth": 1, "order": 3, "stream": 2}
     got = _rejects(server, "insert")
     assert {r: got.get(r, 0) for r in want} == want and set(want) <= set(SEMANTIC_REASONS)
     assert _rejects(server, "priorities") == {"priority": 1.0}
@@ -88,7 +99,7 @@ def test_hostile_rows_are_refused_by_reason_and_the_real_stream_stores_every_row
         worker.step()
     worker.close()
     assert writer.acked == writer.next_seq - 1
-    assert server.table.agent_total == sum(len(r["step_type"]) for r in sent) and server.counts["gaps"] == 0
+    assert server.table.agent_total == sum(map(len_rows, sent)) and server.counts["gaps"] == 0
 
     limits = RowLimits.of(cfg.sim)
     for _ in range(20):  # and nothing outside the limits reaches a batch
