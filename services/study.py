@@ -25,6 +25,7 @@ This module sits above the launcher: nothing below imports it.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shlex
 import shutil
@@ -149,11 +150,24 @@ class Planned:
         return self.dir.name
 
 
+def expert_data_dir(study: Study, variant: str, seed: int) -> str:
+    """Where run (variant, seed) finds its expert episodes: one data set per seed (run.seed draws them)
+    and per what they are made of (the simulator, its rewards and P_t, the expert, the reactive scan),
+    named by a digest of those settings, so runs that would record the same episodes share them and
+    no two that would not ever meet in one directory (collect-expert refuses another config's data)."""
+    cfg = load_config(study.preset, [*study.overrides, *study.variants[variant]])
+    made_of = {"sim": to_dict(cfg.sim), "expert": to_dict(cfg.expert), "reactive": to_dict(cfg.reactive),
+               "depth_model": [cfg.depth.model, cfg.depth.model_path]}
+    made_of["sim"].pop("depth_source")  # the stored depth is ground truth whichever source the policy sees
+    made_of["sim"].pop("frame_stack")   # stacks are assembled at sample time from the stored frames
+    made_of["expert"].pop("out")
+    digest = hashlib.sha256(json.dumps(made_of, sort_keys=True).encode()).hexdigest()[:8]
+    return f"data/expert-{Path(study.preset).stem}-s{seed}-{digest}"
+
+
 def run_overrides(study: Study, variant: str, seed: int, runs_root: Path = RUNS_ROOT) -> tuple[str, ...]:
     """Everything `sesa train` is told for run (variant, seed); the variant's own overrides last."""
-    expert = f"data/expert-{Path(study.preset).stem}-s{seed}"  # expert episodes depend on the seed (run.seed)
-    if any(o.split("=", 1)[0].startswith(("sim.", "expert.")) for o in (*study.overrides, *study.variants[variant])):
-        expert += f"-{variant}"  # and on the simulator (its rewards) and the expert: a data set of its own
+    expert = expert_data_dir(study, variant, seed)
     return (f"run.dir={runs_root / study.name}", f"run.name={study.run_name(variant, seed)}", f"run.seed={seed}",
             f"replay.expert_dir={expert}", f"train.total_env_steps={study.env_steps}", "train.max_minutes=0",
             *study.overrides, *study.variants[variant])
@@ -213,8 +227,8 @@ def plan(study: Study, runs_root: Path = RUNS_ROOT, only: list[str] | None = Non
     for seed in study.seeds:
         for variant in study.variants:
             where = f"{study.source}: variant {variant}, seed {seed}"
-            overrides = run_overrides(study, variant, seed, runs_root)
             try:
+                overrides = run_overrides(study, variant, seed, runs_root)
                 cfg = load_config(study.preset, list(overrides))
             except ConfigError as e:
                 raise ConfigError(f"{where}: {e}") from None

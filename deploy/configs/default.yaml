@@ -1,12 +1,21 @@
-# Default preset: CPU-sized, learns on one 2-core machine (`sesa train` with no flags).
+# Default preset: CPU-sized, learns on one 2-core machine (`sesa train` with no flags). Tuned for a policy that
+# drives as well as the reactive controller (issue 16; docs/RESULTS.md "Toward a policy that beats the
+# controller", the winning study's mem24_prox03_bc4: 97% and 98% on the standard suite at 100k env steps, two
+# seeds): the paper's state plus the scan memory, dense reward shaping and behaviour cloning of the expert items.
+# The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
 sim:
   image_size: 32
   depth_source: model        # the paper's setting: the policy sees the depth model's maps (oracle = ablation)
+  memory_bins: 24            # the last 16 scans, moved by odometry, as 24 sectors appended to P_t (side strikes)
+  shaping_progress: 10       # per metre toward the goal, and
+  shaping_step: -0.05        # per step: a timeout is no longer free
+  shaping_proximity: -0.3    # up to 0.3 a step within 0.2 m of a surface: a slope before the collision's cliff
 expert:
   out: data/expert-default
 learner:                     # CPU-sized networks (paper sizes: `--preset paper`)
+  bc_weight: 4               # clone the replay's expert items, Q-filtered (docs/LEARNER.md)
   conv_channels: 16
   hidden_1: 256
   hidden_2: 256

@@ -20,7 +20,7 @@ from rliable import metrics
 from common.config import ConfigError, dump_yaml, load_config
 from services.cli import main
 from services.run.launcher import resolve_paths
-from services.study import (DOCS_ROOT, RUNS_ROOT, STUDY_JSON, collect, command, load_study, plan, report,
+from services.study import (DOCS_ROOT, RUNS_ROOT, STUDY_JSON, collect, command, expert_data_dir, load_study, plan, report,
                             run_overrides)
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,6 +35,10 @@ def _study_file(tmp_path: Path, **fields) -> Path:
     return path
 
 
+def _expert(run) -> str:
+    return next(o for o in run.overrides if o.startswith("replay.expert_dir=")).split("=", 1)[1]
+
+
 def test_the_paper_comparison_study_file_plans_fifteen_runs_of_100k_env_steps(tmp_path, monkeypatch):
     study = load_study(REPO / "deploy" / "studies" / "paper-comparison.yaml")
     monkeypatch.chdir(tmp_path)  # an empty runs tree: every run new
@@ -44,7 +48,9 @@ def test_the_paper_comparison_study_file_plans_fifteen_runs_of_100k_env_steps(tm
     cfg = load_config("default", list(runs[-1].overrides))
     assert (cfg.run.name, cfg.run.seed, cfg.learner.variant) == ("sac-s4", 4, "sac")
     assert (cfg.train.total_env_steps, cfg.train.max_minutes) == (100_000, 0.0)
-    assert (cfg.run.dir, cfg.replay.expert_dir) == ("runs/studies/paper-comparison", "data/expert-default-s4")
+    assert cfg.run.dir == "runs/studies/paper-comparison" and cfg.replay.expert_dir.startswith("data/expert-default-s4-")
+    # the three variants change only the networks: one expert data set per seed, shared by all three
+    assert len({r.overrides for r in runs}) == 15 and len({_expert(r) for r in runs}) == 5
     assert cfg.replay.samples_per_insert > 0  # a fixed update-to-data ratio
 
 
@@ -54,11 +60,15 @@ def test_the_shipped_studies_plan_and_give_a_changed_simulator_its_own_expert_da
     monkeypatch.chdir(tmp_path)
     runs = plan(study)
     assert len(runs) == 3 * len(study.variants) and {r.action for r in runs} == {"start"}
+    dirs = {}
     for r in runs:
         cfg = load_config("default", list(r.overrides))
         touches_sim = any(o.startswith(("sim.", "expert.")) for o in study.variants[r.variant])
-        # expert episodes carry the simulator's rewards: a variant that changes it may not share them
-        assert cfg.replay.expert_dir == f"data/expert-default-s{r.seed}" + (f"-{r.variant}" if touches_sim else "")
+        dirs.setdefault((r.seed, touches_sim and r.variant), set()).add(cfg.replay.expert_dir)
+        assert cfg.replay.expert_dir.startswith(f"data/expert-default-s{r.seed}-")
+    # expert episodes carry the simulator's rewards: a variant that changes it has a data set of its own,
+    # the others of a seed share one
+    assert all(len(d) == 1 for d in dirs.values()) and len(set().union(*dirs.values())) == len(dirs)
 
 
 @pytest.mark.parametrize("fields, message", [
@@ -136,7 +146,8 @@ def test_the_plan_starts_new_runs_resumes_partial_ones_and_skips_finished_ones(t
     new = command(study, runs["sac-s1"])
     assert new[:6] == [sys.executable, "-m", "services.cli", "train", "--preset", "tiny"]
     assert new[6:] == ["run.dir=runs/studies/mini", "run.name=sac-s1", "run.seed=1",
-                       "replay.expert_dir=data/expert-tiny-s1", "train.total_env_steps=900", "train.max_minutes=0",
+                       f"replay.expert_dir={expert_data_dir(study, 'sac', 1)}", "train.total_env_steps=900",
+                       "train.max_minutes=0",
                        SPI, "learner.variant=sac"]
     assert command(study, runs["sac-s0"])[4:] == ["--resume", "runs/studies/mini/sac-s0", "train.total_env_steps=900",
                                                   "train.max_minutes=0"]
