@@ -13,7 +13,7 @@ sim:
   shaping_step: -0.05        # per step: a timeout is no longer free
   shaping_proximity: -0.3    # up to 0.3 a step within 0.2 m of a surface: a slope before the collision's cliff
 expert:
-  out: data/expert-default
+  out: data/expert-default-mem   # P_t carries the scan memory: not the data sets of the earlier default
 learner:                     # CPU-sized networks (paper sizes: `--preset paper`)
   bc_weight: 4               # clone the replay's expert items, Q-filtered (docs/LEARNER.md)
   conv_channels: 16
@@ -23,7 +23,7 @@ learner:                     # CPU-sized networks (paper sizes: `--preset paper`
   publish_every: 50
   checkpoint_every: 500
 replay:
-  expert_dir: data/expert-default
+  expert_dir: data/expert-default-mem
   min_size: 500
   samples_per_insert: 32     # ~0.5 updates per env step at batch 64: the learner sets the pace
   error_buffer: 2000

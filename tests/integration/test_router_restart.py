@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from common import metrics as M
 from common.config import TransportConfig, load_config
@@ -28,16 +29,33 @@ from tests.services.replay.test_server import chunk
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _router(listen: str) -> subprocess.Popen:
+def _router(listen: str, started: list) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--preset", "tiny",
                              f"train.router_listen={listen}"], cwd=ROOT, stdout=subprocess.PIPE, text=True)
-    assert json.loads(proc.stdout.readline()) == {"router": listen}  # listening
+    started.append(proc)  # stopped at the end whatever happens here
+    line = proc.stdout.readline()
+    assert json.loads(line or "null") == {"router": listen}, (line, proc.poll())  # listening
     return proc
 
 
-def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost():
+@pytest.fixture
+def routers():
+    """Every router process a test starts, stopped after it whatever happened."""
+    started: list[subprocess.Popen] = []
+    yield started
+    for proc in started:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost(routers):
     listen = f"tcp/127.0.0.1:{free_port()}"
-    router = _router(listen)
+    router = _router(listen, routers)
     cfg = load_config(None, ["sim.image_size=16", "run.name=t", "replay.expert_dir=''", "replay.min_size=1",
                              "sim.reward_goal=100000", "actor.ack_timeout_s=1"])  # rows carry their value as reward
     cfg.transport = TransportConfig(mode="client", connect=[listen])
@@ -74,7 +92,7 @@ def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost():
         killed_at, acked_at_kill = time.monotonic(), writer.acked
         assert 0 <= acked_at_kill < chunks - 1  # some stored before the kill, the rest to come after
         time.sleep(2.0)
-        router = _router(listen)
+        router = _router(listen, routers)
         threads[0].join(120)
         assert not threads[0].is_alive()
         assert window.wait_stored(chunks - 1, 60.0)
@@ -82,7 +100,7 @@ def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost():
         while not any(t > killed_at + 2.0 for t, _ in sampled) and time.monotonic() < deadline:
             time.sleep(0.1)
         st = server.stats()
-        assert st["agent_rows_total"] == 10 * chunks and st["gaps"] == 0 and st["duplicates"] >= 0
+        assert st["agent_rows_total"] == 10 * chunks and st["gaps"] == 0  # each row stored once
         assert server.watermarks["actor-0"] == chunks - 1
         assert any(t > killed_at + 2.0 for t, _ in sampled)  # the learner samples again after the restart
         truth = np.full((2, 16, 16), 1.5, np.float32)  # the actor's depth requests are answered again
@@ -105,5 +123,3 @@ def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost():
         replay.close()
         depth.close()
         depth_server.close()
-        router.send_signal(signal.SIGTERM)
-        router.wait(10)
