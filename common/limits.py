@@ -53,6 +53,11 @@ def reward_bounds(cfg: SimConfig) -> tuple[float, float]:
     return low, high
 
 
+def depth_mm_max(depth_max_m: float) -> int:
+    """The largest depth a camera of this far clip reports, in the wire's millimetres (+1: rounding)."""
+    return int(np.ceil(depth_max_m * 1000.0)) + 1
+
+
 def priority_cap(sim: SimConfig, gamma: float) -> float:
     """The largest replay priority (|TD|) taken: 10x 2 max|r| / (1 - gamma), the TD error of two
     value estimates at the opposite ends of what the rewards allow (10x: early critics overshoot)."""
@@ -83,7 +88,7 @@ class RowLimits:
         high = [diagonal, np.pi, MAX_LINEAR_MPS, MAX_ANGULAR_RPS] + [sim.memory_range_m] * sim.memory_bins
         lo, hi = reward_bounds(sim)
         return cls((lo - SLACK, hi + SLACK), np.array(low) - SLACK, np.array(high) + SLACK,
-                   int(np.ceil(sim.depth_max_m * 1000.0)) + 1)
+                   depth_mm_max(sim.depth_max_m))
 
     def check(self, rows: dict[str, np.ndarray]) -> None:
         """Rows of one env (a wire chunk or an episode's rows): raises WireError if any is outside."""

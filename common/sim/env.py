@@ -39,7 +39,7 @@ from common.sim.layout import Layout
 from common.sim.robot import executed_twist, integrate
 from common.sim.scene import N_WALLS, Scene, build_scene, place_robot
 from common.sim.sensors import Camera, Lidar
-from common.spec import DEPTH, LIDAR, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, RGB, make_spec, scale_action
+from common.spec import DEPTH, LIDAR, MAX_ANGULAR_RPS, POS, RGB, make_spec, scale_action
 
 SUBSTEP_M = 0.05        # longest move between two collision checks (only long control periods need more than one)
 CLOSEST_QUERY_M = 1.0   # closest_obstacle_m is reported up to this distance

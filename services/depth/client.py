@@ -26,6 +26,7 @@ import zenoh
 
 from common.build import Built, build
 from common.config import Config
+from common.limits import depth_mm_max
 from common.sim.wrappers import DepthSource
 from common.spec import Spec, dequantize_depth, quantize_depth
 from common.transport import Keys, request
@@ -55,7 +56,7 @@ class DepthClient:
         self.send_truth = send_truth
         self.schemas = make_schemas(spec)
         self.size = spec.image_size
-        self.depth_mm_max = int(np.ceil(spec.depth_max_m * 1000.0)) + 1  # the camera's far clip (common/limits.py)
+        self.depth_mm_max = depth_mm_max(spec.depth_max_m)  # the camera's far clip
         # ids unique per client (pid and a random base), increasing per request
         self._ids = itertools.count((os.getpid() << 32 | random.getrandbits(24) << 8) & (2**62 - 1))
         self.counts = {"requests": 0, "retries": 0, "busy": 0, "timeouts": 0, "rejected": 0}
