@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos shield-training study
+.PHONY: setup run test image-test prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos shield-training study
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -26,6 +26,22 @@ prometheus:
 
 test: setup prometheus
 	$(VENV)/bin/python -m pytest
+
+# Opt-in: the project image on a real Docker engine (tests/deploy/test_image.py): a base made by debootstrap
+# (no registry needed), the image built from deploy/Dockerfile, service containers run from it as its user.
+# Debian's docker.io and debootstrap installed when missing, dockerd started when not running (as root);
+# Debian's docker client, whose BuildKit needs no buildx plugin. Figures: docs/bench/image-test.json.
+DOCKER := /usr/bin/docker
+image-test: setup
+	@if ! command -v dockerd >/dev/null || ! command -v debootstrap >/dev/null; then \
+		$(SUDO) apt-get update && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends docker.io debootstrap; \
+	fi
+	@if ! $(SUDO) $(DOCKER) info >/dev/null 2>&1; then \
+		($(SUDO) setsid dockerd --storage-driver=overlay2 > /tmp/dockerd.log 2>&1 &); \
+		for i in $$(seq 60); do $(SUDO) $(DOCKER) info >/dev/null 2>&1 && break; sleep 1; done; \
+	fi
+	SESA_IMAGE_TEST=1 DOCKER=$(DOCKER) DOCKER_BUILDKIT=1 SESA_IMAGE_TEST_OUT=docs/bench/image-test.json \
+		$(VENV)/bin/python -m pytest -s -p no:cacheprovider tests/deploy/test_image.py
 
 # The paper's comparison on this machine: the two SAC baselines, VARIANT_MINUTES each, one after
 # another (each run wants both cores), against the SESA-SAC run in docs/training/cpu-default.

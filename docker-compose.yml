@@ -1,7 +1,7 @@
 # `docker compose up`: a training run of the default preset, every service in a container of
-# its own, all from one image (deploy/Dockerfile). Each service runs the same
-# `python -m services.<name>` entry point the tests run; its config is the preset
-# deploy/configs/compose.yaml (the default run + the router, volumes and metrics port below).
+# its own, all from one image (deploy/Dockerfile), the Zenoh router included. Each service runs the
+# same `python -m services.<name>` / `sesa ...` entry point the tests run; its config is the preset
+# deploy/configs/compose.yaml (the default run + the router, volumes, metrics port and threads below).
 # Host ports bind to 127.0.0.1 only: Grafana http://127.0.0.1:3000, Prometheus :9090.
 # `docker compose down` stops it cleanly (SIGTERM: learner checkpoint, replay snapshot);
 # `docker compose up` again resumes from the volumes.
@@ -12,35 +12,36 @@ x-project: &project
     context: .
     dockerfile: deploy/Dockerfile
   image: sesa-sac:0.1.0
+  platform: linux/amd64        # pybullet 3.2.7 has no aarch64 wheel: emulated on arm64 hosts, not compiled
+  init: true                   # an init as PID 1 forwards SIGTERM: `down` stops each service at once, cleanly
   restart: on-failure
   stop_grace_period: 2m        # time for the final checkpoint / snapshot
+  cpus: 1                      # one core a service (the learner takes more); torch and BLAS threads to match
+  environment:
+    OMP_NUM_THREADS: "1"
 
 x-after-router: &after-router
   zenoh:
     condition: service_healthy
 
-# A service is healthy once its /metrics answers (it is built and on the router by then).
-x-healthcheck: &metrics-up
-  test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:9400/metrics', timeout=5)"]
+# Healthy = the service answers its stats query through the router (`sesa health NAME`, common/health.py):
+# not before its Zenoh endpoints are declared, and not while it is cut off from the router.
+x-health: &health
   interval: 10s
-  timeout: 6s
+  timeout: 10s
   retries: 30
   start_period: 30s
 
 services:
   zenoh:
-    # The official router, the version of our eclipse-zenoh Python pin; explicit listener,
-    # multicast and gossip scouting off (as every session of ours). REST only on the
-    # container's loopback, for the health check.
-    image: eclipse/zenoh:1.10.2
-    command: ["-l", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--cfg", "scouting/gossip/enabled:false",
-              "--rest-http-port", "127.0.0.1:8000"]
-    restart: on-failure
+    # The run's Zenoh router: `sesa router`, the router `sesa train` embeds, from the same settings
+    # (common/transport.py: block-don't-drop with a 120 s link timeout, scouting off, TLS/auth/ACL when
+    # configured), listening on train.router_listen of the compose preset; no host port.
+    <<: *project
+    command: ["sesa", "router", "--preset", "compose"]
     healthcheck:
-      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
-      interval: 5s
-      timeout: 3s
-      retries: 12
+      <<: *health
+      test: ["CMD", "sesa", "health", "router", "--preset", "compose"]
 
   collect-expert:
     # One-shot: the 200 expert episodes that seed the replay (reused when already there).
@@ -60,13 +61,17 @@ services:
     volumes:
       - expert-data:/data:ro
       - snapshots:/snapshots
-    healthcheck: *metrics-up
+    healthcheck:
+      <<: *health
+      test: ["CMD", "sesa", "health", "replay", "--preset", "compose"]
 
   depth:
     <<: *project
     command: ["python", "-m", "services.depth", "--preset", "compose"]
     depends_on: *after-router
-    healthcheck: *metrics-up
+    healthcheck:
+      <<: *health
+      test: ["CMD", "sesa", "health", "depth", "--preset", "compose"]
 
   learner:
     <<: *project
@@ -78,7 +83,12 @@ services:
     volumes:
       - checkpoints:/checkpoints
       - runs:/runs  # learner.csv and the TensorBoard event files (tb/learner)
-    healthcheck: *metrics-up
+    cpus: 4                    # = learner.threads of deploy/configs/compose.yaml
+    environment:
+      OMP_NUM_THREADS: "4"
+    healthcheck:
+      <<: *health
+      test: ["CMD", "sesa", "health", "learner", "--preset", "compose"]
 
   actor-0: &actor
     <<: *project
@@ -91,15 +101,23 @@ services:
         condition: service_healthy
     volumes:
       - runs:/runs
-    healthcheck: *metrics-up
+    healthcheck:
+      <<: *health
+      test: ["CMD", "sesa", "health", "actor-0", "--preset", "compose"]
 
   actor-1:
     <<: *actor
     command: ["python", "-m", "services.actor", "--index", "1", "--preset", "compose"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "sesa", "health", "actor-1", "--preset", "compose"]
 
   evaluator:
     <<: *actor
     command: ["python", "-m", "services.actor", "--role", "eval", "--preset", "compose"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "sesa", "health", "evaluator", "--preset", "compose"]
 
   prometheus:
     image: prom/prometheus:v2.42.0     # the version the tests run (Debian bookworm's prometheus)

@@ -8,6 +8,7 @@ a Prometheus or a Ray cluster, apart.
 
 from __future__ import annotations
 
+import itertools
 import json
 import socket
 from dataclasses import dataclass
@@ -146,6 +147,8 @@ class Metrics:
             labels = BASE_LABELS + d.labels
             if d.kind == "counter":
                 m = pc.Counter(d.name.removesuffix("_total"), d.help, labels, registry=self.registry)
+                if not d.labels:  # exposed at 0 from the start: "no gaps" is a 0 on the dashboard, not "no data"
+                    m.labels(**self.base)
             elif d.kind == "gauge":
                 m = pc.Gauge(d.name, d.help, labels, registry=self.registry)
             elif d.kind == "histogram":
@@ -158,6 +161,12 @@ class Metrics:
     def __call__(self, d: MetricDef, **labels: str):
         """The child of metric `d` with this process's base labels plus `labels`."""
         return self._m[d.name].labels(**self.base, **labels)
+
+    def zeros(self, d: MetricDef, **labels) -> None:
+        """Expose `d` at 0 for every combination of `labels` (name -> values): the first event is then an
+        increase, which increase() and rate() see, not the birth of a series, which they do not."""
+        for combo in itertools.product(*labels.values()):
+            self(d, **dict(zip(labels, combo)))
 
     def expose(self) -> bytes:
         return pc.generate_latest(self.registry)

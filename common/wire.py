@@ -164,6 +164,10 @@ def _row(f: S.RowField, *lead: str | int) -> Arr:
 Schemas = dict[str, Schema]  # message kind -> its schema, as `make_schemas` builds them
 
 
+# A service's counters, the answer to its stats query (`Keys.stats`): also what `sesa health` asks for.
+STATS = Schema("stats", {"service": Str(64), "values": NumMap()})
+
+
 def make_schemas(spec: S.Spec) -> Schemas:
     """Every message kind of the data plane, with shapes taken from the observation spec."""
     k = spec.frame_stack
@@ -189,7 +193,7 @@ def make_schemas(spec: S.Spec) -> Schemas:
         }),
         Schema("priorities", {"key": Arr("<i8", ("B",)), "priority": Arr("<f8", ("B",))}),
         Schema("weights", {"version": i64, "variant": Str(32), "params": ArrMap("<f4")}),
-        Schema("stats", {"service": Str(64), "values": NumMap()}),
+        STATS,
         Schema("error", {"reason": Str(32), "message": Str(1024)}),
     ]
     return {s.kind: s for s in schemas}

@@ -17,6 +17,7 @@
     sesa bench stall    [--rounds N] [--messages N] [--rate R] [--stall-s S] [--hogs H]
     sesa bench chaos    [--minutes M] [--every-s S] [--seed N] [--out FILE] [--preset NAME] [k=v ...]
     sesa router         [--preset NAME] train.router_listen=tcp/HOST:PORT [k=v ...]
+    sesa health         NAME [--timeout-s S] [--preset NAME] [k=v ...]   (exit 0: NAME answers on Zenoh)
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
     sesa depth eval     [--weights FILE] [--grid PNG] [--preset NAME] [section.key=value ...]
@@ -78,6 +79,19 @@ def _cmd_router(args: argparse.Namespace, cfg: Config) -> int:
     print(json.dumps({"router": client.connect[0]}), flush=True)
     stop.wait()
     router.close()
+    return 0
+
+
+def _cmd_health(args: argparse.Namespace, cfg: Config) -> int:
+    from common.health import ask_stats
+    from common.transport import Keys
+
+    values = ask_stats(cfg.transport, Keys(cfg.run.name), args.name, args.timeout_s)
+    if values is None:
+        print(f"sesa health: {args.name} of run {cfg.run.name!r} did not answer through {cfg.transport.connect} "
+              f"within {args.timeout_s:g} s", file=sys.stderr)
+        return 1
+    print(json.dumps({"service": args.name, **values}))
     return 0
 
 
@@ -305,6 +319,14 @@ def build_parser() -> argparse.ArgumentParser:
     _config_args(p)
     p.set_defaults(func=_cmd_router)
 
+    p = sub.add_parser("health", help="is a service of the run up on Zenoh? Asks its stats through the router of "
+                       "transport.connect; exit 0 and its stats as JSON if it answered, 1 if not (a container's "
+                       "health check)")
+    p.add_argument("name", help="replay, depth, learner, actor-<i>, evaluator or router")
+    p.add_argument("--timeout-s", type=float, default=3.0, help="how long to wait for the answer")
+    _config_args(p)
+    p.set_defaults(func=_cmd_health)
+
     p = sub.add_parser("eval", help="a driver (a checkpoint's or exported policy, or the reactive controller) on a "
                        "held-out suite: rates with Wilson 95%% intervals, SPL; paired against a second driver")
     which = p.add_mutually_exclusive_group(required=True)
@@ -508,7 +530,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    # Overrides may also follow options that follow a positional (`sesa health replay --preset P k=v`),
+    # which argparse alone leaves unrecognized.
+    args, extra = parser.parse_known_args(argv)
+    stray = [a for a in extra if a.startswith("-") or "=" not in a or not hasattr(args, "overrides")]
+    if stray:
+        parser.error(f"unrecognized arguments: {' '.join(stray)}")
+    if extra:
+        args.overrides = [*args.overrides, *extra]
     try:
         cfg = load_config(args.preset, args.overrides)
     except ConfigError as e:

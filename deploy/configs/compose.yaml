@@ -4,6 +4,8 @@ extends: default
 transport:
   mode: client
   connect: ["tcp/zenoh:7447"]
+train:
+  router_listen: tcp/0.0.0.0:7447   # the `zenoh` service (`sesa router`): on the compose network only
 metrics:
   host: 0.0.0.0          # inside the container: Prometheus scrapes it over the compose network
   port: 9400             # deploy/prometheus/compose.yml scrapes <service>:9400
@@ -16,3 +18,4 @@ replay:
   snapshot_dir: /snapshots
 learner:
   checkpoint_dir: /checkpoints
+  threads: 4             # = the learner container's cpus in docker-compose.yml

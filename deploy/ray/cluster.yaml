@@ -13,9 +13,12 @@ upscaling_speed: 1.0
 idle_timeout_minutes: 10
 
 docker:
-  image: sesa-sac:0.1.0          # built from deploy/Dockerfile and pushed where the nodes can pull it
+  # A local tag, built on each node (`docker build -f deploy/Dockerfile -t sesa-sac:0.1.0 .`): never pulled,
+  # as an unqualified name would be looked up on Docker Hub. With a registry of yours, name it there
+  # (REGISTRY/sesa-sac:0.1.0) and set pull_before_run: true. The image has rsync, which `ray up` syncs with.
+  image: sesa-sac:0.1.0
   container_name: sesa
-  pull_before_run: true
+  pull_before_run: false
   run_options: ["--ulimit nofile=65536:65536"]
 
 provider:

@@ -6,6 +6,7 @@ cleanly: a rollout actor stops stepping and waits until everything it sent is ac
 """
 
 import argparse
+import json
 
 from common.build import run_paths
 from common.service import service_config, service_parser, setup_logging, stop_on_signals
@@ -44,6 +45,7 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         if not rollout.drain(cfg.actor.ack_timeout_s):
             log.warning("stopping with chunks not acknowledged after %.0fs", cfg.actor.ack_timeout_s)
+        log.info("stopped: %s", json.dumps(rollout.worker.stats()))  # rows_sent: what the replay should hold
         rollout.close()
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from common.build import build
 from common.config import Config
+from common.health import declare_stats
 from common.transport import open_session, weights_key
 from services.actor.depth_source import make_depth_source
 from services.actor.evaluator import evaluator_from
@@ -46,6 +47,7 @@ class Rollout:
                                   None, metrics, episode_log, built)
         self.worker.weights = WeightsListener(self.session, keys, spec, self.worker.policy, cfg.learner.variant,
                                               cfg.transport.max_message_bytes, metrics, weights_key(cfg.transport))
+        self.health = declare_stats(self.session, keys, self.actor_id, self.worker.stats)
         log.info("%s: metrics at %s, continuing at seq %d", self.actor_id, self.http.url, next_seq)
 
     def run(self, stop: threading.Event) -> None:
@@ -57,6 +59,7 @@ class Rollout:
         return self.worker.flush(timeout_s)
 
     def close(self) -> None:
+        self.health.undeclare()
         self.worker.weights.close()
         self.worker.close()
         self.http.close()
@@ -78,6 +81,10 @@ class EvaluatorProcess:
                                                  self.evaluator.policy, cfg.learner.variant,
                                                  cfg.transport.max_message_bytes, metrics,
                                                  weights_key(cfg.transport))
+        self.evaluations = 0
+        self.health = declare_stats(self.session, built.keys, "evaluator", lambda: {
+            "evaluations": self.evaluations, "weight_version": self.evaluator.version,
+            "latest_version": self.evaluator.weights.latest_version})
 
     def evaluate(self, env_steps: int, updates: int, min_version: int = -1, wait_s: float = 60.0,
                  **kwargs) -> dict:
@@ -89,7 +96,9 @@ class EvaluatorProcess:
         if self.evaluator.weights.latest_version < min_version:
             log.warning("evaluating with weights %d: version %d did not arrive within %.0f s",
                         self.evaluator.weights.latest_version, min_version, wait_s)
-        return self.evaluator.evaluate(env_steps, updates, **kwargs)
+        row = self.evaluator.evaluate(env_steps, updates, **kwargs)
+        self.evaluations += 1
+        return row
 
     def run(self, stop: threading.Event, poll_s: float = 5.0) -> None:
         """Standalone (no launcher to ask it): evaluate whenever the replay server has stored another
@@ -110,6 +119,7 @@ class EvaluatorProcess:
                          row["mean_return"])
 
     def close(self) -> None:
+        self.health.undeclare()
         self.evaluator.weights.close()
         self.evaluator.close()
         self.http.close()

@@ -14,7 +14,7 @@ from common.spec import Spec
 from common.transport import Keys
 from common import metrics as M
 from common.limits import WEIGHT_ABS_MAX
-from common.wire import MAC_BYTES, RejectLog, WireError, decode, make_schemas, unseal
+from common.wire import MAC_BYTES, REASONS, RejectLog, WireError, decode, make_schemas, unseal
 
 log = logging.getLogger("sesa.actor")
 QUEUE = 256  # weights messages Zenoh holds for the actor between two reads (then the oldest go)
@@ -44,6 +44,8 @@ class WeightsListener:
         self.variant, self.max_bytes, self.metrics, self.key = variant, max_bytes, metrics, key
         self.shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
         self.rejects = RejectLog(log, "weights")
+        if metrics is not None:
+            metrics.zeros(M.WIRE_REJECTS, endpoint=["weights"], reason=REASONS)
         self.overflows = 0
         self._latest: tuple[int, dict[str, np.ndarray], float] | None = None  # swapped whole: no lock
         self._sub = session.declare_subscriber(keys.weights, zenoh.handlers.RingChannel(QUEUE))

@@ -35,9 +35,10 @@ import numpy as np
 from common import metrics as M
 from common.build import Built, build
 from common.config import Config, DepthConfig, TransportConfig, validate
+from common.health import declare_stats
 from common.spec import quantize_depth
 from common.transport import Keys, open_session
-from common.wire import DEFAULT_MAX_BYTES, RejectLog, Schemas, WireError, decode, encode
+from common.wire import DEFAULT_MAX_BYTES, REASONS, RejectLog, Schemas, WireError, decode, encode
 
 log = logging.getLogger("sesa.depth")
 SWITCH_INTERVAL_S = 5e-4
@@ -82,6 +83,7 @@ class DepthServer:
         self.stopping = threading.Event()
         self._thread: threading.Thread | None = None
         self._reject_log = RejectLog(log, "depth")
+        metrics.zeros(M.WIRE_REJECTS, endpoint=["depth"], reason=REASONS)
 
     # ---- intake ---------------------------------------------------------------------------
     def _error(self, reason: str, message: str) -> bytes:
@@ -299,7 +301,7 @@ class ZenohDepth:
         self.server, self.keys = server, keys
         self.session = open_session(transport)
         self._decl = [self.session.declare_queryable(keys.depth, self._on_infer),
-                      self.session.declare_queryable(keys.stats("depth"), self._on_stats)]
+                      declare_stats(self.session, keys, "depth", server.stats)]
 
     def _on_infer(self, query) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
@@ -311,10 +313,6 @@ class ZenohDepth:
                 query.drop()  # finalises the query now rather than when the object is collected
 
         self.server.submit(raw, reply)
-
-    def _on_stats(self, query) -> None:
-        query.reply(query.key_expr, encode(self.server.schemas["stats"],
-                                           {"service": "depth", "values": self.server.stats()}))
 
     def close(self) -> None:
         for d in self._decl:

@@ -26,6 +26,7 @@ import zenoh
 from common import metrics as M
 from common.build import Built, RunPaths, build
 from common.config import Config, LearnerConfig
+from common.health import declare_stats
 from common.spec import Spec
 from common.transport import Keys, open_session, reliable_publisher, weights_key
 from common.wire import Schemas, WireError, encode, seal
@@ -342,6 +343,7 @@ class LearnerService:
         publisher = WeightPublisher(self.session, built.schemas, built.keys, cfg.learner.variant,
                                     weights_key(cfg.transport))
         self.learner = learner_from(cfg, self.source, publisher.publish, built, self.metrics)
+        self.health = declare_stats(self.session, built.keys, "learner", self.stats)
         log.info("learner %s on %s, step %d", cfg.learner.variant, self.learner.state.runtime.describe(),
                  self.learner.state.step)
 
@@ -354,6 +356,7 @@ class LearnerService:
         try:
             self.learner.run(stop)
         finally:
+            self.health.undeclare()
             self.source.close()
             self.session.close()
             self.http.close()

@@ -35,10 +35,12 @@ from common.build import Built, build
 from common.config import Config, ReplayConfig, TransportConfig
 from common.durable import CorruptFileError
 from common.episodes import EpisodeFormatError
+from common.health import declare_stats
 from common.limits import RowLimits, priority_cap
 from common.spec import Spec, episode_rows
 from common.transport import KEY_SEGMENT, Keys, open_session, reliable_publisher
-from common.wire import DEFAULT_MAX_BYTES, STEP_FIRST, STEP_LAST, RejectLog, Schemas, WireError, decode, encode
+from common.wire import (DEFAULT_MAX_BYTES, REASONS, STEP_FIRST, STEP_LAST, RejectLog, Schemas, WireError, decode,
+                         encode)
 from services.replay.rate_limiter import RateLimiter
 from services.replay.snapshot import latest_good_snapshot, save_snapshot
 from services.replay.table import Table
@@ -71,6 +73,7 @@ class ReplayServer:
                        "sampled_batches": 0, "not_ready": 0}
         self.restored: dict = {}
         self._reject_logs = {e: RejectLog(log, e) for e in ("insert", "sample", "priorities", "watermark")}
+        metrics.zeros(M.WIRE_REJECTS, endpoint=self._reject_logs, reason=REASONS)
         self.wal_from = 0  # the first log segment the restored snapshot does not cover
         self.epoch = int.from_bytes(os.urandom(7), "little")  # this incarnation, in every ack
         self.stopping = threading.Event()
@@ -333,8 +336,8 @@ class ZenohReplay:
             self.insert_session.declare_subscriber(keys.transitions("*"), self._on_insert),
             self.query_session.declare_subscriber(keys.priorities, self._on_priorities),
             self.query_session.declare_queryable(keys.sample, self._on_sample),
-            self.query_session.declare_queryable(keys.stats("replay"), self._on_stats),
             self.query_session.declare_queryable(keys.watermark, self._on_watermark),
+            declare_stats(self.query_session, keys, "replay", server.stats),  # last: healthy = all declared
         ]
         for th in self._threads:
             th.start()
@@ -370,10 +373,6 @@ class ZenohReplay:
         raw = query.payload.to_bytes() if query.payload is not None else b""
         empty = self.inbox.empty() and not self._inserting
         query.reply(query.key_expr, self.server.handle_watermark(raw, empty))
-
-    def _on_stats(self, query) -> None:
-        query.reply(query.key_expr, encode(self.server.schemas["stats"],
-                                           {"service": "replay", "values": self.server.stats()}))
 
     def close(self) -> None:
         self.server.stopping.set()

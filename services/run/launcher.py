@@ -29,9 +29,10 @@ import zenoh
 from common.build import CONFIG, build, run_paths
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
 from common.durable import atomic_write_bytes
+from common.health import declare_stats
 from common.metrics import target_file_name
 from common.service import signals_to
-from common.transport import free_port, open_session, weights_key
+from common.transport import Keys, free_port, open_session, weights_key
 
 log = logging.getLogger("sesa.launcher")
 
@@ -92,6 +93,9 @@ def start_router(cfg: Config):
         listen = f"{listen[:-2]}:{free_port(host)}"
     # With the run's TLS and authentication settings: the router is what strangers would reach.
     router = open_session(dataclasses.replace(cfg.transport, mode="router", listen=[listen], connect=[]))
+    started = time.monotonic()
+    # `sesa health router`; Zenoh keeps a queryable declared until its session closes
+    declare_stats(router, Keys(cfg.run.name), "router", lambda: {"uptime_s": time.monotonic() - started})
     return router, dataclasses.replace(cfg.transport, mode="client", connect=[listen], listen=[])
 
 

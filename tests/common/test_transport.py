@@ -7,6 +7,7 @@ import zenoh
 
 from common.config import ConfigError, TransportConfig
 from common.transport import Keys, free_port, make_zenoh_config, open_session, reliable_publisher, request
+from tests.stall import stalled_subscriber_receives
 
 
 def test_safe_defaults():
@@ -80,34 +81,7 @@ def test_a_request_waits_for_a_responder_that_is_not_up_yet():
                     up.join()
 
 
-def _stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: int = 300) -> int:
-    """Messages a subscriber gets out of `n` reliable blocking puts (200 KB each) when its callback
-    stalls `stall_s` on the first one (the router's queue to it fills and blocks)."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    t = TransportConfig(mode="client", connect=[ep], block_close_s=block_close_s)
-    got = []
-
-    def stall(sample):
-        got.append(sample)
-        if len(got) == 1:
-            time.sleep(stall_s)
-
-    with open_session(TransportConfig(mode="router", listen=[ep], block_close_s=block_close_s)), \
-            open_session(t) as slow, open_session(t) as sender:
-        sub = slow.declare_subscriber("t/stall", stall)
-        time.sleep(0.3)
-        pub = reliable_publisher(sender, "t/stall")
-        for i in range(n):
-            pub.put(i.to_bytes(4, "little") + bytes(200_000))
-        deadline = time.monotonic() + stall_s + 5
-        while len(got) < n and time.monotonic() < deadline:
-            time.sleep(0.2)
-        time.sleep(0.5)
-        sub.undeclare()
-    return len(got)
-
-
 def test_a_stalled_receiver_loses_nothing_to_a_closed_link():
     # Zenoh closes a link whose blocking send waited block_close_s: shown with 1 s against a 2.5 s stall
-    assert _stalled_subscriber_receives(block_close_s=1.0) < 300
-    assert _stalled_subscriber_receives(block_close_s=TransportConfig().block_close_s) == 300
+    assert stalled_subscriber_receives(block_close_s=1.0) < 300
+    assert stalled_subscriber_receives(block_close_s=TransportConfig().block_close_s) == 300

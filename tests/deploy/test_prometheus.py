@@ -6,12 +6,15 @@ The config file is copied unchanged into a temporary tree with the layout of the
 
 import json
 import math
+import os
 import re
 import shutil
+import signal
 import time
 
 from common import metrics as M
 from common.metrics import target_file_name
+from common.transport import Keys, open_session
 from services.run.launcher import finish, prepare, running
 from tests.deploy.helpers import ROOT, dashboard_exprs, get_text, prometheus, promtool
 
@@ -31,6 +34,20 @@ def test_every_shipped_prometheus_config_passes_promtool():
 
 def _has_data(result: list[dict]) -> bool:
     return any(math.isfinite(float(r["value"][1])) for r in result)
+
+
+def _panel_exprs(title: str) -> list[str]:
+    dash = json.loads((ROOT / "deploy" / "grafana" / "dashboards" / "sesa.json").read_text())
+    (panel,) = [p for p in dash["panels"] if p["title"] == title]
+    return [t["expr"].replace("$__rate_interval", RATE_INTERVAL).replace("$run", "tiny") for t in panel["targets"]]
+
+
+def _until_nonzero(prom, title: str, timeout_s: float = 60.0) -> None:
+    """Wait until one of panel `title`'s queries shows a value above zero."""
+    deadline = time.monotonic() + timeout_s
+    while not any(float(r["value"][1]) > 0 for e in _panel_exprs(title) for r in prom.query(e)):
+        assert time.monotonic() < deadline, f"{title!r} stayed at zero"
+        time.sleep(1)
 
 
 def test_prometheus_finds_every_process_and_the_dashboard_has_data(tmp_path):
@@ -53,6 +70,23 @@ def test_prometheus_finds_every_process_and_the_dashboard_has_data(tmp_path):
                 run.evaluate(stats["env_steps"], stats["updates"])
                 evaluated = True
             missing = [e for e in exprs if not _has_data(prom.query(e))]
+        # Nothing is wrong yet: the trouble row reads 0 (and not "no data").
+        for title in ("Processes down", "Restarts (last 15 min)", "Wire rejects by endpoint and reason"):
+            assert all(float(r["value"][1]) == 0 for e in _panel_exprs(title) for r in prom.query(e)), title
+
+        # Trouble, and the row shows it: a stranger's garbage on the replay's insert key ...
+        with open_session(run.cfg.transport) as stranger:
+            for _ in range(5):
+                stranger.put(Keys("tiny").transitions("intruder"), b"not msgpack")
+        _until_nonzero(prom, "Wire rejects by endpoint and reason")
+        # ... and an actor that hangs (its scrapes fail), then is killed (Ray restarts it, counters from 0).
+        pid = run.poll()["actors"][1]["pid"]
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            _until_nonzero(prom, "Processes down")
+        finally:
+            os.kill(pid, signal.SIGKILL)
+        _until_nonzero(prom, "Restarts (last 15 min)", timeout_s=120)
 
         targets = prom.targets()
         assert {(t["labels"]["service"], t["labels"]["instance"]) for t in targets} == EXPECTED

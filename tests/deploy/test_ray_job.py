@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from common.transport import free_port
-from tests.deploy.helpers import ROOT
+from tests.deploy.helpers import ROOT, compose
 from tests.processes import stop_session
 
 BIN = Path(sys.executable).parent
@@ -88,5 +88,10 @@ def test_cluster_example_is_a_valid_ray_cluster_config():
     cfg = yaml.safe_load((ROOT / "deploy" / "ray" / "cluster.yaml").read_text())
     validate_config(prepare_config(cfg))  # the schema `ray up` checks, after its defaults are filled in
     assert any("rollout" in c for c in cfg["worker_start_ray_commands"])  # what actor.resource=rollout needs
+    # An unqualified tag is a local image: pulling it would ask Docker Hub for someone else's (or none).
+    image = cfg["docker"]["image"]
+    assert cfg["docker"]["pull_before_run"] is ("/" in image and "." in image.split("/")[0]), image
+    assert image == compose()["services"]["learner"]["image"]  # the image compose builds
+    assert re.search(r"apt-get install [^\n]*\brsync\b", (ROOT / "deploy" / "Dockerfile").read_text())  # `ray up`
     env = yaml.safe_load((ROOT / "deploy" / "ray" / "runtime_env.yaml").read_text())
     assert {".venv", "runs", "data"} <= set(env["excludes"])
