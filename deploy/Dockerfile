@@ -11,7 +11,8 @@ FROM ${BASE}
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
 
 # rsync: `ray up deploy/ray/cluster.yaml` syncs files into the container. No GL or GUI libraries: the
-# renderer is PyBullet's TinyRenderer (CPU, headless) and OpenCV is the headless build.
+# renderer is PyBullet's TinyRenderer (CPU, headless) and OpenCV is the headless build. Its version is not
+# pinned: bookworm's security updates replace a pinned one, and the build would fail (hadolint's DL3008).
 # hadolint ignore=DL3008
 RUN apt-get update \
     && apt-get install -y --no-install-recommends rsync \

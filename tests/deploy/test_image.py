@@ -14,7 +14,9 @@ import functools
 import http.server
 import json
 import os
+import re
 import secrets
+import shutil
 import subprocess
 import sys
 import threading
@@ -46,10 +48,30 @@ def torch_index(folder: Path):
     (folder / "torch").mkdir(parents=True)
     subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "-q", "-d", str(folder / "torch"),
                     "torch==2.13.0+cpu"], check=True, timeout=600)
-    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(folder))
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args) -> None:  # pip asks for every dependency here first: 404s, not news
+            pass
+
+    handler = functools.partial(Quiet, directory=str(folder))
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     return server
+
+
+def build(context: Path, torch_index_url: str) -> tuple[float, str]:
+    """Build the project image from `context` with deploy/Dockerfile; (seconds, BuildKit's plain log)."""
+    t0 = time.monotonic()
+    out = docker("build", "--progress", "plain", "--network", "host", "--secret", f"id=ca,src={CA_BUNDLE}",
+                 "--build-arg", f"BASE={BASE}", "--build-arg", f"TORCH_INDEX={torch_index_url}",
+                 "-f", str(ROOT / "deploy" / "Dockerfile"), "-t", IMAGE, str(context), timeout=3600)
+    return round(time.monotonic() - t0, 1), out.stdout + out.stderr
+
+
+def cached_steps(log: str) -> dict[str, bool]:
+    """Each RUN step of a BuildKit plain log -> whether it came from the cache."""
+    steps = dict(re.findall(r"^#(\d+) \[[^\]]*\] RUN (.*)$", log, re.M))
+    cached = set(re.findall(r"^#(\d+) CACHED$", log, re.M))
+    return {cmd: sid in cached for sid, cmd in steps.items()}
 
 
 def wait_healthy(container: str, name: str, timeout_s: float = 180) -> None:
@@ -65,11 +87,23 @@ def test_the_image_builds_and_its_containers_store_every_row(tmp_path):
     subprocess.run([str(ROOT / "deploy" / "image" / "base.sh"), BASE], check=True, timeout=1800,
                    env={**os.environ, "DOCKER": DOCKER})
     index = torch_index(tmp_path / "index")
-    t0 = time.monotonic()
-    docker("build", "--network", "host", "--secret", f"id=ca,src={CA_BUNDLE}", "--build-arg", f"BASE={BASE}",
-           "--build-arg", f"TORCH_INDEX=http://127.0.0.1:{index.server_address[1]}/", "-f",
-           str(ROOT / "deploy" / "Dockerfile"), "-t", IMAGE, str(ROOT), timeout=3600)
-    figures["build_s"] = round(time.monotonic() - t0, 1)
+    url = f"http://127.0.0.1:{index.server_address[1]}/"
+    context = tmp_path / "context"  # a copy of what the image copies, to edit below
+    for src in (".dockerignore", "pyproject.toml", "README.md", "common", "services", "deploy/configs"):
+        (context / src).parent.mkdir(parents=True, exist_ok=True)
+        if (ROOT / src).is_dir():
+            shutil.copytree(ROOT / src, context / src, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy(ROOT / src, context / src)
+    figures["build_s"], _ = build(context, url)
+    # A code edit rebuilds the code layer only: the dependencies' layer comes from the cache.
+    with open(context / "common" / "health.py", "a") as f:
+        f.write("# an edit\n")
+    figures["rebuild_after_a_code_edit_s"], log = build(context, url)
+    steps = cached_steps(log)
+    (deps,) = [c for c in steps if "requirements.txt" in c]
+    (code,) = [c for c in steps if "-e ." in c]
+    assert steps[deps] and not steps[code], steps
     index.shutdown()
     figures["image_bytes"] = int(docker("image", "inspect", "-f", "{{.Size}}", IMAGE).stdout)
     # The CA bundle was a secret: no layer holds it.
@@ -110,18 +144,28 @@ def test_the_image_builds_and_its_containers_store_every_row(tmp_path):
         for c in (actor, learner, replay, router):  # as `docker compose down`: dependents first
             t2 = time.monotonic()
             if c == replay:
-                stored = json.loads(docker("exec", replay, "sesa", "health", "replay", "--preset", "compose").stdout)
+                before = json.loads(docker("exec", replay, "sesa", "health", "replay", "--preset", "compose").stdout)
             docker("stop", "-t", "120", c)
             stops[c.removeprefix(tag + "-")] = round(time.monotonic() - t2, 1)
             assert docker("inspect", "-f", "{{.State.ExitCode}}", c).stdout.strip() == "0", \
                 docker("logs", c, check=False).stderr[-3000:]
+        assert stops["zenoh"] < 10  # the init forwards SIGTERM: no 10 s wait for a kill
         final = [ln for ln in docker("logs", actor).stderr.splitlines() if "stopped: {" in ln]
         sent = json.loads(final[-1].split("stopped: ", 1)[1])
-        figures.update(rows_published=sent["rows_sent"], rows_stored=int(stored["agent_rows_total"]),
-                       gaps=int(stored["gaps"]), duplicates=int(stored["duplicates"]), stop_s=stops,
-                       expert_rows=int(stored["expert_rows"]))
-        assert sent["rows_sent"] == stored["agent_rows_total"] > 0 and stored["gaps"] == 0
-        assert stops["zenoh"] < 10  # the init forwards SIGTERM: no 10 s wait for a kill
+        # `docker compose up` again: the router and the replay come back from their volumes, holding every row
+        # the actor published (chunks still queued when it stopped were stored as the replay stopped).
+        docker("start", router)
+        wait_healthy(router, "router")
+        docker("start", replay)
+        wait_healthy(replay, "replay")
+        after = json.loads(docker("exec", replay, "sesa", "health", "replay", "--preset", "compose").stdout)
+        figures.update(rows_published=sent["rows_sent"], rows_stored=int(after["agent_rows_total"]),
+                       rows_stored_when_the_actor_stopped=int(before["agent_rows_total"]),
+                       gaps=int(after["gaps"] + before["gaps"]), duplicates=int(after["duplicates"] + before["duplicates"]),
+                       expert_rows=int(after["expert_rows"]), stop_s=stops)
+        assert sent["rows_sent"] == after["agent_rows_total"] > 0 and figures["gaps"] == 0, figures
+        for c in (replay, router):
+            docker("stop", "-t", "120", c)
         # The volumes are the user's, and hold what the services wrote.
         ls = docker("run", "--rm", *(a for v in ("snapshots", "checkpoints") for a in ("-v", f"{vols[v]}:/{v}")),
                     IMAGE, "sh", "-c", "stat -c %u /snapshots /checkpoints && ls /snapshots /checkpoints").stdout
