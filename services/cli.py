@@ -1,7 +1,7 @@
 """`sesa`: the one command-line entry point.
 
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
-    sesa eval           --checkpoint PATH | --policy FILE | --driver reactive [--against CKPT|FILE|reactive]
+    sesa eval           --checkpoint PATH | --policy FILE|shipped | --driver reactive [--against CKPT|FILE|reactive]
                         [--suite standard|hard] [--episodes N] [--shield] [--out CSV] [--preset NAME] [k=v ...]
     sesa eval           --paired FIRST.csv SECOND.csv   (two episodes files: `--out`, a run's final_episodes.csv)
     sesa export-policy  --checkpoint PATH --format onnx|torchscript --out FILE [--preset NAME] [k=v ...]
@@ -331,15 +331,17 @@ def build_parser() -> argparse.ArgumentParser:
                        "held-out suite: rates with Wilson 95%% intervals, SPL; paired against a second driver")
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--checkpoint", help="a ckpt-*.sesa file written by the learner")
-    which.add_argument("--policy", help="a policy file written by `sesa export-policy` (its .json card beside it)")
+    which.add_argument("--policy", help="a policy file written by `sesa export-policy` (its .json card beside it), "
+                       "or 'shipped': the policy the project trained (services/actor/shipped/)")
     which.add_argument("--paired", nargs=2, metavar=("FIRST", "SECOND"), help="pair two episodes files already "
                        "written (`sesa eval --out`, or two runs' final_episodes.csv; any two configs, e.g. frame "
                        "stacks) on the episodes both hold: each one's rates and the paired success difference; runs "
                        "nothing")
     which.add_argument("--driver", choices=("reactive",), help="reactive: the reactive controller on the camera, "
                        "through the depth model (the renderer's depth with sim.depth_source=oracle)")
-    p.add_argument("--against", help="a second driver on the same episodes (a checkpoint, a policy file or "
-                   "'reactive'; never shielded): its figures, and the paired success difference with its interval")
+    p.add_argument("--against", help="a second driver on the same episodes (a checkpoint, a policy file, "
+                   "'shipped' or 'reactive'; never shielded): its figures, and the paired success difference with "
+                   "its interval")
     p.add_argument("--suite", default="standard", choices=tuple(SUITES), help="held-out episodes: " +
                    "; ".join(f"{s.name}: {s.help}" for s in SUITES.values()))
     p.add_argument("--episodes", type=int, default=100, help="the suite's first N reported episodes")

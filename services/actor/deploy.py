@@ -90,8 +90,8 @@ def load_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
     return policy.eval(), body
 
 
-def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict) -> dict:
-    return {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": fmt,
+def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: Path) -> dict:
+    return {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": fmt, "sha256": sha256_file(out),
             "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
             "learner_step": int(body["step"]), "variant": body["config"]["variant"],
             "inputs": {STACK: [None, spec.frame_stack, spec.image_size, spec.image_size],
@@ -115,7 +115,7 @@ def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path
     example = (torch.rand(2, spec.frame_stack, spec.image_size, spec.image_size) * cfg.sim.depth_max_m,
                torch.rand(2, *spec[POS].shape))
     export_network(net, example, fmt, out, [STACK, POS], ["action", "twist"])
-    card = _card(cfg, spec, fmt, checkpoint, body)
+    card = _card(cfg, spec, fmt, checkpoint, body, out)
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
     return {"out": str(out), "card": str(card_path(out)), "bytes": out.stat().st_size, **{
         k: card[k] for k in ("file_format", "variant", "learner_step")}}
@@ -125,17 +125,28 @@ def card_path(policy_file: str | Path) -> Path:
     return Path(f"{policy_file}.json")
 
 
+# The policy the project trained and ships (docs/RESULTS.md, "The shipped policy"): `--policy shipped`.
+SHIPPED = Path(__file__).resolve().parent / "shipped" / "policy.onnx"
+
+
+def policy_file(name: str | Path) -> Path:
+    """An exported policy file by its path, or 'shipped' for the shipped one."""
+    return SHIPPED if str(name) == "shipped" else Path(name)
+
+
 class ExportedPolicy:
     """An exported policy file run as the evaluator's policy: `act(stack, pos, deterministic=True)`."""
 
     def __init__(self, path: str | Path, cfg: Config):
-        path = Path(path)
+        path = policy_file(path)
         try:
             card = json.loads(card_path(path).read_text())
         except (OSError, ValueError) as e:
             raise PolicyExportError(f"{card_path(path)}: no readable policy card beside {path.name} ({e})") from None
         if card.get("format") != CARD_FORMAT or card.get("version") != CARD_VERSION:
             raise PolicyExportError(f"{card_path(path)}: not a {CARD_FORMAT} v{CARD_VERSION} card")
+        if "sha256" in card and sha256_file(path) != card["sha256"]:  # cards before this field have none
+            raise PolicyExportError(f"{path}: its sha256 is not its card's (a changed or damaged file)")
         spec = make_spec(cfg.sim)
         want = [None, spec.frame_stack, spec.image_size, spec.image_size]
         if card["inputs"][STACK] != want:

@@ -24,7 +24,7 @@ from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import make_spec
 from common.stats import paired_difference
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
-from services.actor.deploy import ExportedPolicy, card_path, load_policy
+from services.actor.deploy import ExportedPolicy, card_path, load_policy, policy_file
 from services.actor.evaluator import read_episodes, run_episode, summarise, write_episodes
 from services.actor.reactive import ReactiveController, Shield, depth_points
 
@@ -69,7 +69,8 @@ class Driver:
 def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = False) -> Driver:
     """kind 'checkpoint' (a ckpt-*.sesa), 'policy' (an exported file with its card), 'reactive';
     None: 'reactive' by that name, a policy file when its card lies beside it, else a checkpoint."""
-    kind = kind or (REACTIVE if spec == REACTIVE else "policy" if card_path(spec).exists() else "checkpoint")
+    if kind is None:
+        kind = REACTIVE if spec == REACTIVE else "policy" if card_path(policy_file(spec)).exists() else "checkpoint"
     if kind == REACTIVE:
         name, policy, facts = f"reactive:camera-{cfg.sim.depth_source}", ReactivePolicy(cfg.reactive, cfg.sim), {}
     elif kind == "policy":

@@ -1,0 +1,49 @@
+"""The shipped policy (services/actor/shipped/): its files match their card, it acts under the default
+preset, a changed file is refused, and `sesa eval --policy shipped` evaluates it out of the box."""
+
+import json
+import re
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from common.config import load_config
+from common.durable import sha256_file
+from common.spec import POS, make_spec
+from services.actor.deploy import SHIPPED, ExportedPolicy, PolicyExportError, card_path
+from services.cli import main
+
+
+def test_the_shipped_files_match_their_card():
+    card = json.loads(card_path(SHIPPED).read_text())
+    assert sha256_file(SHIPPED) == card["sha256"]
+    assert re.fullmatch(r"[0-9a-f]{64}", card["checkpoint_sha256"])
+    assert (card["file_format"], card["variant"]) == ("onnx", "sesa")
+    assert SHIPPED.stat().st_size < 2_000_000  # small enough to commit
+
+
+def test_it_acts_under_the_default_preset_and_a_changed_file_is_refused(tmp_path):
+    cfg = load_config("default")
+    spec = make_spec(cfg.sim)
+    policy = ExportedPolicy("shipped", cfg)
+    stack = torch.full((3, spec.frame_stack, spec.image_size, spec.image_size), 1.5)
+    action = policy.act(stack, torch.zeros(3, *spec[POS].shape)).numpy()
+    assert action.shape == (3, 2) and np.isfinite(action).all() and (np.abs(action) <= 1).all()
+
+    changed = tmp_path / SHIPPED.name
+    shutil.copy(card_path(SHIPPED), card_path(changed))
+    raw = bytearray(SHIPPED.read_bytes())
+    raw[-1] ^= 1
+    changed.write_bytes(raw)
+    with pytest.raises(PolicyExportError, match="sha256"):
+        ExportedPolicy(changed, cfg)
+
+
+def test_sesa_eval_runs_the_shipped_policy(tmp_path, capsys):
+    out = tmp_path / "episodes.csv"
+    assert main(["eval", "--policy", "shipped", "--episodes", "2", "--out", str(out)]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert result["episodes"] == 2 and 0 <= result["success_rate"] <= 1
+    assert out.read_text().count("policy:shipped") == 2
