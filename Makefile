@@ -2,7 +2,7 @@
 VENV  := .venv
 STAMP := $(VENV)/.installed-$(shell sha1sum pyproject.toml | cut -c1-12)
 
-.PHONY: setup run test image-test prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos shield-training study
+.PHONY: setup run test image-test shipped-frames prometheus variants variants-seed depth-runtime sensors sensors-shield reactive-demos shield-training study
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -26,6 +26,12 @@ prometheus:
 
 test: setup prometheus
 	$(VENV)/bin/python -m pytest
+
+# README's frames of the shipped policy: standard episode 0 as an MP4 (sesa eval --video), four frames of it.
+shipped-frames: setup
+	$(VENV)/bin/sesa eval --policy shipped --episodes 1 --video runs/shipped-video
+	$(VENV)/bin/python -c "from services.actor.video import contact_sheet; \
+		contact_sheet('runs/shipped-video/standard-e00000-policy_shipped.mp4', 'docs/images/shipped-policy.png')"
 
 # Opt-in: the project image on a real Docker engine (tests/deploy/test_image.py): a base made by debootstrap
 # (no registry needed), the image built from deploy/Dockerfile, service containers run from it as its user.

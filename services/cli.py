@@ -2,7 +2,7 @@
 
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
     sesa eval           --checkpoint PATH | --policy FILE|shipped | --driver reactive [--against CKPT|FILE|reactive]
-                        [--suite standard|hard] [--episodes N] [--shield] [--out CSV] [--preset NAME] [k=v ...]
+                        [--suite standard|hard] [--episodes N] [--shield] [--out CSV] [--video DIR] [--preset NAME] [k=v ...]
     sesa eval           --paired FIRST.csv SECOND.csv   (two episodes files: `--out`, a run's final_episodes.csv)
     sesa export-policy  --checkpoint PATH --format onnx|torchscript --out FILE [--preset NAME] [k=v ...]
     sesa sensors        [--episodes N] [--checkpoint CKPT ...] [--shield] [--out DIR] [--preset NAME] [section.key=value ...]
@@ -104,7 +104,7 @@ def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
     kind, spec = next((k, v) for k, v in (("checkpoint", args.checkpoint), ("policy", args.policy),
                                           ("reactive", args.driver)) if v)
     drivers = [make_driver(cfg, spec, kind, args.shield)] + ([make_driver(cfg, args.against)] if args.against else [])
-    print(json.dumps(evaluate_suite(cfg, drivers, args.suite, args.episodes, args.out)))
+    print(json.dumps(evaluate_suite(cfg, drivers, args.suite, args.episodes, args.out, args.video)))
     return 0
 
 
@@ -348,6 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shield", action="store_true", help="every action of the first driver passes the reactive "
                    "controller's safety layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
     p.add_argument("--out", help="a CSV file for one row per driver and episode")
+    p.add_argument("--video", metavar="DIR", help="an MP4 per driver and episode in DIR: the top-down map with the "
+                   "path, the camera frame, the depth the driver saw, the action")
     _config_args(p)
     p.set_defaults(func=_cmd_eval)
 

@@ -25,6 +25,7 @@ from common.spec import make_spec
 from common.stats import paired_difference
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
 from services.actor.deploy import ExportedPolicy, card_path, load_policy, policy_file
+from services.actor.video import video_path
 from services.actor.evaluator import read_episodes, run_episode, summarise, write_episodes
 from services.actor.reactive import ReactiveController, Shield, depth_points
 
@@ -84,11 +85,11 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
 
 
 def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", episodes: int = 100,
-                   out: str | Path | None = None) -> dict:
+                   out: str | Path | None = None, video: str | Path | None = None) -> dict:
     """Each driver on the suite's first `episodes` reported episodes. The first driver's figures
     at the top level (`summarise`: rates with Wilson bounds, SPL, ...); a second one's under
     `against`, with `paired`: first minus second success rate and its interval. `out`: one CSV
-    row per driver and episode."""
+    row per driver and episode. `video`: a folder for an MP4 of each (`video.video_path`)."""
     from tqdm import tqdm
 
     if not 1 <= len(drivers) <= 2:
@@ -104,8 +105,9 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
             for d in drivers:
                 eps = []
                 for i in indices:
+                    mp4 = None if video is None else video_path(video, s.name, i, d.name)
                     eps.append(run_episode(env, depth, d.policy, cfg.sim.frame_stack, episode_seed(s, i), d.shield,
-                                           memory))
+                                           memory, mp4))
                     bar.update()
                 runs.append(eps)
     finally:
@@ -115,7 +117,8 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
     if out is not None:
         write_episodes(out, s.name, indices, [d.name for d in drivers], runs)
     head = {"suite": s.name, "first_episode": indices[0], "depth_source": cfg.sim.depth_source}
-    result = {**head, "driver": drivers[0].name, **drivers[0].facts, **summarise(runs[0])}
+    result = {**head, "driver": drivers[0].name, **drivers[0].facts, **summarise(runs[0]),
+              **({"videos": str(video)} if video is not None else {})}
     if len(drivers) == 2:
         result["against"] = {"driver": drivers[1].name, **drivers[1].facts, **summarise(runs[1])}
         result["paired"] = paired_difference([e["success"] for e in runs[0]], [e["success"] for e in runs[1]])

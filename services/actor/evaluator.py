@@ -47,14 +47,21 @@ NEWER_FIELDS = ("hit_bearing_deg",)  # absent from files written before it; empt
 
 
 def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy, k: int, seed: int,
-                shield: Shield | None = None, memory: MemoryRing | None = None) -> dict:
+                shield: Shield | None = None, memory: MemoryRing | None = None, video: str | Path | None = None
+                ) -> dict:
     """One deterministic episode from `seed`; returns its return, outcome, path length and SPL.
     With a `shield`, each action passes through it (and `overrides` counts the ones it replaced).
     A driver with state of its own across an episode (the reactive controller) has `reset()`.
-    `memory` appends the scan memory to P_t (needed when sim.memory_bins > 0)."""
+    `memory` appends the scan memory to P_t (needed when sim.memory_bins > 0). `video`: an MP4 of the
+    episode there (services/actor/video.py), a frame after the reset and after each step."""
     memory = memory or MemoryRing.bare(env.cfg)
     obs, _ = env.reset(seed=seed)
     d = depth.predict(obs[RGB][None], obs[DEPTH][None])
+    recorder = None
+    if video is not None:
+        from services.actor.video import EpisodeVideo  # OpenCV drawing and ffmpeg: only when asked for
+
+        recorder = EpisodeVideo(video, env.cfg, env.layout)
     frames, total = FrameStack.of(d, k), 0.0  # the rollout worker's stack, one env
     pos = memory.reset(0, d[0], obs[POS])
     if hasattr(policy, "reset"):
@@ -66,12 +73,17 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
         with torch.no_grad():
             a = policy.act(torch.from_numpy(frames.stack), torch.from_numpy(pos[None]), deterministic=True)
         a = a[0].numpy() if shield is None else shield.filter(a[0].numpy(), frames.newest[0], obs[POS])
+        if recorder is not None:
+            recorder.frame(env.pose, obs[RGB], frames.newest[0], a)
         obs, reward, term, trunc, info = env.step(a)
         total += reward
         frames.push(depth.predict(obs[RGB][None], obs[DEPTH][None]))
         pos = memory.step(0, frames.newest[0], obs[POS])
         if term or trunc:
             break
+    if recorder is not None:
+        recorder.frame(env.pose, obs[RGB], frames.newest[0], None)
+        recorder.close()
     shortest, taken = info["optimal_path_m"], info["path_length_m"]
     spl = float(info["success"]) * shortest / max(taken, shortest, 1e-9)
     return {"return": total, "success": bool(info["success"]), "collision": bool(info["collision"]),
