@@ -125,6 +125,18 @@ DEPTH_REQUEST_SECONDS = MetricDef("sesa_depth_request_seconds", "histogram",
                                   "end-to-end server time of a request: arrival to reply", buckets=LATENCY_BUCKETS)
 DEPTH_QUEUE = MetricDef("sesa_depth_queue_frames", "gauge", "frames waiting for a forward pass")
 
+# `sesa robot` (services/robot/runtime.py)
+ROBOT_DECISIONS = MetricDef("sesa_robot_decisions_total", "counter",
+                            "Twists decided by the policy (rate = decisions/s)")
+ROBOT_LATENCY = MetricDef("sesa_robot_latency_seconds", "histogram",
+                          "camera message in -> its Twist published", buckets=LATENCY_BUCKETS)
+ROBOT_CAMERA_AGE = MetricDef("sesa_robot_camera_age_seconds", "gauge", "age of the newest camera frame (-1: none yet)")
+ROBOT_STOPS = MetricDef("sesa_robot_stops_total", "counter", "times the robot was stopped, by cause "
+                        "(camera, odometry: nothing fresh within robot.stale_s; goal_reached)", ("cause",))
+ROBOT_DROPPED = MetricDef("sesa_robot_dropped_messages_total", "counter",
+                          "messages that could not be read, by topic and reason (cdr, encoding, size)",
+                          ("topic", "reason"))
+
 ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR_DEPTH_SECONDS, ACTOR_WEIGHT_VERSION,
        ACTOR_WEIGHT_AGE, ACTOR_RESENT, ACTOR_SHIELD_OVERRIDES, ACTOR_ACK_WAIT, EVAL_VALUE, WIRE_REJECTS, WIRE_BYTES,
        REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_OUT_OF_ORDER,
@@ -133,7 +145,8 @@ ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR_DEPTH_SECONDS,
        LEARNER_Q, LEARNER_TD_ERROR, LEARNER_GRAD_NORM, LEARNER_EXPERT_RATIO, LEARNER_BC_SHARE, LEARNER_WEIGHT_VERSION,
        LEARNER_STAGE_SECONDS,
        DEPTH_FRAMES, DEPTH_REQUESTS, DEPTH_BATCH_FRAMES, DEPTH_QUEUE_WAIT, DEPTH_FORWARD_SECONDS,
-       DEPTH_REQUEST_SECONDS, DEPTH_QUEUE)
+       DEPTH_REQUEST_SECONDS, DEPTH_QUEUE,
+       ROBOT_DECISIONS, ROBOT_LATENCY, ROBOT_CAMERA_AGE, ROBOT_STOPS, ROBOT_DROPPED)
 
 
 class Metrics:

@@ -14,6 +14,7 @@ episode (`PLACE`: `step_type`, FIRST / MID / LAST).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -43,6 +44,15 @@ EXPORT_FORMATS = ("onnx", "torchscript")  # files a trained network is exported 
 
 POS_FIELDS = ("d_t", "theta_t", "v_prev", "w_prev")
 POS_DIM = len(POS_FIELDS)
+
+
+def goal_pos(x: float, y: float, yaw: float, goal: tuple[float, float], v: float, w: float) -> np.ndarray:
+    """P_t's first POS_DIM values from a pose, the goal and the executed twist (the env's, and a real
+    robot's from its odometry): goal distance, the goal's bearing from the heading in [-pi, pi], v, w."""
+    gx, gy = goal
+    bearing = math.atan2(gy - y, gx - x) - yaw
+    return np.array([math.hypot(gx - x, gy - y), math.atan2(math.sin(bearing), math.cos(bearing)), v, w],
+                    dtype=np.float32)
 ACTION_FIELDS = ("v", "w")  # scaled by `scale_action`
 ACTION_DIM = len(ACTION_FIELDS)
 

@@ -17,6 +17,8 @@
     sesa bench stall    [--rounds N] [--messages N] [--rate R] [--stall-s S] [--hogs H]
     sesa bench chaos    [--minutes M] [--every-s S] [--seed N] [--out FILE] [--preset NAME] [k=v ...]
     sesa router         [--preset NAME] train.router_listen=tcp/HOST:PORT [k=v ...]
+    sesa robot          [--preset NAME] [robot.policy=FILE robot.namespace=NS ...]   (until SIGTERM)
+    sesa sim-robot      [--suite standard|hard] [--episodes N] [--out CSV] [--preset NAME] [k=v ...]
     sesa health         NAME [--timeout-s S] [--preset NAME] [k=v ...]   (exit 0: NAME answers on Zenoh)
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
     sesa depth train    [--out FILE] [--preset NAME] [section.key=value ...]
@@ -92,6 +94,43 @@ def _cmd_health(args: argparse.Namespace, cfg: Config) -> int:
               f"within {args.timeout_s:g} s", file=sys.stderr)
         return 1
     print(json.dumps({"service": args.name, **values}))
+    return 0
+
+
+def _cmd_robot(args: argparse.Namespace, cfg: Config) -> int:
+    from common.service import setup_logging, stop_on_signals
+    from common.transport import open_session
+    from services.robot.runtime import RobotRuntime
+
+    setup_logging("robot")
+    stop = stop_on_signals()
+    with open_session(cfg.transport) as session:
+        runtime = RobotRuntime(cfg, session)
+        http = runtime.metrics.serve(cfg.metrics)
+        print(json.dumps({"robot": "driving", "policy": runtime.policy.name, "metrics": http.url,
+                          "cmd_vel": str(runtime.cmd_pub.key_expr)}), flush=True)
+        try:
+            runtime.run(stop)
+        finally:
+            runtime.close()
+            http.close()
+        print(json.dumps(runtime.stats()), flush=True)
+    return 0
+
+
+def _cmd_sim_robot(args: argparse.Namespace, cfg: Config) -> int:
+    from common.service import setup_logging, stop_on_signals
+    from common.transport import open_session
+    from services.robot.sim_robot import SimRobot
+
+    setup_logging("sim-robot")
+    stop = stop_on_signals()
+    with open_session(cfg.transport) as session:
+        sim = SimRobot(cfg, session)
+        try:
+            print(json.dumps(sim.run(args.suite, args.episodes, args.out, args.wait_s, stop)))
+        finally:
+            sim.close()
     return 0
 
 
@@ -326,6 +365,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout-s", type=float, default=3.0, help="how long to wait for the answer")
     _config_args(p)
     p.set_defaults(func=_cmd_health)
+
+    p = sub.add_parser("robot", help="the exported policy (robot.policy, default the shipped one) driving a ROS 2 "
+                       "robot over Zenoh: camera, odometry and goal in, cmd_vel out (robot.* topics), until SIGTERM")
+    _config_args(p)
+    p.set_defaults(func=_cmd_robot)
+
+    p = sub.add_parser("sim-robot", help="the simulator as a ROS 2 robot over Zenoh on the robot.* topics, driving "
+                       "a held-out suite's episodes with the cmd_vel it gets (for `sesa robot`, or your own node)")
+    p.add_argument("--suite", default="standard", choices=tuple(SUITES), help="held-out episodes to drive")
+    p.add_argument("--episodes", type=int, default=100, help="the suite's first N reported episodes")
+    p.add_argument("--out", help="a CSV file for one row per episode (pairs with `sesa eval --out` by --paired)")
+    p.add_argument("--wait-s", type=float, default=120.0, help="how long to wait for a driver's first cmd_vel")
+    _config_args(p)
+    p.set_defaults(func=_cmd_sim_robot)
 
     p = sub.add_parser("eval", help="a driver (a checkpoint's or exported policy, or the reactive controller) on a "
                        "held-out suite: rates with Wilson 95%% intervals, SPL; paired against a second driver")

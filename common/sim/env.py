@@ -39,7 +39,7 @@ from common.sim.layout import Layout
 from common.sim.robot import executed_twist, integrate
 from common.sim.scene import N_WALLS, Scene, build_scene, place_robot
 from common.sim.sensors import Camera, Lidar
-from common.spec import DEPTH, LIDAR, MAX_ANGULAR_RPS, POS, RGB, make_spec, scale_action
+from common.spec import DEPTH, LIDAR, MAX_ANGULAR_RPS, POS, RGB, goal_pos, make_spec, scale_action
 
 SUBSTEP_M = 0.05        # longest move between two collision checks (only long control periods need more than one)
 CLOSEST_QUERY_M = 1.0   # closest_obstacle_m is reported up to this distance
@@ -122,7 +122,11 @@ class NavEnv(gym.Env):
         return self._observe(), self._info(False, False, self._closest())
 
     def step(self, action):
-        v, w = executed_twist(*scale_action(action))
+        return self.step_twist(*scale_action(action))
+
+    def step_twist(self, v: float, w: float):
+        """`step` with the commanded twist (m/s, rad/s) itself, as a robot takes cmd_vel (`sesa sim-robot`)."""
+        v, w = executed_twist(v, w)
         dt = self.cfg.control_period_s
         n = max(1, math.ceil(v * dt / SUBSTEP_M))
         closest = 0.0
@@ -171,9 +175,7 @@ class NavEnv(gym.Env):
         return "wall" if self._near_link < N_WALLS else self._layout.obstacles[self._near_link - N_WALLS].material
 
     def _observe(self) -> dict[str, np.ndarray]:
-        gx, gy = self._layout.goal
-        theta = _wrap(math.atan2(gy - self._y, gx - self._x) - self._yaw)
-        pos = np.array([self._goal_distance(), theta, self._v, self._w], dtype=np.float32)
+        pos = goal_pos(self._x, self._y, self._yaw, self._layout.goal, self._v, self._w)
         if self.render_camera:
             rgb, depth = self.camera.observe(self._x, self._y, self._yaw)
         else:

@@ -1,0 +1,124 @@
+"""`sesa sim-robot`: the PyBullet env as a ROS 2 robot over Zenoh, on the topics `sesa robot` reads.
+
+For each episode of a held-out suite (the episodes `sesa eval` runs): the goal as PoseStamped, then after
+the reset and after every step the odometry (the true pose and the executed twist) and the camera frame
+(rgb8, the sim's camera); it steps with the Twist that answers the frame (lockstep, one frame every
+sim.control_period_s in real time: a robot's driver would not wait, but then the closed loop's episodes
+are `sesa eval`'s, to be compared one by one), or a zero Twist after robot.step_timeout_s. Its episodes go to an episodes file that `sesa eval --paired`
+pairs with `sesa eval --out`'s.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from common.config import Config
+from common.sim.env import NavEnv
+from common.spec import POS, RGB
+from common.suites import episode_seed, get_suite, report_episodes, suite_sim
+from services.actor.evaluator import summarise, write_episodes
+from services.robot import ros
+
+log = logging.getLogger("sesa.sim-robot")
+
+
+class SimRobot:
+    """The simulated robot's topics on `session`; `run(suite, episodes)` drives the episodes."""
+
+    def __init__(self, cfg: Config, session: zenoh.Session):
+        self.cfg, self.r, self.session = cfg, cfg.robot, session
+        r = self.r
+        self.camera = session.declare_publisher(ros.key(r, r.camera_topic, ros.IMAGE))
+        self.odom = session.declare_publisher(ros.key(r, r.odom_topic, ros.ODOMETRY))
+        self.goal = session.declare_publisher(ros.key(r, r.goal_topic, ros.POSE_STAMPED))
+        self.twists: queue.Queue = queue.Queue()
+        self._sub = session.declare_subscriber(ros.key(r, r.cmd_vel_topic, ros.TWIST), self._on_twist)
+        self.counts = {"steps": 0, "timeouts": 0, "dropped": 0}
+        self.t0 = time.monotonic()
+
+    def _on_twist(self, sample) -> None:
+        try:
+            self.twists.put(ros.twist(sample.payload.to_bytes()))
+        except ros.MessageError as e:
+            self.counts["dropped"] += 1
+            log.warning("dropped a cmd_vel message: %s", e)
+
+    def _send(self, env: NavEnv, obs: dict) -> None:
+        while not self.twists.empty():  # what came before this frame answers no frame of it
+            self.twists.get()
+        stamp = time.monotonic() - self.t0
+        x, y, yaw = env.pose
+        v, w = (float(u) for u in obs[POS][2:4])  # the executed twist, as P_t carries it
+        self.odom.put(ros.odometry_msg(ros.Odom(x, y, yaw, v, w, stamp)))
+        self.camera.put(ros.image_msg(obs[RGB], stamp))
+
+    def _answer(self, timeout_s: float) -> tuple[float, float] | None:
+        try:
+            return self.twists.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def wait_for_driver(self, env: NavEnv, seed: int, timeout_s: float) -> None:
+        """Before the first episode: send its first frame until something answers on cmd_vel."""
+        obs, _ = env.reset(seed=seed)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.goal.put(ros.goal_msg(*env.goal, time.monotonic() - self.t0))
+            self._send(env, obs)
+            if self._answer(0.5) is not None:
+                break
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"nothing answered on cmd_vel ({ros.key(self.r, self.r.cmd_vel_topic, ros.TWIST)}) "
+                                   f"within {timeout_s:.0f} s: is `sesa robot` running on the same router?")
+
+    def episode(self, env: NavEnv, seed: int) -> dict:
+        obs, _ = env.reset(seed=seed)
+        self.goal.put(ros.goal_msg(*env.goal, time.monotonic() - self.t0))
+        total, period, sent = 0.0, self.cfg.sim.control_period_s, -float("inf")
+        while True:
+            time.sleep(max(0.0, sent + period - time.monotonic()))  # a camera at the control rate, in real time
+            sent = time.monotonic()
+            self._send(env, obs)
+            twist = self._answer(self.r.step_timeout_s)
+            if twist is None:
+                self.counts["timeouts"] += 1
+                twist = (0.0, 0.0)
+            obs, reward, term, trunc, info = env.step_twist(*twist)
+            self.counts["steps"] += 1
+            total += reward
+            if term or trunc:
+                break
+        shortest, taken = info["optimal_path_m"], info["path_length_m"]
+        return {"return": total, "success": bool(info["success"]), "collision": bool(info["collision"]),
+                "timeout": not info["success"] and not info["collision"], "path_length_m": taken,
+                "optimal_path_m": shortest, "spl": float(info["success"]) * shortest / max(taken, shortest, 1e-9),
+                "hit": info["hit"], "hit_bearing_deg": info["hit_bearing_deg"], "steps": info["steps"]}
+
+    def run(self, suite: str, episodes: int, out: str | Path | None = None, wait_s: float = 120.0,
+            stop: threading.Event | None = None) -> dict:
+        s = get_suite(suite)
+        indices = list(report_episodes(episodes))
+        env = NavEnv(suite_sim(self.cfg.sim, s))
+        eps = []
+        try:
+            self.wait_for_driver(env, episode_seed(s, indices[0]), wait_s)
+            for i in indices:
+                if stop is not None and stop.is_set():
+                    break
+                eps.append(self.episode(env, episode_seed(s, i)))
+                log.info("episode %d: %s in %d steps", i, "success" if eps[-1]["success"] else
+                         "collision" if eps[-1]["collision"] else "timeout", eps[-1]["steps"])
+        finally:
+            env.close()
+        if out is not None:
+            write_episodes(out, s.name, indices[:len(eps)], [f"sim-robot:{self.r.policy}"], [eps])
+        return {"suite": s.name, "driver": f"sim-robot:{self.r.policy}", **summarise(eps), **self.counts}
+
+    def close(self) -> None:
+        self._sub.undeclare()
