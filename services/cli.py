@@ -17,7 +17,7 @@
     sesa bench stall    [--rounds N] [--messages N] [--rate R] [--stall-s S] [--hogs H]
     sesa bench chaos    [--minutes M] [--every-s S] [--seed N] [--out FILE] [--preset NAME] [k=v ...]
     sesa router         [--preset NAME] train.router_listen=tcp/HOST:PORT [k=v ...]
-    sesa robot          [--preset NAME] [robot.policy=FILE robot.namespace=NS ...]   (until SIGTERM)
+    sesa robot          [--policy FILE|shipped] [--preset NAME] [robot.namespace=NS ...]   (until SIGTERM)
     sesa sim-robot      [--suite standard|hard] [--episodes N] [--out CSV] [--preset NAME] [k=v ...]
     sesa health         NAME [--timeout-s S] [--preset NAME] [k=v ...]   (exit 0: NAME answers on Zenoh)
     sesa depth make-data [--out DIR] [--overwrite] [--preset NAME] [section.key=value ...]
@@ -37,6 +37,7 @@ overrides; `sesa config help` lists every option with its help text and allowed 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -102,6 +103,8 @@ def _cmd_robot(args: argparse.Namespace, cfg: Config) -> int:
     from common.transport import open_session
     from services.robot.runtime import RobotRuntime
 
+    if args.policy:
+        cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, policy=args.policy))
     setup_logging("robot")
     stop = stop_on_signals()
     with open_session(cfg.transport) as session:
@@ -368,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("robot", help="the exported policy (robot.policy, default the shipped one) driving a ROS 2 "
                        "robot over Zenoh: camera, odometry and goal in, cmd_vel out (robot.* topics), until SIGTERM")
+    p.add_argument("--policy", help="an exported policy file, or 'shipped' (default: robot.policy)")
     _config_args(p)
     p.set_defaults(func=_cmd_robot)
 
