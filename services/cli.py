@@ -15,6 +15,7 @@
     sesa bench depth    [--clients 1,2,4] [--seconds S] [--inflight K] [--frames F] [--image-size 64] [k=v ...]
     sesa bench fuzz     [--rate R] [--seconds S] [--rounds N] [--kinds ...] [--preset NAME] [k=v ...]
     sesa bench stall    [--rounds N] [--messages N] [--rate R] [--stall-s S] [--hogs H]
+    sesa bench robot    [--policy FILE|shipped] [--suite S] [--episodes N] [--out FILE] [k=v ...]
     sesa bench chaos    [--minutes M] [--every-s S] [--seed N] [--out FILE] [--preset NAME] [k=v ...]
     sesa router         [--preset NAME] train.router_listen=tcp/HOST:PORT [k=v ...]
     sesa robot          [--policy FILE|shipped] [--preset NAME] [robot.namespace=NS ...]   (until SIGTERM)
@@ -243,6 +244,19 @@ def _cmd_bench_fuzz(args: argparse.Namespace, cfg: Config) -> int:
         raise ConfigError(f"--kinds: unknown {sorted(unknown)}; choose from {', '.join(KINDS)}")
     cfg = prepare(args.preset, args.overrides, None)
     print(json.dumps(run_fuzz_bench(cfg, args.rate, args.seconds, args.rounds, kinds)))
+    return 0
+
+
+def _cmd_bench_robot(args: argparse.Namespace, cfg: Config) -> int:
+    from pathlib import Path
+
+    from services.bench.robot import run_robot_bench, write_result
+
+    res = run_robot_bench(cfg, args.policy, args.suite, args.episodes, Path(args.dir),
+                          log=lambda line: print(line, file=sys.stderr))
+    if args.out:
+        write_result(res, args.out, "sesa " + " ".join(sys.argv[1:]))
+    print(json.dumps(res))
     return 0
 
 
@@ -518,6 +532,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="", help="also write the summary (with the command) to this JSON file")
     _config_args(p)
     p.set_defaults(func=_cmd_bench_chaos)
+
+    p = bsub.add_parser("robot", help="`sesa robot` driving `sesa sim-robot` over Zenoh on a suite's episodes, "
+                        "paired with `sesa eval` on the same ones; the runtime's camera -> cmd_vel latency")
+    p.add_argument("--policy", default="shipped", help="an exported policy file, or 'shipped'")
+    p.add_argument("--suite", default="standard", choices=tuple(SUITES), help="held-out episodes")
+    p.add_argument("--episodes", type=int, default=50, help="the suite's first N reported episodes")
+    p.add_argument("--dir", default="runs/bench-robot", help="folder for the episodes files and the logs")
+    p.add_argument("--out", default="", help="also write the summary (with the command) to this JSON file")
+    _config_args(p)
+    p.set_defaults(func=_cmd_bench_robot)
 
     p = bsub.add_parser("stall", help="messages lost in transit when a receiver stalls, with Zenoh's "
                         "default shared-memory transport against ours (replies only)")

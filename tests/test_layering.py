@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SERVICES = ("services.actor", "services.learner", "services.replay", "services.depth")
+SERVICES = ("services.actor", "services.learner", "services.replay", "services.depth", "services.robot")
 ABOVE_SERVICES = ("services.run", "services.bench", "services.study", "services.cli", "services.plots")
 
 # importer prefix -> the prefixes it must not import

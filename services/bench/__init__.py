@@ -10,4 +10,5 @@ how it is measured (tests/test_layering.py holds the tree to that).
   env.py      `sesa bench env`: the simulator's step, render and physics costs
   fuzz.py     hostile messages for every endpoint, and `sesa bench fuzz` (the fuzz test shares them)
   stall.py    `sesa bench stall`: messages lost when a receiver stalls, Zenoh's transport vs ours
+  robot.py    `sesa bench robot`: the closed loop `sesa robot` + `sesa sim-robot` against `sesa eval`; latency
 """
