@@ -432,6 +432,9 @@ TOPIC = re.compile(r"^[A-Za-z0-9_]+(/[A-Za-z0-9_]+)*$")  # a ROS 2 name without 
 class RobotConfig:
     """`sesa robot` (the policy driving a ROS 2 robot over Zenoh) and `sesa sim-robot` (the simulator as one)."""
     policy: str = opt("shipped", "the exported policy file that drives ('shipped': services/actor/shipped/)")
+    endpoint: str = opt("tcp/127.0.0.1:7447", "the robot's Zenoh, when transport.connect and transport.listen are "
+                        "both empty: `sesa robot` connects there, `sesa sim-robot` listens there (as "
+                        "zenoh-bridge-ros2dds does on a robot, on its default port)")
     keys: str = opt("bridge", "how ROS 2 topics map to Zenoh keys: bridge = zenoh-bridge-ros2dds (the topic name "
                     "without its leading slash, under robot.namespace), rmw_zenoh = rmw_zenoh's "
                     "<domain>/<topic>/<type>/<type hash>", choices=("bridge", "rmw_zenoh"))

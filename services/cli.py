@@ -99,6 +99,15 @@ def _cmd_health(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _robot_transport(cfg: Config, side: str) -> Config:
+    """With no endpoints configured, the robot's Zenoh is robot.endpoint: the runtime connects to it, the
+    simulated robot listens on it, so the two find each other out of the box."""
+    t = cfg.transport
+    if t.connect or t.listen:
+        return cfg
+    return dataclasses.replace(cfg, transport=dataclasses.replace(t, mode="peer", **{side: [cfg.robot.endpoint]}))
+
+
 def _cmd_robot(args: argparse.Namespace, cfg: Config) -> int:
     from common.service import setup_logging, stop_on_signals
     from common.transport import open_session
@@ -106,6 +115,7 @@ def _cmd_robot(args: argparse.Namespace, cfg: Config) -> int:
 
     if args.policy:
         cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, policy=args.policy))
+    cfg = _robot_transport(cfg, "connect")
     setup_logging("robot")
     stop = stop_on_signals()
     with open_session(cfg.transport) as session:
@@ -127,6 +137,7 @@ def _cmd_sim_robot(args: argparse.Namespace, cfg: Config) -> int:
     from common.transport import open_session
     from services.robot.sim_robot import SimRobot
 
+    cfg = _robot_transport(cfg, "listen")
     setup_logging("sim-robot")
     stop = stop_on_signals()
     with open_session(cfg.transport) as session:
