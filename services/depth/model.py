@@ -180,7 +180,9 @@ class Predictor:
             # contract here and trace+freeze is what makes batch-1 inference fast on this CPU
             warnings.simplefilter("ignore", DeprecationWarning)
             if freeze:
-                scripted = module if isinstance(module, torch.jit.ScriptModule) else torch.jit.trace(module, example)
+                # the trace's self-check compares two runs at 1e-5: in bf16 they differ by ~1e-3, and it warns
+                scripted = module if isinstance(module, torch.jit.ScriptModule) else torch.jit.trace(
+                    module, example, check_trace=runtime.amp_dtype is None)
                 module = torch.jit.freeze(scripted.eval())
             out = module(example)
         if tuple(out.shape) not in ((1, 1, self.size, self.size), (1, self.size, self.size)):
