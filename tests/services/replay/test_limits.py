@@ -25,12 +25,13 @@ def _config(tmp_path, *extra):
 
 
 def _rejects(server, endpoint: str) -> dict[str, float]:
+    """The reasons counted at an endpoint (each is exposed at 0 from the start; those are left out)."""
     out = {}
     for family in server.metrics.registry.collect():
         for s in family.samples:
             if s.name == "sesa_wire_rejects_total" and s.labels.get("endpoint") == endpoint:
                 out[s.labels["reason"]] = out.get(s.labels["reason"], 0.0) + s.value
-    return out
+    return {r: n for r, n in out.items() if n}
 
 
 def len_rows(rows: dict) -> int:
