@@ -5,18 +5,25 @@ Keys, `robot.keys`:
 - `bridge` (zenoh-bridge-ros2dds): the topic name without its leading slash, under the namespace:
   `cmd_vel`, or `tb3_0/cmd_vel` with robot.namespace=tb3_0.
 - `rmw_zenoh`: `<domain_id>/<namespace/topic>/<pkg>::msg::dds_::<Type>_/<RIHS01 type hash>` (the hash by
-  rosbags from the message definition). rmw_zenoh nodes also announce themselves with liveliness
-  tokens and attach a sequence number, timestamp and GID to each sample; this runtime declares
-  neither, so it is for peers that subscribe by key (docs: README "On a real robot").
+  rosbags from the message definition). `Node` then speaks rmw_zenoh's profile as well: each sample
+  carries the attachment every rmw_zenoh subscriber requires (it drops a sample without one), and the
+  node and its endpoints announce themselves with liveliness tokens (`ros2 node list`, `ros2 topic
+  list` on the robot see them). Read from rmw_zenoh's liveliness_utils.cpp and attachment_helpers.cpp
+  (Jazzy); no rmw_zenoh process runs in the tests, so they check the format, not interoperation.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+import time
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import xxhash
+import zenoh
+import zenoh.ext
 from rosbags.typesys import Stores, get_typestore
 
 from common.config import RobotConfig
@@ -58,6 +65,94 @@ def key(cfg: RobotConfig, topic: str, typename: str) -> str:
         return name
     pkg, _, msg = typename.split("/")
     return f"{cfg.domain_id}/{name}/{pkg}::msg::dds_::{msg}_/{TYPESTORE.hash_rihs01(typename)}"
+
+
+# ---- rmw_zenoh's node profile --------------------------------------------------------------------
+LIVELINESS = "@ros2_lv"
+# rclcpp's default profile (reliable, volatile, keep last 10) as rmw_zenoh writes QoS in a token: each
+# field empty where it equals rmw_zenoh's own default (keep last 42, reliable, volatile, automatic)
+QOS_DEPTH_10 = "::,10:,:,:,,"
+
+
+def _mangle(name: str) -> str:
+    return name.replace("/", "%")  # tokens are key expressions: a name's slashes would split them
+
+
+def gid(token: str) -> bytes:
+    """An entity's GID as rmw_zenoh makes it: XXH3-128 of its liveliness token, low then high 64 bits, LE."""
+    return xxhash.xxh3_128_intdigest(token.encode()).to_bytes(16, "little")
+
+
+def attachment(seq: int, stamp_ns: int, gid16: bytes) -> zenoh.ZBytes:
+    """rmw_zenoh's sample attachment: sequence number, source time (ns since the epoch) and the publisher's
+    GID, in zenoh-ext's serialization (33 bytes; a shorter or foreign one aborts an rmw_zenoh subscriber)."""
+    return zenoh.ext.z_serialize((zenoh.ext.Int64(seq), zenoh.ext.Int64(stamp_ns), gid16))
+
+
+def read_attachment(raw: zenoh.ZBytes) -> tuple[int, int, bytes]:
+    return zenoh.ext.z_deserialize(tuple[zenoh.ext.Int64, zenoh.ext.Int64, bytes], raw)
+
+
+class Publisher:
+    """One topic's publisher; under rmw_zenoh keys each sample carries its attachment."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str, token: str | None):
+        self.key_expr, self.token = key_expr, token
+        self.gid = gid(token) if token else None
+        self._pub = session.declare_publisher(key_expr)
+        self._seq = itertools.count(1)  # rmw_zenoh numbers each publisher's samples from 1
+
+    def put(self, payload: bytes) -> None:
+        if self.gid is None:
+            return self._pub.put(payload)
+        self._pub.put(payload, attachment=attachment(next(self._seq), time.time_ns(), self.gid))
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class Node:
+    """A ROS 2 node's topics on a Zenoh session, keyed as robot.keys says. Under rmw_zenoh keys the node
+    and each publisher and subscriber hold a liveliness token, and publishers attach rmw_zenoh's
+    attachment; under the bridge's keys the bridge does both for us and this adds nothing."""
+
+    def __init__(self, session: zenoh.Session, cfg: RobotConfig, name: str):
+        self.session, self.cfg, self.name = session, cfg, name
+        self._ids = itertools.count(1)  # entity ids within the node (the node itself is 0)
+        self._declared: list = []
+        self._rmw = cfg.keys == "rmw_zenoh"
+        zid = str(session.info.zid())
+        ns = f"/{cfg.namespace}" if cfg.namespace else "/"
+        self._node_token = f"{LIVELINESS}/{cfg.domain_id}/{zid}/0/0/NN/%/{_mangle(ns)}/{name}"
+        if self._rmw:
+            self._declared.append(session.liveliness().declare_token(self._node_token))
+
+    def token(self, kind: str, topic: str, typename: str) -> str:
+        """The liveliness token of this node's publisher (MP) or subscriber (MS) of `topic`."""
+        pkg, _, msg = typename.split("/")
+        full = f"/{self.cfg.namespace}/{topic}" if self.cfg.namespace else f"/{topic}"
+        head = self._node_token.replace("/0/0/NN/", f"/0/{next(self._ids)}/{kind}/", 1)
+        return f"{head}/{_mangle(full)}/{pkg}::msg::dds_::{msg}_/{TYPESTORE.hash_rihs01(typename)}/{QOS_DEPTH_10}"
+
+    def publisher(self, topic: str, typename: str) -> Publisher:
+        token = self.token("MP", topic, typename) if self._rmw else None
+        pub = Publisher(self.session, key(self.cfg, topic, typename), token)
+        self._declared.append(pub)
+        if token:
+            self._declared.append(self.session.liveliness().declare_token(token))
+        return pub
+
+    def subscriber(self, topic: str, typename: str, callback):
+        sub = self.session.declare_subscriber(key(self.cfg, topic, typename), callback)
+        self._declared.append(sub)
+        if self._rmw:
+            self._declared.append(self.session.liveliness().declare_token(self.token("MS", topic, typename)))
+        return sub
+
+    def close(self) -> None:
+        for d in reversed(self._declared):
+            d.undeclare()
+        self._declared = []
 
 
 def _header(stamp_s: float, frame_id: str):

@@ -79,11 +79,12 @@ class RobotRuntime:
         self.latencies: list[float] = []
         self._frame_used = self._frame_seen = self._last_zero = -float("inf")
         r = self.r
-        self.cmd_pub = session.declare_publisher(ros.key(r, r.cmd_vel_topic, ros.TWIST))
-        self.status_pub = session.declare_publisher(ros.key(r, r.status_topic, ros.STRING))
-        self._subs = [session.declare_subscriber(ros.key(r, r.camera_topic, ros.IMAGE), self._on_camera),
-                      session.declare_subscriber(ros.key(r, r.odom_topic, ros.ODOMETRY), self._on_odom),
-                      session.declare_subscriber(ros.key(r, r.goal_topic, ros.POSE_STAMPED), self._on_goal)]
+        self.node = ros.Node(session, r, "sesa_robot")
+        self.cmd_pub = self.node.publisher(r.cmd_vel_topic, ros.TWIST)
+        self.status_pub = self.node.publisher(r.status_topic, ros.STRING)
+        self.node.subscriber(r.camera_topic, ros.IMAGE, self._on_camera)
+        self.node.subscriber(r.odom_topic, ros.ODOMETRY, self._on_odom)
+        self.node.subscriber(r.goal_topic, ros.POSE_STAMPED, self._on_goal)
         self.health = declare_stats(session, Keys(cfg.run.name), "robot", self.stats)
         self._m = {"decisions": self.metrics(M.ROBOT_DECISIONS), "latency": self.metrics(M.ROBOT_LATENCY),
                    "camera_age": self.metrics(M.ROBOT_CAMERA_AGE)}
@@ -234,8 +235,7 @@ class RobotRuntime:
 
     def close(self) -> None:
         self.health.undeclare()
-        for s in self._subs:
-            s.undeclare()
         self._publish(0.0, 0.0)  # leave the robot standing
+        self.node.close()
         if self._depth_server is not None:
             self._depth_server.close()

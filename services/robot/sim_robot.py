@@ -34,11 +34,12 @@ class SimRobot:
     def __init__(self, cfg: Config, session: zenoh.Session):
         self.cfg, self.r, self.session = cfg, cfg.robot, session
         r = self.r
-        self.camera = session.declare_publisher(ros.key(r, r.camera_topic, ros.IMAGE))
-        self.odom = session.declare_publisher(ros.key(r, r.odom_topic, ros.ODOMETRY))
-        self.goal = session.declare_publisher(ros.key(r, r.goal_topic, ros.POSE_STAMPED))
+        self.node = ros.Node(session, r, "sesa_sim_robot")
+        self.camera = self.node.publisher(r.camera_topic, ros.IMAGE)
+        self.odom = self.node.publisher(r.odom_topic, ros.ODOMETRY)
+        self.goal = self.node.publisher(r.goal_topic, ros.POSE_STAMPED)
         self.twists: queue.Queue = queue.Queue()
-        self._sub = session.declare_subscriber(ros.key(r, r.cmd_vel_topic, ros.TWIST), self._on_twist)
+        self.node.subscriber(r.cmd_vel_topic, ros.TWIST, self._on_twist)
         self.counts = {"steps": 0, "timeouts": 0, "dropped": 0}
         self.t0 = time.monotonic()
 
@@ -121,4 +122,4 @@ class SimRobot:
         return {"suite": s.name, "driver": f"sim-robot:{self.r.policy}", **summarise(eps), **self.counts}
 
     def close(self) -> None:
-        self._sub.undeclare()
+        self.node.close()

@@ -110,3 +110,54 @@ def test_out_of_the_box_the_runtime_connects_where_the_sim_robot_listens():
     assert robot.connect == sim.listen == [cfg.robot.endpoint] == ["tcp/127.0.0.1:7447"]
     given = load_config("default", ["transport.connect=[tcp/10.0.0.2:7447]"])
     assert _robot_transport(given, "connect").transport == given.transport  # configured endpoints win
+
+
+def test_under_rmw_zenoh_keys_samples_carry_its_attachment_and_the_node_announces_itself():
+    """rmw_zenoh's subscribers drop a sample without its attachment, and `ros2 topic list` finds
+    endpoints by liveliness token: both as rmw_zenoh (Jazzy) writes them. Under the bridge's keys:
+    neither (the bridge adds its own)."""
+    import queue
+    import time
+
+    from common.config import TransportConfig
+    from common.transport import free_port, open_session
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    client = TransportConfig(mode="client", connect=[ep])
+    got = queue.Queue()
+    with open_session(TransportConfig(mode="router", listen=[ep])), open_session(client) as a, \
+            open_session(client) as b:
+        for keys, domain in (("rmw_zenoh", 7), ("bridge", 0)):
+            cfg = RobotConfig(keys=keys, domain_id=domain, namespace="tb3_0")
+            sub = b.declare_subscriber(ros.key(cfg, "cmd_vel", ros.TWIST), lambda s: got.put(
+                (s.payload.to_bytes(), s.attachment)))
+            node = ros.Node(a, cfg, "sesa_robot")
+            pub = node.publisher("cmd_vel", ros.TWIST)
+            node.subscriber("camera/image_raw", ros.IMAGE, lambda s: None)
+            time.sleep(0.3)
+            t0 = time.time_ns()
+            for v in (0.1, 0.2):
+                pub.put(ros.twist_msg(v, 0.0))
+            samples = [got.get(timeout=5) for _ in range(2)]
+            tokens = sorted(str(r.ok.key_expr) for r in b.liveliness().get(f"@ros2_lv/{domain}/**", timeout=2))
+            node.close()
+            sub.undeclare()
+            assert [ros.twist(p) for p, _ in samples] == [(0.1, 0.0), (0.2, 0.0)]
+            if keys == "bridge":
+                assert all(att is None for _, att in samples) and tokens == []
+                continue
+            zid = str(a.info.zid())
+            node_token = f"@ros2_lv/7/{zid}/0/0/NN/%/%tb3_0/sesa_robot"
+            pub_token = (f"@ros2_lv/7/{zid}/0/1/MP/%/%tb3_0/sesa_robot/%tb3_0%cmd_vel/"
+                         f"geometry_msgs::msg::dds_::Twist_/{ros.TYPESTORE.hash_rihs01(ros.TWIST)}/::,10:,:,:,,")
+            assert node_token in tokens and pub_token in tokens and len(tokens) == 3
+            assert any("/0/2/MS/%/%tb3_0/sesa_robot/%tb3_0%camera%image_raw/sensor_msgs::msg::dds_::Image_/" in t
+                       for t in tokens)
+            for n, (_, att) in enumerate(samples, 1):
+                raw = att.to_bytes()
+                assert len(raw) == 33 and raw[16] == 16  # i64 seq, i64 time, LEB128 length 16, the GID
+                seq, stamp_ns, gid16 = ros.read_attachment(att)
+                assert seq == n and 0 <= stamp_ns - t0 < 5e9
+                assert gid16 == ros.gid(pub_token) == pub.gid
+    # XXH3-128's published test vector, so the GID is rmw_zenoh's hash and not another
+    assert ros.gid("abc").hex() == bytes.fromhex("06b05ab6733a618578af5f94892f3950")[::-1].hex()
