@@ -123,16 +123,17 @@ class Node:
         self._rmw = cfg.keys == "rmw_zenoh"
         zid = str(session.info.zid())
         ns = f"/{cfg.namespace}" if cfg.namespace else "/"
-        self._node_token = f"{LIVELINESS}/{cfg.domain_id}/{zid}/0/0/NN/%/{_mangle(ns)}/{name}"
+        # <admin>/<domain>/<zid>/<node id>/<entity id>/<kind>/<enclave>/<namespace>/<node name>[/<topic>...]
+        self._head, self._tail = f"{LIVELINESS}/{cfg.domain_id}/{zid}/0", f"%/{_mangle(ns)}/{name}"
         if self._rmw:
-            self._declared.append(session.liveliness().declare_token(self._node_token))
+            self._declared.append(session.liveliness().declare_token(f"{self._head}/0/NN/{self._tail}"))
 
     def token(self, kind: str, topic: str, typename: str) -> str:
         """The liveliness token of this node's publisher (MP) or subscriber (MS) of `topic`."""
         pkg, _, msg = typename.split("/")
         full = f"/{self.cfg.namespace}/{topic}" if self.cfg.namespace else f"/{topic}"
-        head = self._node_token.replace("/0/0/NN/", f"/0/{next(self._ids)}/{kind}/", 1)
-        return f"{head}/{_mangle(full)}/{pkg}::msg::dds_::{msg}_/{TYPESTORE.hash_rihs01(typename)}/{QOS_DEPTH_10}"
+        return (f"{self._head}/{next(self._ids)}/{kind}/{self._tail}/{_mangle(full)}/{pkg}::msg::dds_::{msg}_/"
+                f"{TYPESTORE.hash_rihs01(typename)}/{QOS_DEPTH_10}")
 
     def publisher(self, topic: str, typename: str) -> Publisher:
         token = self.token("MP", topic, typename) if self._rmw else None
