@@ -261,7 +261,8 @@ def _cmd_bench_fuzz(args: argparse.Namespace, cfg: Config) -> int:
 def _cmd_bench_robot(args: argparse.Namespace, cfg: Config) -> int:
     from pathlib import Path
 
-    from services.bench.robot import run_robot_bench, write_result
+    from services.bench import write_result
+    from services.bench.robot import run_robot_bench
 
     res = run_robot_bench(cfg, args.policy, args.suite, args.episodes, Path(args.dir),
                           log=lambda line: print(line, file=sys.stderr))
@@ -272,7 +273,8 @@ def _cmd_bench_robot(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_bench_chaos(args: argparse.Namespace, cfg: Config) -> int:
-    from services.bench.chaos import run_chaos, write_result
+    from services.bench import write_result
+    from services.bench.chaos import run_chaos
     from services.run.launcher import prepare
 
     if args.minutes <= 0 or args.every_s <= 0:

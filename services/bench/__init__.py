@@ -12,3 +12,15 @@ how it is measured (tests/test_layering.py holds the tree to that).
   stall.py    `sesa bench stall`: messages lost when a receiver stalls, Zenoh's transport vs ours
   robot.py    `sesa bench robot`: the closed loop `sesa robot` + `sesa sim-robot` against `sesa eval`; latency
 """
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from common.durable import atomic_write_bytes
+
+
+def write_result(result: dict, out: str | Path, command: str) -> None:
+    """A bench's result as JSON at `out`, headed by the command that made it."""
+    atomic_write_bytes(Path(out), (json.dumps({"command": command, **result}, indent=2) + "\n").encode())

@@ -17,13 +17,11 @@ summary (kills per service, rows checked, the learner's largest step back) goes 
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import signal
 import time
 from collections import Counter
-from pathlib import Path
 
 import ray
 
@@ -94,8 +92,3 @@ def _until(run, cond, what: str, timeout_s: float) -> dict:
             raise TimeoutError(f"sesa bench chaos: {what}: not within {timeout_s:.0f}s ({stats['env_steps']} env "
                                f"steps, {stats['updates']} updates)")
         time.sleep(0.5)
-
-
-def write_result(result: dict, out: str | Path, command: str) -> None:
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    Path(out).write_text(json.dumps({"command": command, **result}, indent=2) + "\n")

@@ -18,14 +18,16 @@ import sys
 from pathlib import Path
 
 from common.config import Config
-from common.durable import atomic_write_bytes
 from common.health import ask_stats
 from common.transport import Keys, free_port
 from services.actor.evaluate_checkpoint import evaluate_suite, make_driver, paired_runs
 
 
 def _same_path(a: Path, b: Path) -> int:
-    rows = [{r["episode"]: (r["steps"], r["path_length_m"]) for r in csv.DictReader(open(f))} for f in (a, b)]
+    rows = []
+    for path in (a, b):
+        with open(path, newline="") as f:
+            rows.append({r["episode"]: (r["steps"], r["path_length_m"]) for r in csv.DictReader(f)})
     return sum(rows[0][k] == rows[1].get(k) for k in rows[0])
 
 
@@ -66,7 +68,3 @@ def run_robot_bench(cfg: Config, policy: str, suite: str, episodes: int, folder:
             "latency_ms": {"p50": round(robot["latency_p50_ms"], 2), "p99": round(robot["latency_p99_ms"], 2),
                            "decisions": int(robot["latency_n"])},
             "robot": {k: robot[k] for k in ("decisions", "dropped", "skipped_frames", "stops")}}
-
-
-def write_result(res: dict, out: str | Path, command: str) -> None:
-    atomic_write_bytes(Path(out), (json.dumps({"command": command, **res}, indent=2) + "\n").encode())
