@@ -84,13 +84,17 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
     if recorder is not None:
         recorder.frame(env.pose, obs[RGB], frames.newest[0], None)
         recorder.close()
+    return {**episode_row(info, total), **({"overrides": shield.overrides - overridden} if shield is not None else {})}
+
+
+def episode_row(info: dict, total: float) -> dict:
+    """An episode's outcome from the env's last `info` and its return: what an episodes file holds of it."""
     shortest, taken = info["optimal_path_m"], info["path_length_m"]
     spl = float(info["success"]) * shortest / max(taken, shortest, 1e-9)
     return {"return": total, "success": bool(info["success"]), "collision": bool(info["collision"]),
             "timeout": not info["success"] and not info["collision"], "path_length_m": taken,
             "optimal_path_m": shortest, "spl": spl, "hit": info["hit"], "hit_bearing_deg": info["hit_bearing_deg"],
-            "steps": info["steps"],
-            **({"overrides": shield.overrides - overridden} if shield is not None else {})}
+            "steps": info["steps"]}
 
 
 def summarise(eps: list[dict]) -> dict:

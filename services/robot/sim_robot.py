@@ -22,7 +22,7 @@ from common.config import Config
 from common.sim.env import NavEnv
 from common.spec import POS, RGB
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
-from services.actor.evaluator import summarise, write_episodes
+from services.actor.evaluator import episode_row, summarise, write_episodes
 from services.robot import ros
 
 log = logging.getLogger("sesa.sim-robot")
@@ -95,11 +95,7 @@ class SimRobot:
             total += reward
             if term or trunc:
                 break
-        shortest, taken = info["optimal_path_m"], info["path_length_m"]
-        return {"return": total, "success": bool(info["success"]), "collision": bool(info["collision"]),
-                "timeout": not info["success"] and not info["collision"], "path_length_m": taken,
-                "optimal_path_m": shortest, "spl": float(info["success"]) * shortest / max(taken, shortest, 1e-9),
-                "hit": info["hit"], "hit_bearing_deg": info["hit_bearing_deg"], "steps": info["steps"]}
+        return episode_row(info, total)
 
     def run(self, suite: str, episodes: int, out: str | Path | None = None, wait_s: float = 120.0,
             stop: threading.Event | None = None) -> dict:
