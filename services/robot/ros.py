@@ -58,9 +58,13 @@ def decode(raw: bytes, typename: str):
         raise MessageError("cdr", f"not a CDR {typename}: {type(e).__name__}: {e}") from None
 
 
+def _namespaced(cfg: RobotConfig, topic: str) -> str:
+    return f"{cfg.namespace}/{topic}" if cfg.namespace else topic  # ROS's name without its leading slash
+
+
 def key(cfg: RobotConfig, topic: str, typename: str) -> str:
     """The Zenoh key of `topic` (a RobotConfig topic name) carrying `typename`, as robot.keys says."""
-    name = f"{cfg.namespace}/{topic}" if cfg.namespace else topic
+    name = _namespaced(cfg, topic)
     if cfg.keys == "bridge":
         return name
     pkg, _, msg = typename.split("/")
@@ -131,7 +135,7 @@ class Node:
     def token(self, kind: str, topic: str, typename: str) -> str:
         """The liveliness token of this node's publisher (MP) or subscriber (MS) of `topic`."""
         pkg, _, msg = typename.split("/")
-        full = f"/{self.cfg.namespace}/{topic}" if self.cfg.namespace else f"/{topic}"
+        full = "/" + _namespaced(self.cfg, topic)
         return (f"{self._head}/{next(self._ids)}/{kind}/{self._tail}/{_mangle(full)}/{pkg}::msg::dds_::{msg}_/"
                 f"{TYPESTORE.hash_rihs01(typename)}/{QOS_DEPTH_10}")
 
