@@ -9,7 +9,9 @@
 # of the depth model's (sim.depth_source=oracle: is it perception or control?); then, since the collisions left are
 # side strikes on obstacles the camera has just passed, the reactive controller's memory given to the policy: 24
 # sectors of the last 16 scans appended to P_t (sim.memory_bins, docs/SIMULATOR.md) on 4 depth maps, and of the last
-# 30 (the controller's own memory: the collisions left are still side strikes); seed 1 for the variants that earn it
+# 30 (the controller's own memory: the collisions left are still side strikes); then the proximity term's reach
+# widened from 0.2 m to 0.3 m (sim.proximity_m: the controller's margins are what spare it the side strikes);
+# seed 1 for the variants that earn it
 # (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
@@ -30,3 +32,4 @@ variants:
   fs8_prox03_bc4_oracle: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.frame_stack=8, sim.depth_source=oracle]
   mem24_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24]
   mem24s30_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_steps=30]
+  mem24_prox03m03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.proximity_m=0.3]
