@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import json
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +40,9 @@ class MetricDef:
 
 
 # The simulator / rollout side.
+PROCESS_START = MetricDef("sesa_process_start_time_seconds", "gauge",
+                          "when this process's metrics began (Unix time): a new value for the same run, service "
+                          "and instance is a restart, however soon its counters pass their old values")
 ENV_STEPS = MetricDef("sesa_env_steps_total", "counter", "environment steps taken")
 EPISODES = MetricDef("sesa_episodes_total", "counter", "episodes finished, by outcome", ("outcome",))
 ENV_STEP_SECONDS = MetricDef("sesa_env_step_seconds", "histogram", "wall time of one env step",
@@ -137,7 +141,7 @@ ROBOT_DROPPED = MetricDef("sesa_robot_dropped_messages_total", "counter",
                           "messages that could not be read, by topic and reason (cdr, encoding, size)",
                           ("topic", "reason"))
 
-ALL = (ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR_DEPTH_SECONDS, ACTOR_WEIGHT_VERSION,
+ALL = (PROCESS_START, ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR_DEPTH_SECONDS, ACTOR_WEIGHT_VERSION,
        ACTOR_WEIGHT_AGE, ACTOR_RESENT, ACTOR_SHIELD_OVERRIDES, ACTOR_ACK_WAIT, EVAL_VALUE, WIRE_REJECTS, WIRE_BYTES,
        REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_OUT_OF_ORDER,
        REPLAY_PRIORITY_UPDATES, REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS,
@@ -170,6 +174,8 @@ class Metrics:
             else:
                 raise ValueError(f"metric {d.name!r}: unknown kind {d.kind!r}")
             self._m[d.name] = m
+        if PROCESS_START in defs:
+            self(PROCESS_START).set(time.time())
 
     def __call__(self, d: MetricDef, **labels: str):
         """The child of metric `d` with this process's base labels plus `labels`."""

@@ -5,6 +5,8 @@ from __future__ import annotations
 import contextlib
 import time
 
+import zenoh
+
 from common.config import TransportConfig
 from common.transport import free_port, open_session, reliable_publisher
 
@@ -26,7 +28,9 @@ def stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: i
     router = contextlib.nullcontext() if router_ep else open_session(
         TransportConfig(mode="router", listen=[ep], block_close_s=block_close_s))
     with router, open_session(t) as slow, open_session(t) as sender:
-        sub = slow.declare_subscriber("t/stall", stall)
+        # on the receiving thread itself: a stall there holds up the link (by default a callback runs in a
+        # thread of its own behind a queue, which can take the stall's backlog and hide it)
+        sub = slow.declare_subscriber("t/stall", zenoh.handlers.Callback(stall, indirect=False))
         time.sleep(0.3)
         pub = reliable_publisher(sender, "t/stall")
         for i in range(n):

@@ -147,8 +147,13 @@ class Node:
             self._declared.append(self.session.liveliness().declare_token(token))
         return pub
 
-    def subscriber(self, topic: str, typename: str, callback):
-        sub = self.session.declare_subscriber(key(self.cfg, topic, typename), callback)
+    def subscriber(self, topic: str, typename: str, callback, in_order: bool = False):
+        """`in_order`: run `callback` on Zenoh's receiving thread, so that the samples of every such subscriber
+        of the node reach it in the order they came off the wire (one link, one priority: the order they were
+        put). By default each subscriber has a Python thread of its own, and two topics' samples can swap.
+        The callback must be quick: it holds up the session's receiving."""
+        handler = zenoh.handlers.Callback(callback, indirect=False) if in_order else callback
+        sub = self.session.declare_subscriber(key(self.cfg, topic, typename), handler)
         self._declared.append(sub)
         if self._rmw:
             self._declared.append(self.session.liveliness().declare_token(self.token("MS", topic, typename)))

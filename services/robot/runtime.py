@@ -2,7 +2,8 @@
 
 In: the camera (sensor_msgs/msg/Image, rgb8/bgr8, any size: cropped and resized as the policy's camera
 saw), odometry (nav_msgs/msg/Odometry: pose and executed twist) and a goal (geometry_msgs/msg/PoseStamped,
-in the odometry frame). Out: geometry_msgs/msg/Twist on cmd_vel, and a status string.
+in the odometry frame). Out: geometry_msgs/msg/Twist on cmd_vel, and a status string at each change of state, published before
+the first Twist of the new state.
 
 A decision is made for each camera frame, at most one per sim.control_period_s (a faster camera's extra
 frames are skipped): the depth model turns the frame into a depth map, the policy reads the last
@@ -82,9 +83,10 @@ class RobotRuntime:
         self.node = ros.Node(session, r, "sesa_robot")
         self.cmd_pub = self.node.publisher(r.cmd_vel_topic, ros.TWIST)
         self.status_pub = self.node.publisher(r.status_topic, ros.STRING)
-        self.node.subscriber(r.camera_topic, ros.IMAGE, self._on_camera)
-        self.node.subscriber(r.odom_topic, ros.ODOMETRY, self._on_odom)
-        self.node.subscriber(r.goal_topic, ros.POSE_STAMPED, self._on_goal)
+        # in order: a robot that puts a frame's odometry before the frame has it here before the frame
+        self.node.subscriber(r.camera_topic, ros.IMAGE, self._on_camera, in_order=True)
+        self.node.subscriber(r.odom_topic, ros.ODOMETRY, self._on_odom, in_order=True)
+        self.node.subscriber(r.goal_topic, ros.POSE_STAMPED, self._on_goal, in_order=True)
         self.health = declare_stats(session, Keys(cfg.run.name), "robot", self.stats)
         self._m = {"decisions": self.metrics(M.ROBOT_DECISIONS), "latency": self.metrics(M.ROBOT_LATENCY),
                    "camera_age": self.metrics(M.ROBOT_CAMERA_AGE)}
@@ -210,6 +212,7 @@ class RobotRuntime:
         if self.shield is not None:
             a = self.shield.filter(a, self.frames.newest[0], pos4)
         v, w = scale_action(a)
+        self._set_state("driving")  # before the Twist: a listener that reads both in order knows it for an answer
         self._publish(v, w)
         latency = time.monotonic() - frame.received
         self._m["latency"].observe(latency)
@@ -218,7 +221,6 @@ class RobotRuntime:
             self.counts["decisions"] += 1
             self.latencies.append(latency)
             del self.latencies[:-LATENCY_WINDOW]
-        self._set_state("driving")
 
     def run(self, stop: threading.Event) -> None:
         poll = min(0.02, self.cfg.sim.control_period_s / 5)

@@ -4,8 +4,11 @@ For each episode of a held-out suite (the episodes `sesa eval` runs): the goal a
 the reset and after every step the odometry (the true pose and the executed twist) and the camera frame
 (rgb8, the sim's camera); it steps with the Twist that answers the frame (lockstep, one frame every
 sim.control_period_s in real time: a robot's driver would not wait, but then the closed loop's episodes
-are `sesa eval`'s, to be compared one by one), or a zero Twist after robot.step_timeout_s. Its episodes go to an episodes file that `sesa eval --paired`
-pairs with `sesa eval --out`'s.
+are `sesa eval`'s, to be compared one by one), or a zero Twist after robot.step_timeout_s. A Twist that
+comes while the driver's status says it is stopped (`stopped:*`, `reached`) is its safety stop, not an
+answer (a reset slower than robot.stale_s sets it off), and is not stepped with: Twist has no stamp, so
+the two topics are read in one queue, in the order they came. Its episodes go to an episodes file that
+`sesa eval --paired` pairs with `sesa eval --out`'s.
 """
 
 from __future__ import annotations
@@ -38,44 +41,63 @@ class SimRobot:
         self.camera = self.node.publisher(r.camera_topic, ros.IMAGE)
         self.odom = self.node.publisher(r.odom_topic, ros.ODOMETRY)
         self.goal = self.node.publisher(r.goal_topic, ros.POSE_STAMPED)
-        self.twists: queue.Queue = queue.Queue()
-        self.node.subscriber(r.cmd_vel_topic, ros.TWIST, self._on_twist)
-        self.counts = {"steps": 0, "timeouts": 0, "dropped": 0}
+        self.heard: queue.Queue = queue.Queue()  # ("twist", (v, w)) and ("status", text), in the order they came
+        self.node.subscriber(r.cmd_vel_topic, ros.TWIST, lambda s: self._on(s, "twist", ros.twist), in_order=True)
+        self.node.subscriber(r.status_topic, ros.STRING, lambda s: self._on(s, "status", ros.string), in_order=True)
+        self.driver_stopped = False  # the driver's last status: stopped:* or reached
+        self.counts = {"steps": 0, "timeouts": 0, "dropped": 0, "stop_twists": 0}
         self.t0 = time.monotonic()
 
-    def _on_twist(self, sample) -> None:
+    def _on(self, sample, kind: str, decode) -> None:
         try:
-            self.twists.put(ros.twist(sample.payload.to_bytes()))
+            self.heard.put((kind, decode(sample.payload.to_bytes())))
         except ros.MessageError as e:
             self.counts["dropped"] += 1
-            log.warning("dropped a cmd_vel message: %s", e)
+            log.warning("dropped a %s message: %s", kind, e)
+
+    def _next_twist(self, timeout_s: float) -> tuple[float, float] | None:
+        """The next Twist that answers a frame, after the statuses before it; None after timeout_s."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                kind, value = self.heard.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                return None
+            if kind == "status":
+                self._status(value)
+            elif self.driver_stopped:
+                self.counts["stop_twists"] += 1
+            else:
+                return value
+
+    def _status(self, text: str) -> None:
+        self.driver_stopped = text.startswith("stopped:") or text == "reached"
 
     def _send(self, env: NavEnv, obs: dict) -> None:
-        while not self.twists.empty():  # what came before this frame answers no frame of it
-            self.twists.get()
+        while self._next_twist(0.0) is not None:  # what came before this frame answers no frame of it
+            pass
         stamp = time.monotonic() - self.t0
         x, y, yaw = env.pose
         v, w = (float(u) for u in obs[POS][2:4])  # the executed twist, as P_t carries it
         self.odom.put(ros.odometry_msg(ros.Odom(x, y, yaw, v, w, stamp)))
         self.camera.put(ros.image_msg(obs[RGB], stamp))
 
-    def _answer(self, timeout_s: float) -> tuple[float, float] | None:
-        try:
-            return self.twists.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
-
     def wait_for_driver(self, env: NavEnv, seed: int, timeout_s: float) -> None:
-        """Before the first episode: send its first frame until something answers on cmd_vel."""
-        obs, _ = env.reset(seed=seed)
+        """Before the first episode: send its goal until the driver is heard (a driver with a goal and no camera
+        frame stops the robot, on status and cmd_vel). No frame is sent, so no answer to one is left over."""
+        env.reset(seed=seed)
         deadline = time.monotonic() + timeout_s
         while True:
             self.goal.put(ros.goal_msg(*env.goal, time.monotonic() - self.t0))
-            self._send(env, obs)
-            if self._answer(0.5) is not None:
-                break
+            try:
+                kind, value = self.heard.get(timeout=0.5)
+                if kind == "status":
+                    self._status(value)
+                return
+            except queue.Empty:
+                pass
             if time.monotonic() > deadline:
-                raise TimeoutError(f"nothing answered on cmd_vel ({ros.key(self.r, self.r.cmd_vel_topic, ros.TWIST)}) "
+                raise TimeoutError(f"nothing heard on cmd_vel ({ros.key(self.r, self.r.cmd_vel_topic, ros.TWIST)}) "
                                    f"within {timeout_s:.0f} s: is `sesa robot` running on the same router?")
 
     def episode(self, env: NavEnv, seed: int) -> dict:
@@ -86,7 +108,7 @@ class SimRobot:
             time.sleep(max(0.0, sent + period - time.monotonic()))  # a camera at the control rate, in real time
             sent = time.monotonic()
             self._send(env, obs)
-            twist = self._answer(self.r.step_timeout_s)
+            twist = self._next_twist(self.r.step_timeout_s)
             if twist is None:
                 self.counts["timeouts"] += 1
                 twist = (0.0, 0.0)

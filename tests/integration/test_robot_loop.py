@@ -31,11 +31,15 @@ def test_the_runtime_drives_the_sim_robot_as_sesa_eval_drives_the_env(tmp_path, 
     for _ in range(60):  # the router answers before anyone connects to it
         if subprocess.run([SESA, "health", "router", *client], cwd=ROOT, capture_output=True).returncode == 0:
             break
-    robot = subprocess.Popen([SESA, "robot", "--policy", "shipped", *client], cwd=ROOT, stdout=logs["robot"],
-                             stderr=subprocess.STDOUT)
+    # Timing is the bench's (`sesa bench robot`, at the defaults); here the runtime and the sim wait however
+    # loaded the machine: a frame counts as fresh for 10 s and the sim waits 60 s for each answer. Safety stops
+    # and the Twists sent during them are tests/services/robot's.
+    robot = subprocess.Popen([SESA, "robot", "--policy", "shipped", "robot.stale_s=10", *client], cwd=ROOT,
+                             stdout=logs["robot"], stderr=subprocess.STDOUT)
     try:
         done = subprocess.run([SESA, "sim-robot", "--episodes", str(EPISODES), "--out", str(tmp_path / "loop.csv"),
-                               "--wait-s", "180", *client], cwd=ROOT, capture_output=True, text=True, timeout=600)
+                               "--wait-s", "180", "robot.step_timeout_s=60", *client], cwd=ROOT, capture_output=True,
+                              text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-3000:]
         loop = json.loads(done.stdout.strip().splitlines()[-1])
         health = subprocess.run([SESA, "health", "robot", *client], cwd=ROOT, capture_output=True, text=True,
@@ -46,7 +50,8 @@ def test_the_runtime_drives_the_sim_robot_as_sesa_eval_drives_the_env(tmp_path, 
             p.send_signal(signal.SIGTERM)
             p.wait(timeout=60)
     assert robot.returncode == 0, (tmp_path / "robot.log").read_text()[-3000:]
-    assert loop["timeouts"] == 0 and loop["dropped"] == 0  # every frame answered, every Twist read
+    assert loop["timeouts"] == 0 and loop["dropped"] == 0, (loop, done.stderr[-3000:])  # every frame answered,
+                                                                                        # every Twist read
     assert stats["decisions"] >= loop["steps"] and stats["dropped"] == 0
 
     assert main(["eval", "--policy", "shipped", "--episodes", str(EPISODES), "--out", str(tmp_path / "eval.csv")]) == 0
