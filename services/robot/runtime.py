@@ -2,8 +2,8 @@
 
 In: the camera (sensor_msgs/msg/Image, rgb8/bgr8, any size: cropped and resized as the policy's camera
 saw), odometry (nav_msgs/msg/Odometry: pose and executed twist) and a goal (geometry_msgs/msg/PoseStamped,
-in the odometry frame). Out: geometry_msgs/msg/Twist on cmd_vel, and a status string at each change of state, published before
-the first Twist of the new state.
+in the odometry frame). Out: geometry_msgs/msg/Twist on cmd_vel, and a status string at each change of
+state, published before the first Twist of the new state.
 
 A decision is made for each camera frame, at most one per sim.control_period_s (a faster camera's extra
 frames are skipped): the depth model turns the frame into a depth map, the policy reads the last
