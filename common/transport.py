@@ -159,6 +159,14 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
                                      reliability=zenoh.Reliability.RELIABLE)
 
 
+def in_order(callback) -> zenoh.handlers.Callback:
+    """`callback` run on Zenoh's receiving thread: the samples of every subscriber declared with it reach it in
+    the order they came off the wire (one link, one priority: the order they were put), and a callback that
+    stalls holds up the link. By default zenoh-python gives each subscriber a thread of its own behind a queue,
+    where two topics' samples can swap and a stall is absorbed. The callback must be quick."""
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
 # Queries block rather than drop: Zenoh's default drops a message that waits over 1 ms for a full
 # queue (a lagging receiver), and each loss costs its caller a whole timeout. (Replies cannot be
 # set: zenoh 1.10 ignores `Query.reply(congestion_control=...)`, deprecated.)

@@ -5,10 +5,8 @@ from __future__ import annotations
 import contextlib
 import time
 
-import zenoh
-
 from common.config import TransportConfig
-from common.transport import free_port, open_session, reliable_publisher
+from common.transport import free_port, in_order, open_session, reliable_publisher
 
 
 def stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: int = 300,
@@ -28,9 +26,9 @@ def stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: i
     router = contextlib.nullcontext() if router_ep else open_session(
         TransportConfig(mode="router", listen=[ep], block_close_s=block_close_s))
     with router, open_session(t) as slow, open_session(t) as sender:
-        # on the receiving thread itself: a stall there holds up the link (by default a callback runs in a
-        # thread of its own behind a queue, which can take the stall's backlog and hide it)
-        sub = slow.declare_subscriber("t/stall", zenoh.handlers.Callback(stall, indirect=False))
+        # on the receiving thread itself, where a stall holds up the link (behind the default callback
+        # thread's queue it would not)
+        sub = slow.declare_subscriber("t/stall", in_order(stall))
         time.sleep(0.3)
         pub = reliable_publisher(sender, "t/stall")
         for i in range(n):

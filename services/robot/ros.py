@@ -26,6 +26,7 @@ import zenoh
 import zenoh.ext
 from rosbags.typesys import Stores, get_typestore
 
+from common import transport
 from common.config import RobotConfig
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -148,11 +149,9 @@ class Node:
         return pub
 
     def subscriber(self, topic: str, typename: str, callback, in_order: bool = False):
-        """`in_order`: run `callback` on Zenoh's receiving thread, so that the samples of every such subscriber
-        of the node reach it in the order they came off the wire (one link, one priority: the order they were
-        put). By default each subscriber has a Python thread of its own, and two topics' samples can swap.
-        The callback must be quick: it holds up the session's receiving."""
-        handler = zenoh.handlers.Callback(callback, indirect=False) if in_order else callback
+        """`in_order`: on Zenoh's receiving thread, in wire order with the node's other such subscribers
+        (`common.transport.in_order`)."""
+        handler = transport.in_order(callback) if in_order else callback
         sub = self.session.declare_subscriber(key(self.cfg, topic, typename), handler)
         self._declared.append(sub)
         if self._rmw:
@@ -268,6 +267,11 @@ def twist(raw: bytes) -> tuple[float, float]:
     if not (math.isfinite(m.linear.x) and math.isfinite(m.angular.z)):
         raise MessageError("cdr", f"twist with a non-finite value: {m.linear.x}, {m.angular.z}")
     return m.linear.x, m.angular.z
+
+
+def is_stop(status: str) -> bool:
+    """Whether `sesa robot`'s status (waiting, driving, stopped:<cause>, reached) is one it stops the robot in."""
+    return status.startswith("stopped:") or status == "reached"
 
 
 def string_msg(text: str) -> bytes:

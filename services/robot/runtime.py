@@ -148,7 +148,7 @@ class RobotRuntime:
 
     def _set_state(self, state: str) -> None:
         if state != self.state:
-            if state.startswith("stopped:") or state == "reached":
+            if ros.is_stop(state):
                 self.counts["stops"] += 1
                 self.metrics(M.ROBOT_STOPS, cause=state.split(":")[-1] if state != "reached" else "goal_reached").inc()
             log.info("%s -> %s", self.state, state)

@@ -55,23 +55,25 @@ class SimRobot:
             self.counts["dropped"] += 1
             log.warning("dropped a %s message: %s", kind, e)
 
+    def _hear(self, timeout_s: float) -> tuple[str, object]:
+        """The next message heard (queue.Empty after timeout_s); a status is the driver's state from then on."""
+        kind, value = self.heard.get(timeout=timeout_s)
+        if kind == "status":
+            self.driver_stopped = ros.is_stop(value)
+        return kind, value
+
     def _next_twist(self, timeout_s: float) -> tuple[float, float] | None:
         """The next Twist that answers a frame, after the statuses before it; None after timeout_s."""
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                kind, value = self.heard.get(timeout=max(0.0, deadline - time.monotonic()))
+                kind, value = self._hear(max(0.0, deadline - time.monotonic()))
             except queue.Empty:
                 return None
-            if kind == "status":
-                self._status(value)
-            elif self.driver_stopped:
+            if kind == "twist" and self.driver_stopped:
                 self.counts["stop_twists"] += 1
-            else:
+            elif kind == "twist":
                 return value
-
-    def _status(self, text: str) -> None:
-        self.driver_stopped = text.startswith("stopped:") or text == "reached"
 
     def _send(self, env: NavEnv, obs: dict) -> None:
         while self._next_twist(0.0) is not None:  # what came before this frame answers no frame of it
@@ -90,9 +92,7 @@ class SimRobot:
         while True:
             self.goal.put(ros.goal_msg(*env.goal, time.monotonic() - self.t0))
             try:
-                kind, value = self.heard.get(timeout=0.5)
-                if kind == "status":
-                    self._status(value)
+                self._hear(0.5)
                 return
             except queue.Empty:
                 pass

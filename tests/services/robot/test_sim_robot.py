@@ -3,15 +3,12 @@ under a `stopped:*` status, which `sesa robot` sends while the sim's reset outla
 after a frame and before its answer; it is heard and not stepped with."""
 
 import dataclasses
-import functools
 import threading
-
-import zenoh
 
 from common.config import TransportConfig, load_config
 from common.sim.env import NavEnv
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
-from common.transport import free_port, open_session
+from common.transport import free_port, in_order, open_session
 from services.actor.evaluator import episode_row
 from services.robot import ros
 from services.robot.sim_robot import SimRobot
@@ -48,7 +45,7 @@ def test_a_safety_stop_between_a_frame_and_its_answer_is_not_stepped_with():
                 status.put(ros.string_msg("driving"))
             twist.put(ros.twist_msg(*ANSWER))
 
-        in_order = functools.partial(zenoh.handlers.Callback, indirect=False)  # the goal before the frame after it
+        # in order: a goal before the frame after it
         subs = [b.declare_subscriber(ros.key(r, r.goal_topic, ros.POSE_STAMPED), in_order(on_goal)),
                 b.declare_subscriber(ros.key(r, r.camera_topic, ros.IMAGE), in_order(on_frame))]
         robot = SimRobot(cfg, a)
