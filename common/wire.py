@@ -184,7 +184,9 @@ def make_schemas(spec: S.Spec) -> Schemas:
         Schema("depth_request", {"id": i64, "rgb": _arr(spec[S.RGB].dtype, spec[S.RGB].shape, "N"),
                                  "truth_mm": _row(depth, "M")}),
         Schema("depth_reply", {"id": i64, "depth_mm": _row(depth, "N")}),
-        Schema("sample_request", {"batch_size": Num(int, 1, 1 << 16)}),
+        # learner: the asking learner's incarnation; drawn: the samples behind its state so far (its
+        # checkpoint's plus those it received since), which the rate limiter takes on from a new asker
+        Schema("sample_request", {"batch_size": Num(int, 1, 1 << 16), "learner": Str(64), "drawn": i64}),
         Schema("batch", {
             "key": Arr("<i8", ("B",)), "prob": Arr("<f8", ("B",)), "weight": Arr("<f4", ("B",)),
             "frames": _row(depth, "B", k + 1), "pos": _row(pos, "B"),

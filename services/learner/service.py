@@ -40,13 +40,21 @@ STOP_POLL_S = 0.2  # how often a learner waiting for a batch looks at its stop e
 
 
 class BatchSource:
-    """Batches from a replay client (Zenoh or in-process), `depth` sample queries kept in flight."""
+    """Batches from a replay client (Zenoh or in-process), `depth` sample queries kept in flight once
+    `start` says how many batches the learner's restored state has consumed."""
 
     def __init__(self, client, batch_size: int, depth: int):
-        self.client = client
-        self.prefetch = Prefetcher(client, batch_size, depth=depth)
+        self.client, self.batch_size, self.depth = client, batch_size, depth
+        self.prefetch: Prefetcher | None = None
+
+    def start(self, consumed_batches: int) -> None:
+        # The samples behind the restored state, for the replay's rate limiter (services/replay/client.Prefetcher).
+        self.prefetch = Prefetcher(self.client, self.batch_size, depth=self.depth,
+                                   drawn=consumed_batches * self.batch_size)
 
     def next_batch(self, timeout_s: float) -> dict[str, np.ndarray]:
+        if self.prefetch is None:
+            raise RuntimeError("BatchSource.start() first: the learner says what its restored state consumed")
         return self.prefetch.get(timeout_s)
 
     def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
@@ -57,7 +65,8 @@ class BatchSource:
         return int(self.client.stats()["expert_rows"])
 
     def close(self) -> None:
-        self.prefetch.close()
+        if self.prefetch is not None:
+            self.prefetch.close()
 
 
 class WeightPublisher:
@@ -249,6 +258,7 @@ class Learner:
         self.resumed_from = path
         if path:
             log.info("resumed from %s at update %d", path, self.state.step)
+        source.start(self.state.step + self.state.skipped)  # a refused update consumed its batch too
         self.version = -1
         self.t_start, self.interval, self.logged = time.monotonic(), IntervalStats(), self.state.step
         self.expert_items = ExpertCounter(source)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+import uuid
 from typing import Protocol
 
 import numpy as np
@@ -32,8 +33,9 @@ class ReplayClient:
             raise TimeoutError(f"no reply from {key} within {self.timeout_s}s")
         return raw
 
-    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
-        raw = self._query(self.keys.sample, encode(self.schemas["sample_request"], {"batch_size": batch_size}))
+    def sample(self, batch_size: int, learner: str, drawn: int) -> dict[str, np.ndarray]:
+        """A batch for `learner` (an incarnation id), which has drawn `drawn` samples so far."""
+        raw = self._query(self.keys.sample, sample_request(self.schemas, batch_size, learner, drawn))
         return _batch_or_raise(self.schemas, raw)
 
     def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
@@ -63,8 +65,8 @@ class LocalReplayClient:
         self.server = server
         self.schemas = server.schemas
 
-    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
-        raw = self.server.handle_sample(encode(self.schemas["sample_request"], {"batch_size": batch_size}))
+    def sample(self, batch_size: int, learner: str, drawn: int) -> dict[str, np.ndarray]:
+        raw = self.server.handle_sample(sample_request(self.schemas, batch_size, learner, drawn))
         return _batch_or_raise(self.schemas, raw)
 
     def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
@@ -118,6 +120,10 @@ class LocalTransitionWriter:
         return "alive"
 
 
+def sample_request(schemas: dict, batch_size: int, learner: str, drawn: int) -> bytes:
+    return encode(schemas["sample_request"], {"batch_size": batch_size, "learner": learner, "drawn": drawn})
+
+
 def _batch_or_raise(schemas: dict, raw: bytes) -> dict[str, np.ndarray]:
     kind, body = decode_one_of((schemas["batch"], schemas["error"]), raw)
     if kind == "error":
@@ -133,11 +139,17 @@ class Prefetcher:
     Each worker thread loops query -> queue; `get()` takes the oldest ready batch. A server
     that is not ready yet is retried with a short pause (counted in `not_ready`); a timed-out or
     refused query too (counted in `errors`, the last one kept for `get()`'s message).
+
+    Every query names this prefetcher's incarnation (`learner`, new per instance) and the samples
+    drawn so far (`drawn`: those behind the restored learner state plus every batch received since):
+    a replay server's rate limiter takes that count on whenever the asker changes, so a restarted
+    learner or replay server goes on at the run's ratio, not at a snapshot's stale count.
     """
 
     def __init__(self, client: "ReplayClient | LocalReplayClient", batch_size: int, depth: int = 2,
-                 retry_s: float = 0.05):
+                 retry_s: float = 0.05, drawn: int = 0):
         self.client, self.batch_size, self.retry_s = client, batch_size, retry_s
+        self.learner, self.drawn = uuid.uuid4().hex, drawn
         self.ready: queue.Queue = queue.Queue(maxsize=depth)
         self.not_ready = 0
         self.errors = 0
@@ -151,7 +163,9 @@ class Prefetcher:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                batch = self.client.sample(self.batch_size)
+                batch = self.client.sample(self.batch_size, self.learner, self.drawn)
+                with self._count_lock:
+                    self.drawn += self.batch_size
             except ReplayNotReady:
                 with self._count_lock:
                     self.not_ready += 1

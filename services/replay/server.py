@@ -72,6 +72,7 @@ class ReplayServer:
         self.counts = {"gaps": 0, "duplicates": 0, "out_of_order": 0, "rejected": 0, "inserted_chunks": 0,
                        "sampled_batches": 0, "not_ready": 0}
         self.restored: dict = {}
+        self.learner: str | None = None  # the incarnation whose sample count the rate limiter holds
         self._reject_logs = {e: RejectLog(log, e) for e in ("insert", "sample", "priorities", "watermark")}
         metrics.zeros(M.WIRE_REJECTS, endpoint=self._reject_logs, reason=REASONS)
         self.wal_from = 0  # the first log segment the restored snapshot does not cover
@@ -202,6 +203,12 @@ class ReplayServer:
         b = req["batch_size"]
         deadline = t0 + self.r.sample_timeout_s
         with self.cond:
+            if req["learner"] != self.learner:
+                # A new asker: a restarted learner (its state holds only the samples behind its checkpoint)
+                # or a restarted server (its snapshot's count is older than the learner's): its count is the run's.
+                log.info("sampler %s with %d samples drawn (the rate limiter had %d)",
+                         req["learner"], req["drawn"], self.limiter.samples)
+                self.learner, self.limiter.samples = req["learner"], req["drawn"]
             while not (self.limiter.can_sample(b) and self.table.size > 0):
                 left = deadline - time.perf_counter()
                 if left <= 0 or self.stopping.is_set():

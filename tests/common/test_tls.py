@@ -67,7 +67,7 @@ def test_replay_over_mutual_tls_and_a_stranger_is_refused(pki):
         time.sleep(0.5)
         writer = TransitionWriter(session, Keys("t"), SPEC, "a0")
         assert send_chunks(writer, range(3))
-        batch = ReplayClient(session, Keys("t"), SPEC, timeout_s=5).sample(8)
+        batch = ReplayClient(session, Keys("t"), SPEC, timeout_s=5).sample(8, "test", 0)
         assert batch["frames"].shape == (8, 5, 16, 16) and np.all(batch["weight"] > 0)
         # Signed by another CA, or no certificate at all: the router's TLS handshake refuses it.
         for stranger in (_tls(pki, "client", "intruder", ep, ca="rogue-ca"),
@@ -106,7 +106,7 @@ def test_replay_with_user_password_authentication_and_a_stranger_is_refused(tmp_
     try:
         time.sleep(0.5)
         assert send_chunks(TransitionWriter(session, Keys("t"), SPEC, "a0"), range(2))
-        assert ReplayClient(session, Keys("t"), SPEC, timeout_s=5).sample(4)["frames"].shape == (4, 5, 16, 16)
+        assert ReplayClient(session, Keys("t"), SPEC, timeout_s=5).sample(4, "test", 0)["frames"].shape == (4, 5, 16, 16)
         # A wrong password, or none at all: the router refuses the session.
         for stranger in (client("learner", "guessed"), TransportConfig(mode="client", connect=[ep])):
             with pytest.raises(Exception, match="Unable to connect"):
@@ -178,7 +178,7 @@ def test_only_the_weights_publishers_may_publish_weights_through_the_router(tmp_
         assert [payload for _, payload in got] == [b"v1", b"v2"] and all("PUT" in kind for kind, _ in got)
         # The rest of the data plane is untouched for the actor: inserts, acks, sampling.
         assert send_chunks(TransitionWriter(rogue, Keys("t"), SPEC, "a0"), range(2))
-        assert ReplayClient(rogue, Keys("t"), SPEC, timeout_s=5).sample(4)["frames"].shape == (4, 5, 16, 16)
+        assert ReplayClient(rogue, Keys("t"), SPEC, timeout_s=5).sample(4, "test", 0)["frames"].shape == (4, 5, 16, 16)
         assert server.stats()["agent_rows_total"] == 20
     finally:
         sub.undeclare()
@@ -214,7 +214,7 @@ def test_an_actor_publishes_only_its_own_stream_and_the_learner_alone_priorities
         time.sleep(0.3)
         sub.undeclare()
         assert got == [b"v1"]
-        keys = ReplayClient(a1, Keys("t"), SPEC, timeout_s=5).sample(4)["key"]
+        keys = ReplayClient(a1, Keys("t"), SPEC, timeout_s=5).sample(4, "test", 0)["key"]
         ReplayClient(a1, Keys("t"), SPEC).update_priorities(keys, np.full(4, 9.0))  # dropped: not the learner
         ReplayClient(learner, Keys("t"), SPEC).update_priorities(keys, np.full(4, 7.0))
         deadline = time.monotonic() + 5

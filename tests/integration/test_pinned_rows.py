@@ -59,7 +59,7 @@ def _fill_and_sample(tmp_path):
     client, rng_batches = LocalReplayClient(server), []
     server.rng = np.random.default_rng(3)
     for i in range(5):
-        batch = client.sample(32)
+        batch = client.sample(32, "test", 0)
         rng_batches.append(batch)
         client.update_priorities(batch["key"], np.linspace(0.1, 2.0, len(batch["key"])) * (i + 1))
     batches = {f"{i}/{k}": v for i, b in enumerate(rng_batches) for k, v in b.items()}

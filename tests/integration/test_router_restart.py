@@ -77,7 +77,7 @@ def test_a_killed_router_comes_back_and_nothing_acknowledged_is_lost(routers):
         client = ReplayClient(learner, Keys("t"), SPEC, timeout_s=1.0)
         while not stop.is_set():
             try:
-                sampled.append((time.monotonic(), client.sample(4)["frames"].shape[0]))
+                sampled.append((time.monotonic(), client.sample(4, "test", 0)["frames"].shape[0]))
             except (ReplayNotReady, TimeoutError):
                 time.sleep(0.1)
 

@@ -108,3 +108,34 @@ def test_learner_threads_sets_the_torch_thread_count(tmp_path):
     finally:
         source.close()
         torch.set_num_threads(before)
+
+
+def test_a_resumed_learner_and_a_restarted_replay_keep_the_runs_samples_per_insert(tmp_path):
+    """The rate limiter counts the samples behind the learner's state, not a replay snapshot's: a learner
+    resumed from its checkpoint beside a replay whose count is older (restored from an earlier snapshot,
+    here none), and then a replay restarted under a running learner, end at inserts x ratio / batch."""
+    spi = ["replay.samples_per_insert=1", "replay.error_buffer=16"]
+    cfg = config(tmp_path, *spi, "learner.checkpoint_every=3", "learner.max_updates=6")
+    source = BatchSource(LocalReplayClient(filled_server(cfg)), cfg.learner.batch_size, depth=1)
+    learner_from(cfg, source, lambda st: st.step).run(threading.Event())
+    source.close()
+
+    def drain(learner) -> int:
+        while learner.step(timeout_s=1.0) is not None:
+            pass
+        return learner.state.step
+
+    cfg = config(tmp_path, *spi)
+    server = filled_server(cfg)  # 400 agent rows, nothing sampled: as a snapshot taken before update 6
+    source = BatchSource(LocalReplayClient(server), cfg.learner.batch_size, depth=1)
+    learner = learner_from(cfg, source, lambda st: st.step)
+    try:
+        assert learner.state.step == 6
+        assert drain(learner) == 400 // 16 and server.limiter.samples == 400  # not 6 more
+        restarted = filled_server(cfg)  # the server comes back with 400 more rows and a count of 0
+        for _ in range(4):
+            restarted.limiter.inserted(100)
+        source.client.server = restarted
+        assert drain(learner) == 800 // 16 and restarted.limiter.samples == 800  # not 25 more
+    finally:
+        source.close()

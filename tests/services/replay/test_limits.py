@@ -86,7 +86,7 @@ def test_hostile_rows_are_refused_by_reason_and_the_real_stream_stores_every_row
     assert forge(real) is None                                    # MID rows right after the LAST row
     assert forge(real, seq=last + 3) is None                      # a gap would skip its next two chunks
     assert server.table.agent_total == stored
-    keys = LocalReplayClient(server).sample(8)["key"]
+    keys = LocalReplayClient(server).sample(8, "test", 0)["key"]
     assert server.handle_priorities(encode(server.schemas["priorities"], {
         "key": keys, "priority": np.full(len(keys), 1e300)})) == 0
     assert server.table.max_priority < priority_cap(cfg.sim, cfg.learner.gamma)
@@ -104,7 +104,7 @@ def test_hostile_rows_are_refused_by_reason_and_the_real_stream_stores_every_row
 
     limits = RowLimits.of(cfg.sim)
     for _ in range(20):  # and nothing outside the limits reaches a batch
-        b = LocalReplayClient(server).sample(16)
+        b = LocalReplayClient(server).sample(16, "test", 0)
         lo, hi = reward_bounds(cfg.sim)
         assert ((b["reward"] >= lo) & (b["reward"] <= hi)).all() and (np.abs(b["action"]) <= 1).all()
         for pos in (b["pos"], b["next_pos"]):

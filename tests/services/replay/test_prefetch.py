@@ -14,7 +14,7 @@ class ScriptedClient:
     def __init__(self, script):
         self.script, self.lock = list(script), threading.Lock()
 
-    def sample(self, batch_size):
+    def sample(self, batch_size, learner, drawn):
         with self.lock:
             step = self.script.pop(0) if self.script else "batch"
         if isinstance(step, BaseException):
@@ -40,3 +40,31 @@ def test_failures_are_counted_and_the_last_one_named():
         assert p.errors > 1 and isinstance(p.last_error, TimeoutError)
     finally:
         p.close()
+
+
+class RecordingClient:
+    def __init__(self):
+        self.asked, self.lock = [], threading.Lock()
+
+    def sample(self, batch_size, learner, drawn):
+        with self.lock:
+            self.asked.append((learner, drawn))
+        return {"reward": np.zeros(batch_size, np.float32)}
+
+
+def test_queries_name_the_incarnation_and_count_the_samples_drawn_from_the_restored_state():
+    client = RecordingClient()
+    p = Prefetcher(client, batch_size=4, depth=1, drawn=40)
+    try:
+        for _ in range(3):
+            p.get(5.0)
+    finally:
+        p.close()
+    learners, drawn = zip(*client.asked)
+    assert len(set(learners)) == 1 and drawn[:4] == (40, 44, 48, 52)
+    again = Prefetcher(client, batch_size=4, depth=1)
+    try:
+        again.get(5.0)
+    finally:
+        again.close()
+    assert client.asked[-1][0] != learners[0]  # a new incarnation, which the rate limiter takes on

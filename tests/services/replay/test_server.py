@@ -63,7 +63,7 @@ def test_insert_ack_sample_priorities_stats(replay):
         for c in range(5):
             w.send(0, chunk(10 * c, 10, first=c == 0))
     assert all(w.wait_acked(4, 5.0) for w in writers)
-    b = client.sample(32)
+    b = client.sample(32, "test", 0)
     assert b["frames"].shape == (32, 5, 16, 16) and b["frames"].dtype == np.uint16
     client.update_priorities(b["key"], np.full(32, 7.0))
     deadline = time.time() + 5
@@ -125,7 +125,7 @@ def test_chunks_are_stored_in_sequence_and_a_missing_one_is_asked_for(tmp_path):
 def test_sample_before_min_size_says_not_ready(replay):
     _, session = replay
     with pytest.raises(ReplayNotReady, match="0/100"):
-        ReplayClient(session, Keys("t"), SPEC).sample(8)
+        ReplayClient(session, Keys("t"), SPEC).sample(8, "test", 0)
 
 
 @pytest.mark.parametrize("replay", [{"min_size": 20, "samples_per_insert": 1, "error_buffer": 40,
@@ -142,7 +142,7 @@ def test_slow_learner_slows_inserts_and_nothing_is_dropped(replay):
     deadline = time.time() + 30
     while w.acked < 39 and time.time() < deadline:
         try:
-            client.sample(16)
+            client.sample(16, "test", 0)
         except ReplayNotReady:
             pass
     sender.join(10)
