@@ -159,6 +159,15 @@ def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
                                      reliability=zenoh.Reliability.RELIABLE)
 
 
+def latest_value_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """For a stream where only the newest message counts (the policy weights): reliable, but dropped rather
+    than waiting for a full queue, at a priority of its own. A receiver that stops reading (a hung process)
+    then misses some, where blocking messages fill the router's queue to it and hold the router's
+    forwarding, every other flow through it included, for `block_close_s` (tests/common/test_transport.py)."""
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.DROP,
+                                     priority=zenoh.Priority.DATA_LOW, reliability=zenoh.Reliability.RELIABLE)
+
+
 def in_order(callback) -> zenoh.handlers.Callback:
     """`callback` run on Zenoh's receiving thread: the samples of every subscriber declared with it reach it in
     the order they came off the wire (one link, one priority: the order they were put), and a callback that

@@ -39,3 +39,70 @@ def stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: i
         time.sleep(0.5)
         sub.undeclare()
     return len(got)
+
+
+HUNG_SUBSCRIBER = """
+import sys, time
+from common.config import TransportConfig
+from common.transport import open_session
+import zenoh
+session = open_session(TransportConfig(mode="client", connect=[sys.argv[1]]))
+subs = [session.declare_subscriber(k, zenoh.handlers.RingChannel(256)) for k in ("t/weights", "t/acks")]
+print("ready", flush=True)
+while True:  # reads everything while it runs; SIGSTOP makes it a hung process
+    for s in subs:
+        while s.try_recv() is not None:
+            pass
+    time.sleep(0.001)
+"""
+
+
+def flows_while_a_subscriber_hangs(weights_publisher, hang_s: float = 12.0) -> tuple[int, float]:
+    """A subscriber process of a weights-like stream (1 MB puts, 20 a second, from `weights_publisher`)
+    and of a trickle of acks (reliable blocking) is stopped with SIGSTOP for `hang_s`; meanwhile two
+    other sessions on the same router query each other. Returns (queries unanswered within 3 s, the
+    slowest answer in seconds)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+    from pathlib import Path
+
+    from common.transport import request
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    t = TransportConfig(mode="client", connect=[ep])
+    stop = threading.Event()
+    with open_session(TransportConfig(mode="router", listen=[ep])) as _router, open_session(t) as learner, \
+            open_session(t) as replay, open_session(t) as server, open_session(t) as asker:
+        hung = subprocess.Popen([sys.executable, "-c", HUNG_SUBSCRIBER, ep], stdout=subprocess.PIPE, text=True,
+                                cwd=Path(__file__).resolve().parents[1])
+        try:
+            assert hung.stdout.readline().strip() == "ready"
+            weights, acks = weights_publisher(learner, "t/weights"), reliable_publisher(replay, "t/acks")
+            queryable = server.declare_queryable("t/svc", lambda q: q.reply("t/svc", bytes(300_000)))
+
+            def flood(pub, payload: bytes, every_s: float) -> None:
+                while not stop.is_set():
+                    pub.put(payload)
+                    stop.wait(every_s)
+
+            threads = [threading.Thread(target=flood, args=(weights, bytes(1_000_000), 0.05), daemon=True),
+                       threading.Thread(target=flood, args=(acks, bytes(40), 0.01), daemon=True)]
+            for th in threads:
+                th.start()
+            time.sleep(1.0)
+            os.kill(hung.pid, signal.SIGSTOP)
+            unanswered, slowest, deadline = 0, 0.0, time.monotonic() + hang_s
+            while time.monotonic() < deadline:
+                t0 = time.monotonic()
+                unanswered += request(asker, "t/svc", None, 3.0) is None
+                slowest = max(slowest, time.monotonic() - t0)
+                time.sleep(0.02)
+            queryable.undeclare()
+        finally:
+            hung.kill()  # SIGKILL ends a stopped process too
+            hung.wait()
+            stop.set()
+    return unanswered, slowest

@@ -28,7 +28,7 @@ from common.build import Built, RunPaths, build
 from common.config import Config, LearnerConfig
 from common.health import declare_stats
 from common.spec import Spec
-from common.transport import Keys, open_session, reliable_publisher, weights_key
+from common.transport import Keys, latest_value_publisher, open_session, reliable_publisher, weights_key
 from common.wire import Schemas, WireError, encode, seal
 from services.learner.checkpoint import restore_latest, save_checkpoint
 from services.learner.sac import (GRAD_NETWORKS, METRIC_NAMES, TD_QUANTILES, LearnerState, StageTimer, batch_from_wire,
@@ -70,14 +70,26 @@ class BatchSource:
 
 
 class WeightPublisher:
+    """The weight broadcast: latest-value messages, which a receiver that stopped reading misses rather than
+    holding up the router (common/transport.latest_value_publisher); the run's final weights, which its last
+    evaluation waits for, go once more as a blocking message (`publish_final`)."""
+
     def __init__(self, session: zenoh.Session, schemas: Schemas, keys: Keys, variant: str, sign_key: bytes | None):
         self.schema, self.variant, self.key = schemas["weights"], variant, sign_key
-        self.pub = reliable_publisher(session, keys.weights)
+        self.pub = latest_value_publisher(session, keys.weights)
+        self.final = reliable_publisher(session, keys.weights)
+
+    def _message(self, state: LearnerState) -> bytes:
+        raw = encode(self.schema, {"version": state.step, "variant": self.variant, "params": export_policy(state)})
+        return raw if self.key is None else seal(raw, self.key)  # signed: actors drop what does not verify
 
     def publish(self, state: LearnerState) -> int:
-        raw = encode(self.schema, {"version": state.step, "variant": self.variant, "params": export_policy(state)})
-        self.pub.put(raw if self.key is None else seal(raw, self.key))  # signed: actors drop what does not verify
+        self.pub.put(self._message(state))
         return state.step
+
+    def publish_final(self, state: LearnerState) -> None:
+        """The last weights again, not to be dropped (a listener ignores a version it already has)."""
+        self.final.put(self._message(state))
 
 
 # ---- diagnostics: one row per logging interval (docs/LEARNER.md) ---------------------------
@@ -350,9 +362,9 @@ class LearnerService:
         self.session = open_session(cfg.transport)
         client = ReplayClient(self.session, built.keys, built.spec)
         self.source = BatchSource(client, cfg.learner.batch_size, cfg.learner.prefetch)
-        publisher = WeightPublisher(self.session, built.schemas, built.keys, cfg.learner.variant,
-                                    weights_key(cfg.transport))
-        self.learner = learner_from(cfg, self.source, publisher.publish, built, self.metrics)
+        self.publisher = WeightPublisher(self.session, built.schemas, built.keys, cfg.learner.variant,
+                                         weights_key(cfg.transport))
+        self.learner = learner_from(cfg, self.source, self.publisher.publish, built, self.metrics)
         self.health = declare_stats(self.session, built.keys, "learner", self.stats)
         log.info("learner %s on %s, step %d", cfg.learner.variant, self.learner.state.runtime.describe(),
                  self.learner.state.step)
@@ -365,6 +377,7 @@ class LearnerService:
     def run(self, stop: threading.Event) -> None:
         try:
             self.learner.run(stop)
+            self.publisher.publish_final(self.learner.state)
         finally:
             self.health.undeclare()
             self.source.close()

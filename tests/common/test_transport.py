@@ -6,8 +6,9 @@ import pytest
 import zenoh
 
 from common.config import ConfigError, TransportConfig
-from common.transport import Keys, free_port, make_zenoh_config, open_session, reliable_publisher, request
-from tests.stall import stalled_subscriber_receives
+from common.transport import (Keys, free_port, latest_value_publisher, make_zenoh_config, open_session, reliable_publisher,
+                              request)
+from tests.stall import flows_while_a_subscriber_hangs, stalled_subscriber_receives
 
 
 def test_safe_defaults():
@@ -79,6 +80,16 @@ def test_a_request_waits_for_a_responder_that_is_not_up_yet():
                     assert request(asker, "t/late", b"?", 10.0) == b"round %d" % round_
                 finally:
                     up.join()
+
+
+def test_a_hung_weights_subscriber_holds_up_no_other_flow():
+    # Blocking weights to a stopped process fill the router's queue to it and hold the router's
+    # forwarding (every flow through it) for transport.block_close_s: queries between two other
+    # sessions go unanswered. The learner's latest-value publisher drops what the stopped one cannot take.
+    unanswered, _ = flows_while_a_subscriber_hangs(reliable_publisher, hang_s=8.0)
+    assert unanswered > 0
+    unanswered, slowest = flows_while_a_subscriber_hangs(latest_value_publisher)
+    assert unanswered == 0 and slowest < 2.0, (unanswered, slowest)
 
 
 def test_a_stalled_receiver_loses_nothing_to_a_closed_link():
