@@ -53,7 +53,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from common.config import SimConfig
+from common.config import SimConfig, to_dict
 from common.durable import atomic_write_bytes, read_manifest_json
 from common.spec import ACTION, OBSERVATION, PLACE, RGB, TERMINATED, TRUNCATED, RowField, Spec, make_spec
 
@@ -186,6 +186,31 @@ class EpisodeWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def sim_meta(sim: SimConfig) -> dict:
+    """The simulator config an expert data set records (manifest meta "sim"): what its rows depend on.
+    Not the depth source (the stored depth is ground truth, whichever the policy sees); without a scan
+    memory, not its settings (data sets written before there was one stay valid)."""
+    meta = to_dict(sim)
+    meta.pop("depth_source")
+    if not sim.memory_bins:
+        for key in ("memory_bins", "memory_steps", "memory_range_m"):
+            meta.pop(key)
+    return meta
+
+
+def check_recorded_with(manifest: dict, sim: SimConfig, where: str) -> None:
+    """Refuse expert episodes recorded under another simulator config than `sim`: their rewards (and
+    arena, camera, memory) are another config's, whether or not they fall within this one's limits."""
+    if (got := manifest["meta"].get("sim")) is None:
+        return  # written by hand, not by `sesa collect-expert`: nothing recorded to compare
+    got, want = {k: v for k, v in got.items() if k != "depth_source"}, sim_meta(sim)
+    if diff := sorted(k for k in got.keys() | want.keys() if got.get(k) != want.get(k)):
+        raise EpisodeFormatError(
+            f"{where}: recorded with " + ", ".join(f"sim.{k}={got.get(k)!r}" for k in diff) + "; this config has "
+            + ", ".join(f"sim.{k}={want.get(k)!r}" for k in diff)
+            + " (collect them again for it: sesa collect-expert --out <another dir> with the same overrides)")
 
 
 def read_manifest(path: str | Path, spec: Spec | None = None) -> dict:

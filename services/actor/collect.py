@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from common.config import Config, to_dict
-from common.episodes import MANIFEST, Episode, EpisodeWriter, read_manifest
+from common.episodes import MANIFEST, Episode, EpisodeWriter, read_manifest, sim_meta
 from common.sim.env import NavEnv
 from common.sim.memory import MemoryRing
 from common.spec import DEPTH, POS, RGB, dequantize_depth, make_spec, quantize_depth
@@ -75,18 +75,14 @@ def collect_expert(cfg: Config, episodes: int, out: str | Path, overwrite: bool 
     if episodes < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
     t0, spec = time.perf_counter(), make_spec(cfg.sim)
-    meta = {"source": "expert", "run_seed": cfg.run.seed, "sim": to_dict(cfg.sim), "expert": to_dict(cfg.expert)}
+    meta = {"source": "expert", "run_seed": cfg.run.seed, "sim": sim_meta(cfg.sim), "expert": to_dict(cfg.expert)}
     meta["expert"].pop("out")  # where it is written is not what it is
     if cfg.expert.driver == "reactive":  # what drove them is part of what they are
         meta["reactive"], meta["depth_model"] = to_dict(cfg.reactive), cfg.depth.model_path or cfg.depth.model
     else:
         meta["expert"].pop("driver")  # data sets written before there was a choice stay valid
-    meta["sim"].pop("depth_source")  # the stored depth is ground truth, whichever source the policy will see
     if cfg.sim.memory_bins:  # P_t holds the scan memory, made with the reactive config's scan
         meta["reactive"] = to_dict(cfg.reactive)
-    else:  # P_t as before: data sets written before there was a scan memory stay valid
-        for key in ("memory_bins", "memory_steps", "memory_range_m"):
-            meta["sim"].pop(key)
     if (Path(out) / MANIFEST).exists() and not overwrite:
         manifest = read_manifest(out, spec)
         manifest["meta"].get("sim", {}).pop("depth_source", None)  # data sets written before it was left out

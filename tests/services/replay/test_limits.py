@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from common.config import load_config
-from common.episodes import EpisodeFormatError
+from common.episodes import EpisodeFormatError, EpisodeWriter, iter_episodes
 from common.limits import RowLimits, priority_cap, reward_bounds
 from common.sim.wrappers import OracleDepth
-from common.spec import STEP_FIRST, STEP_LAST, STEP_MID
+from common.spec import STEP_FIRST, STEP_LAST, STEP_MID, make_spec
 from common.wire import SEMANTIC_REASONS, encode
 from services.actor.collect import collect_expert
 from services.actor.rollout import worker_from
@@ -165,7 +165,27 @@ def test_expert_data_from_another_reward_is_refused_at_start(tmp_path):
     shaped = load_config("tiny", ["sim.reward_goal=500", "expert.episodes=1"])
     collect_expert(shaped, 1, tmp_path / "expert")
     sparse = load_config("tiny", [f"replay.expert_dir={tmp_path / 'expert'}", f"replay.snapshot_dir={tmp_path / 's'}"])
-    with pytest.raises(EpisodeFormatError, match="outside this config's limits: reward"):
+    with pytest.raises(EpisodeFormatError, match="recorded with sim.reward_goal=500.0; this config has sim.reward_goal=100.0"):
         build_server(sparse)
+    # a set that records no config (written by hand) is held to this config's limits
+    spec = make_spec(shaped.sim)
+    with EpisodeWriter(tmp_path / "hand", spec, meta={"source": "hand"}) as writer:
+        for entry, episode in iter_episodes(tmp_path / "expert", spec):
+            writer.add(episode, success=entry["success"])
+    with pytest.raises(EpisodeFormatError, match="outside this config's limits: reward"):
+        build_server(load_config("tiny", [f"replay.expert_dir={tmp_path / 'hand'}", f"replay.snapshot_dir={tmp_path / 'h'}"]))
     build_server(load_config("tiny", ["sim.reward_goal=500", f"replay.expert_dir={tmp_path / 'expert'}",
                                       f"replay.snapshot_dir={tmp_path / 's2'}"]))
+
+
+def test_expert_data_from_another_reward_within_this_ones_limits_is_refused_at_start(tmp_path):
+    # a per-step term of -0.05 against -0.1: every reward in range, every one another config's
+    collect_expert(load_config("tiny", ["sim.shaping_step=-0.05"]), 1, tmp_path / "expert")
+    other = load_config("tiny", ["sim.shaping_step=-0.1", f"replay.expert_dir={tmp_path / 'expert'}",
+                                 f"replay.snapshot_dir={tmp_path / 's'}"])
+    with pytest.raises(EpisodeFormatError, match=r"recorded with sim.shaping_step=-0.05; this config has "
+                                                 r"sim.shaping_step=-0.1"):
+        build_server(other)
+    # the depth source is not part of it: the stored depth is ground truth
+    build_server(load_config("tiny", ["sim.shaping_step=-0.05", "sim.depth_source=model",
+                                      f"replay.expert_dir={tmp_path / 'expert'}", f"replay.snapshot_dir={tmp_path / 's2'}"]))
