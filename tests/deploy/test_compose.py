@@ -399,10 +399,11 @@ def test_every_service_command_and_health_check_runs_locally(tmp_path):
         run_health_check("zenoh", router_ep, tmp_path, want=1)  # no router yet: unhealthy
         procs["zenoh"], logs["zenoh"] = start_local("zenoh", router_ep, tmp_path, f"train.router_listen={router_ep}")
         wait("the router to be healthy", lambda: healthy("zenoh"))
-        # A service not started yet is unhealthy although the router answers (checked side by side).
+        # A service not started yet is unhealthy although the router answers (checked side by side; each
+        # check gives up after its own 3 s, so the wait is only for six interpreters starting on a busy machine).
         before = {n: subprocess.Popen(health_check(n, router_ep), cwd=ROOT, stdout=subprocess.DEVNULL,
                                       stderr=subprocess.DEVNULL) for n in METRICS_SERVICES}
-        assert {n: p.wait(timeout=60) for n, p in before.items()} == dict.fromkeys(METRICS_SERVICES, 1)
+        assert {n: p.wait(timeout=300) for n, p in before.items()} == dict.fromkeys(METRICS_SERVICES, 1)
         for name in start_order():
             svc = services[name]
             for dep, cond in svc.get("depends_on", {}).items():
