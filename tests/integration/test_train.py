@@ -1,6 +1,7 @@
 """Every real service together: Ray on 127.0.0.1, Zenoh router, replay, learner, 2 actors, evaluator."""
 
 import csv
+import json
 
 import pytest
 
@@ -19,6 +20,10 @@ def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
     assert out["updates"] > 0
     assert out["last_eval"]["weight_version"] >= 0  # the evaluator acted with broadcast weights
     run = tmp_path / "tiny"
+    # the final evaluation acted with the learner's last weights (broadcast as latest-value messages,
+    # which may be dropped, and then once more as a blocking one)
+    final = json.loads((run / "final_eval.json").read_text())
+    assert final["weight_version"] == final["updates"] == out["updates"], (final, out["updates"])
     with open(run / "eval.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) >= 2 and {"success_rate", "spl", "mean_return"} <= set(rows[0])
