@@ -146,8 +146,8 @@ def compose_router(tmp: Path, *extra: str):
         yield ep
     finally:
         proc.send_signal(signal.SIGTERM)
-        try:
-            assert proc.wait(timeout=30) == 0, log.read_text()[-2000:]
+        try:  # a clean exit is the check; the wait is for a loaded machine (at load 30-40 the router's close took > 30 s)
+            assert proc.wait(timeout=120) == 0, log.read_text()[-2000:]
         finally:
             proc.kill()
 
