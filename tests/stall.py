@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 from common.config import TransportConfig
-from common.transport import free_port, in_order, open_session, reliable_publisher
+from common.transport import free_port, in_order, open_session, reliable_publisher, request
 
 
 def stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: int = 300,
@@ -62,15 +68,6 @@ def flows_while_a_subscriber_hangs(weights_publisher, hang_s: float = 12.0) -> t
     and of a trickle of acks (reliable blocking) is stopped with SIGSTOP for `hang_s`; meanwhile two
     other sessions on the same router query each other. Returns (queries unanswered within 3 s, the
     slowest answer in seconds)."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import threading
-    from pathlib import Path
-
-    from common.transport import request
-
     ep = f"tcp/127.0.0.1:{free_port()}"
     t = TransportConfig(mode="client", connect=[ep])
     stop = threading.Event()
