@@ -95,6 +95,10 @@ class SimConfig:
     memory_steps: int = opt(16, "depth maps the scan memory keeps (with sim.memory_bins > 0)", lo=1, hi=1000)
     memory_range_m: float = opt(1.0, "largest gap the scan memory reports; farther or unseen = this", lo=0.05,
                                 hi=20.0)
+    memory_keep_m: float = opt(0.0, "the scan memory also keeps what the camera saw until the robot has driven this "
+                               "far since (m of path; turning in place costs none), so an obstacle seen while "
+                               "dithering beside it is not forgotten after sim.memory_steps maps (0 = only those)",
+                               lo=0.0, hi=20.0)
     depth_source: str = opt("oracle", "where the policy's depth maps come from: the depth model (the paper's "
                             "setting; the default and paper presets) or the renderer (oracle: the ablation, "
                             "and the tests' fast path)", choices=("oracle", "model"))

@@ -197,6 +197,8 @@ def sim_meta(sim: SimConfig) -> dict:
     if not sim.memory_bins:
         for key in ("memory_bins", "memory_steps", "memory_range_m"):
             meta.pop(key)
+    if not sim.memory_keep_m:  # added later: what was written before it had it off
+        meta.pop("memory_keep_m")
     return meta
 
 

@@ -160,6 +160,8 @@ def expert_data_dir(study: Study, variant: str, seed: int) -> str:
                "depth_model": [cfg.depth.model, cfg.depth.model_path]}
     made_of["sim"].pop("depth_source")  # the stored depth is ground truth whichever source the policy sees
     made_of["sim"].pop("frame_stack")   # stacks are assembled at sample time from the stored frames
+    if not cfg.sim.memory_keep_m:       # added later: the data sets made before it keep their names
+        made_of["sim"].pop("memory_keep_m")
     made_of["expert"].pop("out")
     digest = hashlib.sha256(json.dumps(made_of, sort_keys=True).encode()).hexdigest()[:8]
     return f"data/expert-{Path(study.preset).stem}-s{seed}-{digest}"

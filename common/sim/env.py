@@ -188,7 +188,8 @@ class NavEnv(gym.Env):
         return {"success": success, "collision": collision, "steps": self._steps,
                 "path_length_m": self._path_m, "closest_obstacle_m": float(closest),
                 "optimal_path_m": self._layout.optimal_path_m, "hit": self._hit() if collision else None,
-                "hit_bearing_deg": self._hit_bearing_deg() if collision else None}
+                "hit_bearing_deg": self._hit_bearing_deg() if collision else None,
+                "hit_xy": tuple(map(float, self._near_xy)) if collision else None}
 
     def _hit_bearing_deg(self) -> float:
         """Where on the robot it touched: the contact point's bearing from the heading, degrees in

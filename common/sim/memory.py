@@ -11,8 +11,9 @@ remembered point, the way a rolling local costmap (ROS nav2's) marks a depth cam
 
 - `depth_points(depth, sim, rc)`: a depth map -> obstacle points in the robot frame (per image
   column, the nearest pixel at obstacle height, as ROS's depthimage_to_laserscan does).
-- `ScanMemory(steps, dt)`: the last `steps` scans in the current robot frame; the reactive
-  controller and `MemoryRing` both keep theirs in one.
+- `ScanMemory(steps, dt, keep_m)`: the last `steps` scans in the current robot frame, and with
+  `keep_m` > 0 what was seen within the last `keep_m` of path; the reactive controller and
+  `MemoryRing` both keep theirs in one.
 - `ring(points, bins, range_m)`: points -> (bins,) gaps.
 - `MemoryRing(sim, rc, n)`: P_t (4,) -> P_t with the ring, (4 + sim.memory_bins,), for n envs;
   with `sim.memory_bins = 0` (the paper's P_t) it hands P_t back unchanged.
@@ -31,6 +32,8 @@ import numpy as np
 from common.config import ReactiveConfig, SimConfig
 from common.sim.robot import CAMERA_X_M, integrate
 from common.spec import POS_DIM, ROBOT_RADIUS_M
+
+CELL_M = 0.02  # sim.memory_keep_m's grid: under half a 32-px column's width at 1 m (4.4 cm), so a gap moves < 1.5 cm
 
 
 def depth_points(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
@@ -51,25 +54,45 @@ class ScanMemory:
     """The last `steps` scans, in the current robot frame (x ahead, y left, metres from the axle).
 
     Each `update(points, pos)` first moves the robot by P_t's executed twist (pos[2], pos[3]: the
-    last step's v, w) over `dt`, then adds the new scan; `reset()` at an episode's start."""
+    last step's v, w) over `dt`, then adds the new scan; `reset()` at an episode's start.
 
-    def __init__(self, steps: int, dt: float):
+    With `keep_m` > 0 a point also stays until the robot has driven `keep_m` of path since it was
+    last seen. A robot that dithers or turns in place beside an obstacle forgets nothing then.
+    Points are kept on a CELL_M grid (the newest sighting per cell), so a long stay in one place
+    does not grow the memory."""
+
+    def __init__(self, steps: int, dt: float, keep_m: float = 0.0):
         if steps < 1:
             raise ValueError(f"ScanMemory needs steps >= 1, not {steps}")
-        self.steps, self.dt = steps, dt
+        if keep_m < 0:
+            raise ValueError(f"ScanMemory needs keep_m >= 0, not {keep_m}")
+        self.steps, self.dt, self.keep_m = steps, dt, keep_m
         self.reset()
 
     def reset(self) -> None:
         self._pose = (0.0, 0.0, 0.0)  # dead-reckoned, in the episode's start frame
         self._scans: list[np.ndarray] = []
+        self._step, self._odo = 0, 0.0  # scans taken, path driven (m)
+        self._points, self._seen = np.zeros((0, 2)), np.zeros((0, 2))  # start frame; (step, odo) last seen
 
     def update(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        x, y, yaw = self._pose = integrate(*self._pose, float(pos[2]), float(pos[3]), self.dt)
+        v = float(pos[2])
+        x, y, yaw = self._pose = integrate(*self._pose, v, float(pos[3]), self.dt)
         c, s = math.cos(yaw), math.sin(yaw)
         rot = np.array([[c, s], [-s, c]])  # rows: world -> robot axes
-        self._scans.append(points @ rot + (x, y))
-        del self._scans[:-self.steps]
-        return (np.concatenate(self._scans) - (x, y)) @ rot.T
+        new = points @ rot + (x, y)
+        if not self.keep_m:
+            self._scans.append(new)
+            del self._scans[:-self.steps]
+            return (np.concatenate(self._scans) - (x, y)) @ rot.T
+        self._step, self._odo = self._step + 1, self._odo + abs(v) * self.dt
+        pts = np.concatenate([new, self._points])  # newest first: np.unique keeps each cell's first
+        seen = np.concatenate([np.tile((self._step, self._odo), (len(new), 1)), self._seen])
+        fresh = (self._step - seen[:, 0] < self.steps) | (self._odo - seen[:, 1] < self.keep_m)
+        cell = np.floor(pts[fresh] / CELL_M).astype(np.int64)
+        _, first = np.unique(cell[:, 0] * (1 << 32) + cell[:, 1], return_index=True)
+        self._points, self._seen = pts[fresh][first], seen[fresh][first]
+        return (self._points - (x, y)) @ rot.T
 
 
 def ring(points: np.ndarray, bins: int, range_m: float) -> np.ndarray:
@@ -92,7 +115,7 @@ class MemoryRing:
 
     def __init__(self, sim: SimConfig, rc: ReactiveConfig, n: int = 1):
         self.sim, self.rc, self.bins = sim, rc, sim.memory_bins
-        self.memories = [ScanMemory(sim.memory_steps, sim.control_period_s) for _ in range(n)]
+        self.memories = [ScanMemory(sim.memory_steps, sim.control_period_s, sim.memory_keep_m) for _ in range(n)]
 
     @classmethod
     def bare(cls, sim: SimConfig, n: int = 1) -> "MemoryRing":

@@ -101,7 +101,8 @@ def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: 
                     "depth_max_m": cfg.sim.depth_max_m, "fov_deg": cfg.sim.fov_deg,
                     "camera_height_m": cfg.sim.camera_height_m, "control_period_s": cfg.sim.control_period_s,
                     **({"memory_bins": cfg.sim.memory_bins, "memory_steps": cfg.sim.memory_steps,
-                        "memory_range_m": cfg.sim.memory_range_m} if cfg.sim.memory_bins else {})},
+                        "memory_range_m": cfg.sim.memory_range_m, "memory_keep_m": cfg.sim.memory_keep_m}
+                       if cfg.sim.memory_bins else {})},
             "twist_limits": {"v_mps": [0.0, MAX_LINEAR_MPS], "w_rps": [-MAX_ANGULAR_RPS, MAX_ANGULAR_RPS]}}
 
 

@@ -27,7 +27,7 @@ from common.config import ActorConfig, Config, ConfigError, SimConfig
 from common.framestack import FrameStack
 from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
-from common.sim.memory import MemoryRing
+from common.sim.memory import MemoryRing, depth_points
 from common.sim.wrappers import DepthSource
 from common.spec import DEPTH, POS, RGB, Spec
 from common.stats import wilson
@@ -42,8 +42,42 @@ EVAL_FIELDS = ("env_steps", "updates", "weight_version", "mean_return", "success
 OUTCOMES = ("success", "collision", "timeout")
 # one row per driver and episode: `sesa eval --out`, and a run's final evaluation (final_episodes.csv)
 EPISODE_FIELDS = ("driver", "suite", "episode", "seed", "success", "collision", "timeout", "hit", "steps",
-                  "return", "path_length_m", "optimal_path_m", "spl", "overrides", "hit_bearing_deg")
-NEWER_FIELDS = ("hit_bearing_deg",)  # absent from files written before it; empty where nothing was hit
+                  "return", "path_length_m", "optimal_path_m", "spl", "overrides", "hit_bearing_deg",
+                  "hit_seen_ago", "hit_seen_path_m")
+# absent from files written before them; empty where nothing was hit (or, hit_seen_*, the spot never seen)
+NEWER_FIELDS = ("hit_bearing_deg", "hit_seen_ago", "hit_seen_path_m")
+SEEN_M = 0.05  # a scan point this close to the contact point: the camera saw the spot the robot touched
+
+
+class Sightings:
+    """Where an episode's scans fell, in the arena's frame (from the env's true pose: evaluation
+    only, nothing a driver sees). At a collision, `last_seen` says how many maps and how much path
+    before it the camera last saw the spot the robot touched: within the scan memory's reach, or
+    forgotten, or never seen (docs/SIMULATOR.md, the scan memory)."""
+
+    def __init__(self, sim: SimConfig, rc):
+        self.sim, self.rc = sim, rc
+        self._scans: list[tuple[np.ndarray, float]] = []
+
+    def add(self, env: NavEnv, depth: np.ndarray, path_m: float) -> None:
+        """The scan of the map the driver acts on next, with the path driven so far."""
+        if len(self._scans) == 0 and path_m:
+            raise ValueError("Sightings: the first scan comes at the episode's start (path 0)")
+        x, y, yaw = env.pose
+        c, s = np.cos(yaw), np.sin(yaw)
+        self._scans.append((depth_points(depth, self.sim, self.rc) @ np.array([[c, s], [-s, c]]) + (x, y), path_m))
+
+    def last_seen(self, info: dict) -> dict:
+        """{'hit_seen_ago': maps, 'hit_seen_path_m': m} before the collision (None: never seen, or no hit)."""
+        none = {"hit_seen_ago": None, "hit_seen_path_m": None}
+        if info["hit_xy"] is None:
+            return none
+        before = self._scans[:-1]  # the last scan is the one taken after the hit
+        for t in range(len(before) - 1, -1, -1):
+            points, path = before[t]
+            if len(points) and np.hypot(*(points - info["hit_xy"]).T).min() < SEEN_M:
+                return {"hit_seen_ago": len(before) - t, "hit_seen_path_m": info["path_length_m"] - path}
+        return none
 
 
 def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy, k: int, seed: int,
@@ -63,7 +97,8 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
 
         recorder = EpisodeVideo(video, env.cfg, env.layout)
     frames, total = FrameStack.of(d, k), 0.0  # the rollout worker's stack, one env
-    pos = memory.reset(0, d[0], obs[POS])
+    pos, sightings = memory.reset(0, d[0], obs[POS]), Sightings(env.cfg, memory.rc)
+    sightings.add(env, d[0], 0.0)
     if hasattr(policy, "reset"):
         policy.reset()
     if shield is not None:
@@ -79,12 +114,14 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
         total += reward
         frames.push(depth.predict(obs[RGB][None], obs[DEPTH][None]))
         pos = memory.step(0, frames.newest[0], obs[POS])
+        sightings.add(env, frames.newest[0], info["path_length_m"])
         if term or trunc:
             break
     if recorder is not None:
         recorder.frame(env.pose, obs[RGB], frames.newest[0], None)
         recorder.close()
-    return {**episode_row(info, total), **({"overrides": shield.overrides - overridden} if shield is not None else {})}
+    return {**episode_row(info, total), **sightings.last_seen(info),
+            **({"overrides": shield.overrides - overridden} if shield is not None else {})}
 
 
 def episode_row(info: dict, total: float) -> dict:
@@ -124,8 +161,15 @@ def write_episodes(out: str | Path, suite: str, indices, names: list[str], runs:
         for name, eps in zip(names, runs):
             for i, e in zip(indices, eps):
                 w.writerow({**e, "driver": name, "suite": s.name, "episode": i, "seed": episode_seed(s, i),
-                            "hit": e["hit"] or "",
-                            "hit_bearing_deg": "" if e["hit_bearing_deg"] is None else round(e["hit_bearing_deg"], 1)})
+                            "hit": e["hit"] or "", "hit_bearing_deg": _blank(e["hit_bearing_deg"], 1),
+                            # the ROS robot bench's episodes (services/robot/sim_robot.py) have no sightings
+                            "hit_seen_ago": _blank(e.get("hit_seen_ago")),
+                            "hit_seen_path_m": _blank(e.get("hit_seen_path_m"), 3)})
+
+
+def _blank(value, digits: int | None = None):
+    """An episodes file's cell: empty for None (nothing hit, never seen), else the value, rounded."""
+    return "" if value is None else value if digits is None else round(value, digits)
 
 
 def read_episodes(path: str | Path) -> dict[tuple[str, int], dict]:

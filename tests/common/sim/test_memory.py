@@ -1,5 +1,6 @@
 """The scan memory of P_t (sim.memory_bins): sectors where the points are, an obstacle the camera
-has passed still in its sector at its true gap, and the same P_t from every producer."""
+has passed still in its sector at its true gap, one seen before turning in place still there with
+sim.memory_keep_m, and the same P_t from every producer."""
 
 import numpy as np
 import pytest
@@ -7,7 +8,7 @@ import pytest
 from common.config import ConfigError, ReactiveConfig, SimConfig
 from common.sim.env import NavEnv
 from common.sim.layout import BOX, MATTE, Layout, Obstacle
-from common.sim.memory import MemoryRing, ring
+from common.sim.memory import CELL_M, MemoryRing, ScanMemory, ring
 from common.sim.wrappers import OracleDepth, make_env
 from common.spec import DEPTH, POS, POS_DIM, RGB, ROBOT_RADIUS_M, make_spec, unscale_action
 
@@ -56,6 +57,51 @@ def test_a_passed_obstacle_stays_in_its_sector_at_its_gap():
         assert (np.delete(gaps, [2, 3, 4]) == SIM.memory_range_m).all()  # behind-left too; nothing else
     finally:
         env.close()
+
+
+def test_an_obstacle_seen_before_turning_in_place_is_kept_by_distance_not_by_maps():
+    """The robot sees the box ahead-left, then turns right in place for 15 maps (86 degrees): the box
+    leaves the view after about 4. Four maps of memory forget it; sim.memory_keep_m keeps it, turned
+    with the robot, at its true gap."""
+    turn = unscale_action(0.0, -1.0)
+    gaps = {}
+    for keep in (0.0, 0.3):
+        sim = SimConfig(image_size=32, memory_bins=12, memory_steps=4, memory_keep_m=keep)
+        env, memory = NavEnv(sim), MemoryRing(sim, RC)
+        try:
+            obs, _ = env.reset(options={"layout": PASS_BY})
+            assert memory.reset(0, obs[DEPTH], obs[POS])[POS_DIM] < sim.memory_range_m  # sector 0: the box
+            for _ in range(15):
+                obs, *_ = env.step(turn)
+                gaps[keep] = memory.step(0, obs[DEPTH], obs[POS])[POS_DIM:]
+            x, y, yaw = env.pose
+            assert abs(x) < 1e-6 and abs(y) < 1e-6 and abs(yaw + 1.5) < 0.02
+        finally:
+            env.close()
+    assert (gaps[0.0] == 1.0).all()  # the box is 4 maps out of view: forgotten
+    # its nearest corner (0.9, 0.25) was at 15.5 degrees; now at 101.5: sector 3 (75-105), then 4
+    assert abs(gaps[0.3][3] - (np.hypot(0.9, 0.25) - ROBOT_RADIUS_M)) < 0.04
+    assert gaps[0.3][4] < 1.0 and (np.delete(gaps[0.3], [3, 4]) == 1.0).all()
+
+
+def test_memory_keep_m_forgets_by_path_driven_and_does_not_grow_in_place():
+    memory = ScanMemory(steps=2, dt=0.1, keep_m=0.3)
+    point, nothing = np.array([[0.5, 0.2]]), np.zeros((0, 2))
+    still, spin, drive = np.zeros(4), np.array([0, 0, 0.0, 1.0]), np.array([0, 0, 0.2, 0.0])
+    for _ in range(500):  # 50 s in one place, seeing the same point: one cell, one point
+        got = memory.update(point, still)
+    assert got.shape == (1, 2)
+    for _ in range(100):  # out of view while turning: kept (50 revolutions cost no path)
+        got = memory.update(nothing, spin)
+    assert got.shape == (1, 2) and abs(np.hypot(*got[0]) - np.hypot(0.5, 0.2)) < CELL_M
+    for _ in range(14):  # 0.28 m of path: still kept
+        got = memory.update(nothing, drive)
+    assert len(got) == 1
+    assert len(memory.update(nothing, drive)) == 0  # 0.30 m: gone
+    memory.reset()
+    assert len(memory.update(nothing, spin)) == 0
+    with pytest.raises(ValueError, match="keep_m"):
+        ScanMemory(steps=2, dt=0.1, keep_m=-1.0)
 
 
 def test_the_policy_env_and_the_episode_loop_give_the_same_pos():

@@ -6,11 +6,13 @@ import dataclasses
 import json
 
 import pytest
+import torch
 
 from common.config import ConfigError, load_config
 from common.sim.env import NavEnv
+from common.sim.layout import BOX, MATTE, Layout, Obstacle
 from common.sim.wrappers import OracleDepth
-from common.spec import make_spec
+from common.spec import make_spec, unscale_action
 from common.stats import paired_difference, wilson
 from common.suites import ROTATION_START, episode_seed, get_suite
 from services.actor.evaluate_checkpoint import ReactivePolicy
@@ -95,6 +97,7 @@ def test_sesa_eval_pairs_two_drivers_on_the_same_episodes(checkpoint, tmp_path, 
     assert (res["suite"], res["episodes"], res["first_episode"]) == ("standard", 4, 0)
     rows = list(csv.DictReader(open(out)))
     assert all((r["hit_bearing_deg"] != "") == (r["collision"] == "True") for r in rows)  # where it touched
+    assert all((r["hit_seen_ago"] == "") == (r["hit_seen_path_m"] == "") for r in rows)  # when it last saw the spot
     by = {d: [r for r in rows if r["driver"] == d] for d in (res["driver"], res["against"]["driver"])}
     assert [r["seed"] for r in by[res["driver"]]] == [r["seed"] for r in by[res["against"]["driver"]]] == \
         [str(episode_seed(get_suite("standard"), i)) for i in range(4)]
@@ -149,3 +152,38 @@ def test_sesa_eval_refuses_a_suite_that_does_not_fit_and_bad_counts(checkpoint, 
     assert "suite 'hard' does not fit" in capsys.readouterr().err
     assert main(["eval", "--episodes", "0", *base]) == 1
     assert "episodes=0" in capsys.readouterr().err
+
+
+class _OnLayout(NavEnv):
+    """An env whose every reset is one fixed layout, whatever the seed: run_episode on a made scene."""
+
+    def __init__(self, sim, layout):
+        super().__init__(sim)
+        self.fixed = layout
+
+    def reset(self, *, seed=None, options=None):
+        return super().reset(seed=seed, options={"layout": self.fixed})
+
+
+class _Ahead:
+    def act(self, stack, pos, deterministic=True):
+        return torch.from_numpy(unscale_action(0.22, 0.0)[None])
+
+
+@pytest.mark.parametrize("height, ago", [(0.5, 1), (0.03, None)])
+def test_an_episode_says_when_the_camera_last_saw_the_spot_it_hit(height, ago):
+    """Straight into a box: the map before the hit saw its face, one step (0.022 m) of path before.
+    A box lower than the scan's floor band (reactive.floor_m, 0.05 m) is never a scan point."""
+    sim = CFG.sim
+    box = Obstacle(BOX, 0.6, 0.0, 0.0, (0.2, 0.3), height, MATTE, (0.5, 0.5, 0.5, 1.0))  # near face x = 0.4
+    env = _OnLayout(sim, Layout((box,), (0.0, 0.0, 0.0), (-2.0, 0.0)))
+    try:
+        e = run_episode(env, OracleDepth(), _Ahead(), sim.frame_stack, 0)
+    finally:
+        env.close()
+    assert e["collision"] and e["hit"] == MATTE and abs(e["hit_bearing_deg"]) < 1.0
+    assert e["hit_seen_ago"] == ago
+    if ago is None:
+        assert e["hit_seen_path_m"] is None
+    else:
+        assert e["hit_seen_path_m"] == pytest.approx(0.022)
