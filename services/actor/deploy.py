@@ -61,6 +61,7 @@ class DeployedPolicy(nn.Module):
         return action, twist
 
 
+MEMORY_SETTINGS = ("memory_steps", "memory_range_m", "memory_keep_m")  # on the card with sim.memory_bins > 0
 POLICY_PREFIX = "policy."  # the policy's share of the learner's `nets` state dict
 FIRST_CONV = "encoder.convs.0.weight"  # (channels, stacked maps, 3, 3) in every variant
 
@@ -100,9 +101,8 @@ def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: 
             "sim": {"image_size": cfg.sim.image_size, "frame_stack": cfg.sim.frame_stack,
                     "depth_max_m": cfg.sim.depth_max_m, "fov_deg": cfg.sim.fov_deg,
                     "camera_height_m": cfg.sim.camera_height_m, "control_period_s": cfg.sim.control_period_s,
-                    **({"memory_bins": cfg.sim.memory_bins, "memory_steps": cfg.sim.memory_steps,
-                        "memory_range_m": cfg.sim.memory_range_m, "memory_keep_m": cfg.sim.memory_keep_m}
-                       if cfg.sim.memory_bins else {})},
+                    **({k: getattr(cfg.sim, k) for k in ("memory_bins", *MEMORY_SETTINGS)} if cfg.sim.memory_bins
+                       else {})},
             "twist_limits": {"v_mps": [0.0, MAX_LINEAR_MPS], "w_rps": [-MAX_ANGULAR_RPS, MAX_ANGULAR_RPS]}}
 
 
@@ -156,6 +156,10 @@ class ExportedPolicy:
         if card["inputs"][POS] != [None, *spec[POS].shape]:
             raise PolicyExportError(f"{path}: exported for P_t of {card['inputs'][POS][1:]}, the configured sim "
                                     f"gives {list(spec[POS].shape)} (sim.memory_bins)")
+        made = card.get("sim", {})  # the scan memory P_t was made with: a mismatch gives the same width, other numbers
+        if differ := [f"sim.{k}={made.get(k, 0.0)} (this config: {getattr(cfg.sim, k)})" for k in MEMORY_SETTINGS
+                      if cfg.sim.memory_bins and made.get(k, 0.0) != getattr(cfg.sim, k)]:  # keep_m: 0 before it was
+            raise PolicyExportError(f"{path}: exported from a run whose scan memory had {', '.join(differ)}")
         self.card, self.name = card, f"{card['file_format']}:{path}"
         if card["file_format"] == "onnx":
             try:

@@ -32,6 +32,9 @@ def test_it_acts_under_the_default_preset_and_a_changed_file_is_refused(tmp_path
     action = policy.act(stack, torch.zeros(3, *spec[POS].shape)).numpy()
     assert action.shape == (3, 2) and np.isfinite(action).all() and (np.abs(action) <= 1).all()
 
+    with pytest.raises(PolicyExportError, match=r"sim.memory_keep_m=0.0 \(this config: 0.5\)"):
+        ExportedPolicy("shipped", load_config("default", ["sim.memory_keep_m=0.5"]))  # P_t as wide, other numbers
+
     changed = tmp_path / SHIPPED.name
     shutil.copy(card_path(SHIPPED), card_path(changed))
     raw = bytearray(SHIPPED.read_bytes())
