@@ -23,7 +23,7 @@ import torch
 
 from common import metrics as M
 from common.build import Built, build
-from common.config import ActorConfig, Config, ConfigError, SimConfig
+from common.config import ActorConfig, Config, ConfigError, ReactiveConfig, SimConfig
 from common.framestack import FrameStack
 from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
@@ -55,14 +55,12 @@ class Sightings:
     before it the camera last saw the spot the robot touched: within the scan memory's reach, or
     forgotten, or never seen (docs/SIMULATOR.md, the scan memory)."""
 
-    def __init__(self, sim: SimConfig, rc):
+    def __init__(self, sim: SimConfig, rc: ReactiveConfig):
         self.sim, self.rc = sim, rc
         self._scans: list[tuple[np.ndarray, float]] = []
 
     def add(self, env: NavEnv, depth: np.ndarray, path_m: float) -> None:
         """The scan of the map the driver acts on next, with the path driven so far."""
-        if len(self._scans) == 0 and path_m:
-            raise ValueError("Sightings: the first scan comes at the episode's start (path 0)")
         x, y, yaw = env.pose
         c, s = np.cos(yaw), np.sin(yaw)
         self._scans.append((depth_points(depth, self.sim, self.rc) @ np.array([[c, s], [-s, c]]) + (x, y), path_m))
