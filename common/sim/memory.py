@@ -89,9 +89,10 @@ class ScanMemory:
         pts = np.concatenate([new, self._points])  # newest first: np.unique keeps each cell's first
         seen = np.concatenate([np.tile((self._step, self._odo), (len(new), 1)), self._seen])
         fresh = (self._step - seen[:, 0] < self.steps) | (self._odo - seen[:, 1] < self.keep_m)
-        cell = np.floor(pts[fresh] / CELL_M).astype(np.int64)
+        pts, seen = pts[fresh], seen[fresh]
+        cell = np.floor(pts / CELL_M).astype(np.int64)
         _, first = np.unique(cell[:, 0] * (1 << 32) + cell[:, 1], return_index=True)
-        self._points, self._seen = pts[fresh][first], seen[fresh][first]
+        self._points, self._seen = pts[first], seen[first]
         return (self._points - (x, y)) @ rot.T
 
 
