@@ -20,6 +20,11 @@ progress finish first; SIGTERM is passed on to the run. Each finished run's resu
 `docs/studies/<study>/<run>/`; `sesa study report NAME` rebuilds the study's runs.csv, summary.json
 and figures from those copies alone.
 
+A variant may name, under `reuse`, a variant of another study whose runs are this one's too (the same
+config but the run's name: a shared baseline). A run of it that the other study has finished, at the same
+budget, is copied from that study's docs instead of trained (a `reused.json` beside it says from where);
+one whose config differs is refused, naming the field; one the other study has not finished is trained here.
+
 This module sits above the launcher: nothing below imports it.
 """
 
@@ -32,7 +37,7 @@ import shutil
 import signal
 import subprocess
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +55,8 @@ from services.run.launcher import TRANSPORT_FILES
 RUNS_ROOT = Path("runs/studies")  # relative to the working directory, as runs/ and data/ are
 DOCS_ROOT = Path("docs/studies")
 STUDY_JSON = "study.json"  # the study's definition beside its results: what `report` reads
-KEYS = ("name", "preset", "env_steps", "seeds", "overrides", "variants")
+KEYS = ("name", "preset", "env_steps", "seeds", "overrides", "variants", "reuse")
+OPTIONAL = ("overrides", "reuse")
 # Set by the study for every run (its identity and its budget): a study file may not override them.
 RESERVED = ("run.dir", "run.name", "run.seed", "replay.expert_dir", "train.total_env_steps", "train.max_minutes")
 # What a resumed run's saved config may differ in from the study's: paths the launcher made absolute,
@@ -59,6 +65,7 @@ PATH_KEYS = ("run.dir", "expert.out", "replay.expert_dir", "replay.snapshot_dir"
              "metrics.sd_dir", *(f"transport.{k}" for k in TRANSPORT_FILES))
 RESUMABLE_KEYS = (*PATH_KEYS, "train.total_env_steps", "train.max_minutes")
 COPIED = (CONFIG, EVAL_CSV, PROGRESS, FINAL_EVAL, FINAL_EPISODES)  # and the run's PNG curves
+REUSED = "reused.json"  # in a run's docs copy taken from another study: {"from": "<study>/<run>"}
 
 
 @dataclass(frozen=True)
@@ -69,11 +76,13 @@ class Study:
     seeds: tuple[int, ...]
     variants: dict[str, tuple[str, ...]]
     overrides: tuple[str, ...] = ()
+    reuse: dict[str, tuple[str, str]] = field(default_factory=dict)  # variant -> (study, variant) it shares runs with
     source: str = "study"  # where it was read from, for messages
 
     def to_dict(self) -> dict:
         return {"name": self.name, "preset": self.preset, "env_steps": self.env_steps, "seeds": list(self.seeds),
-                "overrides": list(self.overrides), "variants": {k: list(v) for k, v in self.variants.items()}}
+                "overrides": list(self.overrides), "variants": {k: list(v) for k, v in self.variants.items()},
+                "reuse": {k: "/".join(v) for k, v in self.reuse.items()}}
 
     def run_name(self, variant: str, seed: int) -> str:
         return f"{variant}-s{seed}"
@@ -99,7 +108,7 @@ def study_from_dict(data, source: str) -> Study:
         raise ConfigError(f"{source}: top level must be a mapping with {', '.join(KEYS)}")
     if unknown := sorted(set(data) - set(KEYS)):
         raise ConfigError(f"{source}: unknown key '{unknown[0]}'; known keys: {', '.join(KEYS)}")
-    if missing := [k for k in KEYS if k != "overrides" and k not in data]:
+    if missing := [k for k in KEYS if k not in OPTIONAL and k not in data]:
         raise ConfigError(f"{source}: missing key '{missing[0]}'")
     name, preset, steps, seeds, variants = (data[k] for k in ("name", "preset", "env_steps", "seeds", "variants"))
     if not isinstance(name, str):
@@ -120,7 +129,29 @@ def study_from_dict(data, source: str) -> Study:
         check_segment(str(v), f"{source}: variant name")
     return Study(name, preset, steps, tuple(seeds),
                  {str(v): _overrides(o, f"{source}: variants.{v}") for v, o in variants.items()},
-                 _overrides(data.get("overrides"), f"{source}: overrides"), source)
+                 _overrides(data.get("overrides"), f"{source}: overrides"),
+                 _reuse(data.get("reuse"), name, [str(v) for v in variants], source), source)
+
+
+def _reuse(value, name: str, variants: list[str], source: str) -> dict[str, tuple[str, str]]:
+    """`reuse`: a mapping of this study's variants to `<other study>/<its variant>`."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ConfigError(f"{source}: reuse: expected a mapping of variant -> <study>/<variant>, got {value!r}")
+    out = {}
+    for v, other in value.items():
+        if v not in variants:
+            raise ConfigError(f"{source}: reuse.{v}: not a variant of {name}; variants: {', '.join(variants)}")
+        parts = other.split("/") if isinstance(other, str) else []
+        if len(parts) != 2:
+            raise ConfigError(f"{source}: reuse.{v}: expected <study>/<variant>, got {other!r}")
+        for part in parts:
+            check_segment(part, f"{source}: reuse.{v}")
+        if parts[0] == name:
+            raise ConfigError(f"{source}: reuse.{v}: {other} is a variant of this study; name another study's")
+        out[str(v)] = (parts[0], parts[1])
+    return out
 
 
 def load_study(path: str | Path) -> Study:
@@ -139,15 +170,12 @@ class Planned:
     """One run of the plan: who it is, its `sesa train` overrides, what is on disk and what to do."""
     variant: str
     seed: int
-    dir: Path
+    name: str  # the run's name in this study
+    dir: Path  # where its files are: a reused run's are the other study's
     overrides: tuple[str, ...]
     state: str   # new | partial | trained (budget reached, no final evaluation) | finished
-    action: str  # start | resume | evaluate (the final evaluation of its checkpoint alone) | skip
+    action: str  # start | resume | evaluate (the final evaluation of its checkpoint alone) | skip | reuse (copy)
     checkpoint: Path | None = None  # the newest checkpoint, which `evaluate` evaluates
-
-    @property
-    def name(self) -> str:
-        return self.dir.name
 
 
 def expert_data_dir(study: Study, variant: str, seed: int) -> str:
@@ -201,9 +229,33 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def _differences(saved: Config, planned: Config) -> list[str]:
+def _differences(saved: Config, planned: Config, ignored: tuple[str, ...] = ()) -> list[str]:
     a, b = _flat(to_dict(saved)), _flat(to_dict(planned))
-    return [f"{k} (saved {a[k]!r}, study {b[k]!r})" for k in a if k not in RESUMABLE_KEYS and a[k] != b.get(k)]
+    return [f"{k} (saved {a[k]!r}, study {b[k]!r})" for k in a
+            if k not in RESUMABLE_KEYS and k not in ignored and a[k] != b.get(k)]
+
+
+def _saved_config(d: Path) -> Config:
+    try:
+        return load_config(d / CONFIG)
+    except ConfigError as e:
+        raise ConfigError(f"{d / CONFIG}: {e}") from None
+
+
+def _reused_run(study: Study, variant: str, seed: int, cfg: Config, docs_root: Path) -> Path | None:
+    """The other study's finished run that stands in for run (variant, seed), or None (none finished yet)."""
+    other, other_variant = study.reuse[variant]
+    d = docs_root / other / study.run_name(other_variant, seed)
+    if run_state(d, study.env_steps) != "finished":
+        return None
+    saved = _saved_config(d)
+    diff = _differences(saved, cfg, ignored=("run.name",))
+    if saved.train.total_env_steps != study.env_steps:  # a longer run's final evaluation is another point
+        diff.insert(0, f"train.total_env_steps (saved {saved.train.total_env_steps}, study {study.env_steps})")
+    if diff:
+        raise ConfigError(f"{study.source}: reuse.{variant}: {d} is not run {study.run_name(variant, seed)}: "
+                          f"{diff[0]}{f' and {len(diff) - 1} more' if len(diff) > 1 else ''}")
+    return d
 
 
 def _check_config(cfg: Config, where: str) -> None:
@@ -237,24 +289,26 @@ def plan(study: Study, runs_root: Path = RUNS_ROOT, only: list[str] | None = Non
             _check_config(cfg, where)
             d = runs_root / study.name / study.run_name(variant, seed)
             state = run_state(d, study.env_steps)
+            reused = None
             if state == "new" and run_state(docs_root / study.name / study.run_name(variant, seed),
                                             study.env_steps) == "finished":
                 state, d = "finished", docs_root / study.name / study.run_name(variant, seed)
-            if state != "new":  # a run resumed from its saved config must still be the study's run
-                try:
-                    saved = load_config(d / CONFIG)
-                except ConfigError as e:
-                    raise ConfigError(f"{d / 'config.yaml'}: {e}") from None
-                if diff := _differences(saved, cfg):
+            elif state == "new" and variant in study.reuse:
+                if reused := _reused_run(study, variant, seed, cfg, docs_root):
+                    state, d = "finished", reused
+            if state != "new" and not reused:  # a run resumed from its saved config must still be the study's run
+                saved = _saved_config(d)
+                ignored = ("run.name",) if (d / REUSED).exists() else ()  # a copy keeps its own study's name
+                if diff := _differences(saved, cfg, ignored):
                     raise ConfigError(f"{d} was started with another config than the study's now: {diff[0]}"
                                       f"{f' and {len(diff) - 1} more' if len(diff) > 1 else ''}; restore the "
                                       "study file or move the run directory away")
             if (not only or variant in only) and (not seeds or seed in seeds):
                 ckpt = _latest_checkpoint(d, saved) if state == "trained" else None
                 # trained without its checkpoint (none kept): a resume ends in the launcher's final evaluation
-                action = {"new": "start", "partial": "resume", "trained": "evaluate" if ckpt else "resume",
-                          "finished": "skip"}[state]
-                runs.append(Planned(variant, seed, d, overrides, state, action, ckpt))
+                action = "reuse" if reused else {"new": "start", "partial": "resume",
+                                                 "trained": "evaluate" if ckpt else "resume", "finished": "skip"}[state]
+                runs.append(Planned(variant, seed, study.run_name(variant, seed), d, overrides, state, action, ckpt))
     return runs
 
 
@@ -333,8 +387,9 @@ def _write_final_eval(run: Planned, eval_stdout: str) -> None:
     the launcher's keys (suite, episodes, rates with Wilson bounds, SPL, ...), env steps and updates."""
     row = json.loads(eval_stdout.strip().splitlines()[-1])
     progress = _progress(run.dir)
+    runtimes = progress.get("learner_runtimes") or [[None, None]]
     _write_json(run.dir / FINAL_EVAL, {**row, "env_steps": progress.get("env_steps"), "updates": row.get("step"),
-                                       "evaluated_by": "sesa study, from the checkpoint"})
+                                       "learner_runtime": runtimes[-1][1], "evaluated_by": "sesa study, from the checkpoint"})
 
 
 def run_study(study: Study, only: list[str] | None = None, dry_run: bool = False, runs_root: Path = RUNS_ROOT,
@@ -345,8 +400,8 @@ def run_study(study: Study, only: list[str] | None = None, dry_run: bool = False
     runs = plan(study, runs_root, only, docs_root, seeds)
     if dry_run:
         for r in runs:
-            print(f"{r.action:6s} {r.name} ({r.state})" + ("" if r.action == "skip" else
-                                                           f": {shlex.join(command(study, r))}"))
+            print(f"{r.action:6s} {r.name} ({r.state})" + {"skip": "", "reuse": f": copied from {r.dir}"}.get(
+                r.action, f": {shlex.join(command(study, r))}"))
         return {"study": study.name, "plan": [{"run": r.name, "state": r.state, "action": r.action} for r in runs]}
     docs = docs_root / study.name
     docs.mkdir(parents=True, exist_ok=True)
@@ -358,7 +413,9 @@ def run_study(study: Study, only: list[str] | None = None, dry_run: bool = False
                 done.append({"run": r.name, "action": r.action, "outcome": "not started (stopped)"})
                 continue
             rc = None
-            if r.action != "skip":
+            if r.action == "reuse":
+                bar.write(f"study {study.name} [{i}/{len(runs)}] reuse {r.name}: copied from {r.dir}")
+            elif r.action != "skip":
                 cmd = command(study, r)
                 bar.write(f"study {study.name} [{i}/{len(runs)}] {r.action} {r.name}: {shlex.join(cmd)}")
                 rc, out = stopper.run(cmd, capture=r.action == "evaluate")
@@ -370,6 +427,8 @@ def run_study(study: Study, only: list[str] | None = None, dry_run: bool = False
             state = run_state(r.dir, study.env_steps)
             if state == "finished" and r.dir != docs / r.name:
                 collect(r.dir, docs / r.name)
+                if r.action == "reuse":
+                    _write_json(docs / r.name / REUSED, {"from": f"{r.dir.parent.name}/{r.dir.name}"})
                 summary = None  # the report is behind the docs
             outcome = state if rc in (None, 0) else f"failed (exit {rc}), {state}"
             if rc is not None and rc != 0:
@@ -400,15 +459,19 @@ def _run_row(study: Study, variant: str, seed: int, d: Path) -> dict:
     """One row of runs.csv, every column present (blank where a run has no value), so the table's
     columns do not depend on which runs are done."""
     row = {"variant": variant, "seed": seed, "run": d.name, "preset": study.preset, "budget": study.env_steps,
-           "status": "missing", "env_steps": None, "updates": None, "evaluations": None,
-           **dict.fromkeys(FINAL_COLUMNS.values())}
+           "status": "missing", "reused_from": None, "env_steps": None, "updates": None, "evaluations": None,
+           "learner_runtimes": None, **dict.fromkeys(FINAL_COLUMNS.values())}
     if not (d / CONFIG).exists():
         return row
+    if (d / REUSED).exists():
+        row["reused_from"] = json.loads((d / REUSED).read_text()).get("from")
     progress, final = _progress(d), read_final_eval(d)
     evals = read_csv_rows(d / EVAL_CSV) if (d / EVAL_CSV).exists() else []
     finished = final is not None and int(progress.get("env_steps", 0)) >= study.env_steps
     row.update(status="finished" if finished else "incomplete", env_steps=progress.get("env_steps"),
-               updates=progress.get("updates"), evaluations=len(evals))
+               updates=progress.get("updates"), evaluations=len(evals),
+               # e.g. "cpu/bf16/channels_last from 0; cpu/fp32/channels_last from 62811"; blank: not recorded
+               learner_runtimes="; ".join(f"{rt} from {at}" for at, rt in progress.get("learner_runtimes", [])) or None)
     row.update({col: (final or {}).get(key) for key, col in FINAL_COLUMNS.items()})
     return row
 

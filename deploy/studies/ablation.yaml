@@ -12,3 +12,7 @@ variants:
   no_cwsa: [learner.variant=sesa, learner.cwsa=false]
   no_output_layernorm: [learner.variant=sesa, learner.output_layernorm=false]
   no_pos_fc: [learner.variant=sesa, learner.pos_fc=false]
+# sesa is the default preset as it is, which is the winning study's mem24_prox03_bc4: its finished runs
+# stand in for sesa's where this study has none of its own (`reuse`)
+reuse:
+  sesa: winning/mem24_prox03_bc4

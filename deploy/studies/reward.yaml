@@ -16,3 +16,8 @@ variants:
   progress: [learner.variant=sesa, sim.shaping_progress=10, sim.shaping_step=-0.05]
   sac_metres: [learner.variant=sac]
   sac_raw_mm: [learner.variant=sac, learner.input_scale=raw_mm]
+# sparse and sac_metres are the paper comparison's sesa and sac (the same overrides): its finished runs are
+# theirs, copied, not trained again (`reuse`; a config that no longer matches is refused)
+reuse:
+  sparse: paper-comparison/sesa
+  sac_metres: paper-comparison/sac

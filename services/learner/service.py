@@ -372,7 +372,7 @@ class LearnerService:
     def stats(self) -> dict:
         st = self.learner.state
         return {"updates": st.step, "skipped": st.skipped, "weight_version": self.learner.version,
-                "alpha": st.alpha}
+                "alpha": st.alpha, "runtime": st.runtime.describe()}
 
     def run(self, stop: threading.Event) -> None:
         try:

@@ -99,7 +99,11 @@ def start_router(cfg: Config):
     return router, dataclasses.replace(cfg.transport, mode="client", connect=[listen], listen=[])
 
 
-def init_ray(cfg: Config) -> None:
+RAY_START_TRIES = 3  # Ray gives a new local node a fixed 30 s to register; a loaded machine can need more
+RAY_START_TIMEOUT = "timed out during startup"  # Ray raises a bare Exception for it; its message tells it
+
+
+def init_ray(cfg: Config, tries: int | None = None) -> None:
     # Under `ray job submit` Ray sets RAY_ADDRESS: join that cluster instead of starting one.
     address = cfg.train.ray_address or os.environ.get("RAY_ADDRESS", "")
     if not address or address.split("://")[-1].split(":")[0] in ("127.0.0.1", "localhost"):
@@ -109,9 +113,36 @@ def init_ray(cfg: Config) -> None:
         ray._private.ray_constants.ENABLE_RAY_CLUSTER = False
     if address:
         ray.init(address=address, log_to_driver=False)
-    else:  # one local node, everything on loopback
-        ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
-                 num_cpus=max(2, cfg.actor.actors + 3))
+        return
+    tries = tries or RAY_START_TRIES
+    for attempt in range(1, tries + 1):  # one local node, everything on loopback
+        try:
+            ray.init(_node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
+                     num_cpus=max(2, cfg.actor.actors + 3))
+            return
+        except Exception as e:
+            if RAY_START_TIMEOUT not in str(e) or attempt == tries:
+                raise
+            tqdm.write(f"ray: the local node did not start in time (try {attempt} of {tries}); starting another")
+            ray.shutdown()
+            _end_children()  # the half-started node holds its ports: a new one beside it never registers
+
+
+def _end_children() -> None:
+    """SIGKILL every process below this one: before the run's services start, only a local Ray node's."""
+    below: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])  # the name in () may hold spaces
+        except (OSError, IndexError, ValueError):
+            continue  # ended meanwhile
+        below.setdefault(ppid, []).append(int(stat.parent.name))
+    todo = list(below.get(os.getpid(), []))
+    while todo:
+        pid = todo.pop()
+        todo += below.get(pid, [])
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
 
 
 class Run:
@@ -149,6 +180,7 @@ class Run:
                 raise RuntimeError(f"{name} failed: {st['error']}")
         return {"env_steps": sum(a["env_steps"] for a in actors) + self.steps_before,
                 "updates": learner["updates"], "weight_version": min(a["weight_version"] for a in actors),
+                "learner_runtime": learner.get("runtime"),  # device/precision/layout: bf16 only with AMX or CUDA
                 "replay_size": replay["size"], "gaps": replay["gaps"], "actors": actors, "replay": replay,
                 # training episodes cut at sim.max_episode_steps (this run's actors; a restart counts from 0)
                 "timeouts": sum(a["timeouts"] for a in actors)}
@@ -208,7 +240,11 @@ def running(cfg: Config, steps_before: int = 0, stop: Stop | None = None) -> Ite
     the driver uncleanly."""
     router, transport = start_router(cfg)
     cfg = dataclasses.replace(cfg, transport=transport)
-    init_ray(cfg)
+    try:
+        init_ray(cfg)
+    except BaseException:
+        router.close()  # an open router session beside Ray's failed start keeps the process from exiting
+        raise
     try:
         with stop.installed() if stop is not None else contextlib.nullcontext():
             yield Run(cfg, router, steps_before)
@@ -257,7 +293,7 @@ def _drive(run: Run, cfg: Config, t0: float, before: int, stop: Stop) -> ray.Obj
         while not stop.count and not _done(cfg, stats["env_steps"], t0):
             stop.event.wait(cfg.train.poll_s)
             stats = run.poll()
-            save_progress(run.paths.progress, stats)
+            save_progress(run.paths.progress, stats, since=before)
             if pending is not None and ray.wait([pending], timeout=0)[0]:
                 row = ray.get(pending)
                 run.evals.append(row)
@@ -273,13 +309,31 @@ def _drive(run: Run, cfg: Config, t0: float, before: int, stop: Stop) -> ray.Obj
     return pending
 
 
-def save_progress(path: Path, stats: dict, saved: bool = False) -> None:
+def save_progress(path: Path, stats: dict, saved: bool = False, since: int = 0) -> None:
     """The run's env steps and updates so far, replaced atomically at every poll (not only at a stop):
     a run killed outright (SIGKILL, power loss) resumes counting from its last poll, not from its last
     stop, so its env-step budget still holds (within one poll's steps). `saved`: written by a stop,
-    after the learner's checkpoint and the replay's snapshot of this very count."""
+    after the learner's checkpoint and the replay's snapshot of this very count.
+
+    `learner_runtimes`: [env steps from, the learner's device/precision/layout] for each stretch on
+    another runtime than the one before (`since`: this sitting's first env step): a run resumed on a
+    machine without AMX goes on in fp32, and its results say so."""
+    runtimes = _runtimes(path)
+    if (rt := stats.get("learner_runtime")) and (not runtimes or runtimes[-1][1] != rt):
+        runtimes.append([since, rt])
     atomic_write_bytes(path, json.dumps({"env_steps": stats["env_steps"], "updates": stats["updates"],
-                                         "saved": saved}).encode())
+                                         "saved": saved, "learner_runtimes": runtimes}).encode())
+
+
+def _runtimes(path: Path) -> list[list]:
+    """The runtime history progress.json holds; [] when there is none (a run older than it, or no file)."""
+    try:
+        found = json.loads(path.read_text()).get("learner_runtimes")
+    except (OSError, ValueError, AttributeError):
+        return []
+    ok = isinstance(found, list) and all(isinstance(e, list) and len(e) == 2 and isinstance(e[0], int)
+                                         and isinstance(e[1], str) for e in found)
+    return found if ok else []
 
 
 def _done(cfg: Config, steps: int, t0: float) -> bool:
@@ -311,7 +365,7 @@ def final_evaluation(run: Run, stats: dict, stop: Stop, pending: ray.ObjectRef |
         ref = run.evaluate(stats["env_steps"], stats["updates"], min_version=stats["updates"], suite="standard",
                            episodes=episodes, episodes_csv=str(run.paths.final_episodes))
         if (row := _unless_stopped(ref, stop)) is not None:
-            row = {**row, "episodes": episodes}
+            row = {**row, "episodes": episodes, "learner_runtime": stats.get("learner_runtime")}
             run.paths.final_eval.write_text(json.dumps(row, indent=1))
             run.evals.append(row)
             return row
@@ -326,7 +380,7 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
     run.halt()
     stats = run.poll()
     run.save_replay()
-    save_progress(run.paths.progress, stats, saved=True)
+    save_progress(run.paths.progress, stats, saved=True, since=run.steps_before)
     final = final_evaluation(run, stats, stop, pending)
     run.close()
     return {"run_dir": str(run.paths.root), "env_steps": stats["env_steps"], "updates": stats["updates"],

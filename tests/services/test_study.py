@@ -4,6 +4,7 @@ the runs on disk, rliable's aggregate, and a real tiny study stopped and resumed
 import csv
 import json
 import os
+import re
 import signal
 import subprocess
 import shutil
@@ -18,10 +19,11 @@ import yaml
 from rliable import metrics
 
 from common.config import ConfigError, dump_yaml, load_config
+from common.runtime import resolve_runtime
 from services.cli import main
 from services.run.launcher import resolve_paths
-from services.study import (DOCS_ROOT, RUNS_ROOT, STUDY_JSON, collect, command, expert_data_dir, load_study, plan, report,
-                            run_overrides)
+from services.study import (DOCS_ROOT, REUSED, RUNS_ROOT, STUDY_JSON, collect, command, expert_data_dir, load_study,
+                            plan, report, run_overrides, run_study)
 
 REPO = Path(__file__).resolve().parents[2]
 SPI = "replay.samples_per_insert=8"  # the tiny preset has no rate limit; a study needs one
@@ -82,6 +84,9 @@ def test_the_shipped_studies_plan_and_give_a_changed_simulator_its_own_expert_da
     ({"budget": 5}, "unknown key 'budget'"),
     ({"preset": "tinyy"}, "unknown preset 'tinyy'"),
     ({"variants": {"a/b": []}}, "variant name 'a/b' must be"),
+    ({"reuse": {"sac_norm": "base/sac"}}, "reuse.sac_norm: not a variant of mini; variants: sesa, sac"),
+    ({"reuse": {"sac": "paper-comparison"}}, "reuse.sac: expected <study>/<variant>, got 'paper-comparison'"),
+    ({"reuse": {"sac": "mini/sesa"}}, "reuse.sac: mini/sesa is a variant of this study"),
 ])
 def test_a_malformed_study_is_refused_before_anything_starts(tmp_path, monkeypatch, capsys, fields, message):
     path = _study_file(tmp_path, **fields)
@@ -172,6 +177,52 @@ def test_a_run_started_with_another_config_is_refused_not_resumed(tmp_path, monk
     err = capsys.readouterr().err
     assert "sac-s1 was started with another config than the study's now: learner.lr (saved 0.001, study 0.0003)" \
         in err
+
+
+def test_a_variant_reuses_the_finished_runs_of_another_studys_variant_with_the_same_config(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    base = load_study(_study_file(tmp_path, name="base", variants={"plain": ["learner.variant=sac"]}))
+    docs = tmp_path / "docs-copy"
+    collect(_fake_run(base, "plain", 0, steps=903), docs / "base" / "plain-s0")  # its seed 1 is not finished
+    study = load_study(_study_file(tmp_path, reuse={"sac": "base/plain"}))
+    runs = {r.name: r for r in plan(study, docs_root=docs)}
+    assert {n: (r.state, r.action) for n, r in runs.items()} == {
+        "sesa-s0": ("new", "start"), "sac-s0": ("finished", "reuse"), "sesa-s1": ("new", "start"),
+        "sac-s1": ("new", "start")}  # base has not finished its seed 1: trained here
+    assert runs["sac-s0"].dir == docs / "base" / "plain-s0"
+
+    out = run_study(study, only=["sac"], seeds=[0], docs_root=docs, reps=50)  # nothing trained: a copy
+    assert [(r["run"], r["action"], r["outcome"]) for r in out["runs"]] == [("sac-s0", "reuse", "finished")]
+    copy = docs / "mini" / "sac-s0"
+    assert json.loads((copy / REUSED).read_text()) == {"from": "base/plain-s0"}
+    assert (copy / "final_eval.json").read_bytes() == (docs / "base" / "plain-s0" / "final_eval.json").read_bytes()
+    with open(docs / "mini" / "runs.csv", newline="") as f:
+        rows = {r["run"]: r for r in csv.DictReader(f)}
+    assert (rows["sac-s0"]["status"], rows["sac-s0"]["reused_from"]) == ("finished", "base/plain-s0")
+    assert rows["sesa-s0"]["reused_from"] == "" and out["report"]["summary_json"]
+    # the copy is this study's own now (its config still names base's run): skipped from then on
+    assert {r.name: (r.state, r.action) for r in plan(study, docs_root=docs)}["sac-s0"] == ("finished", "skip")
+    shutil.rmtree(copy)
+
+    # a source that is not this study's run is refused, naming the field
+    for field, value in (("learner.lr", 0.001), ("train.total_env_steps", 1800)):
+        shutil.rmtree(RUNS_ROOT / "base" / "plain-s0")
+        shutil.rmtree(docs / "base" / "plain-s0")
+        collect(_fake_run(base, "plain", 0, steps=1900, **{field: value}), docs / "base" / "plain-s0")
+        with pytest.raises(ConfigError, match=re.escape(f"reuse.sac: {docs}/base/plain-s0 is not run sac-s0: {field}")):
+            plan(study, docs_root=docs)
+
+
+def test_the_reward_study_reuses_the_paper_comparisons_sesa_and_sac_runs(tmp_path, monkeypatch):
+    """reward's sparse and sac_metres are the paper comparison's sesa and sac (same overrides): its committed
+    runs stand in for theirs, and a change to either study file that breaks the match is refused here."""
+    study = load_study(REPO / "deploy" / "studies" / "reward.yaml")
+    assert study.reuse == {"sparse": ("paper-comparison", "sesa"), "sac_metres": ("paper-comparison", "sac")}
+    monkeypatch.chdir(tmp_path)
+    runs = plan(study, docs_root=REPO / "docs" / "studies", only=["sparse", "sac_metres"])
+    assert [r.name for r in runs] == [f"{v}-s{s}" for s in range(3) for v in ("sparse", "sac_metres")]
+    assert all(r.state == "finished" for r in runs)
+    assert all(r.action == "reuse" or (r.dir / REUSED).exists() for r in runs)
 
 
 def _docs_run(docs: Path, name: str, variant: str, seed: int, final: float, curve: list[float], budget=900):
@@ -303,6 +354,8 @@ def _tiny_study(root: Path) -> Path:
 
 
 STARTED: list[subprocess.Popen] = []
+_learner = load_config("tiny").learner
+TINY_RUNTIME = resolve_runtime(_learner.device, _learner.precision, _learner.memory_format).describe()
 
 
 def _study_process(root: Path, path: Path, log: str) -> subprocess.Popen:
@@ -367,8 +420,8 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
         [("sesa-s0", "evaluate", "finished"), ("sac-s0", "skip", "finished")]
     assert json.loads((trained / "progress.json").read_text()) == progress  # no training
     ours = json.loads((trained / "final_eval.json").read_text())
-    assert {k: ours[k] for k in ("suite", "episodes", "first_episode", "env_steps", "updates")} == \
-        {k: launchers[k] for k in ("suite", "episodes", "first_episode", "env_steps", "updates")}
+    kept = ("suite", "episodes", "first_episode", "env_steps", "updates", "learner_runtime")
+    assert {k: ours[k] for k in kept} == {k: launchers[k] for k in kept}
     assert set(launchers) - set(ours) <= {"weight_version", "wall_s"}  # the evaluator process's own facts
     # the same policy (the launcher's final weights are its last checkpoint) on the same seeded episodes
     same = ("success_rate", "collision_rate", "timeout_rate", "mean_return")
@@ -382,6 +435,7 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
     assert list(rows[0]) == list(again[0])  # the same columns
     for r in rows + again:  # what the runs reached differs (the actors are asynchronous), within the budget's terms
         assert int(r["env_steps"]) >= 300 and int(r["updates"]) > 0 and 0.0 <= float(r["final_success"]) <= 1.0
+        assert r["learner_runtimes"] == f"{TINY_RUNTIME} from 0"  # what trained it: bf16 only where AMX is
     for root in (straight, stopped):
         docs = root / DOCS_ROOT / "tiny-pair"
         assert {p.name for p in (docs / "sesa-s0").iterdir()} >= {"config.yaml", "eval.csv", "progress.json",

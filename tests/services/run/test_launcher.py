@@ -11,7 +11,7 @@ from common.config import load_config
 from common.build import run_paths
 from services.run.launcher import Progress, Stop, _drive
 
-STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250, "timeouts": 4}
+STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250, "timeouts": 4, "learner_runtime": "cpu/fp32/channels_last"}
 
 
 @pytest.mark.parametrize("limits,by_time,total", [
@@ -64,7 +64,8 @@ def test_a_run_killed_outright_has_left_its_last_polled_env_steps_to_resume_from
                                "train.poll_s=0.1", "actor.eval_every_steps=1000000"])
     paths = run_paths(cfg)
     paths.root.mkdir(parents=True)
-    paths.progress.write_text(json.dumps({"env_steps": 2484, "updates": 333}))  # an earlier stop's
+    paths.progress.write_text(json.dumps({"env_steps": 2484, "updates": 333, "saved": True,  # an earlier stop's
+                                          "learner_runtimes": [[0, "cpu/bf16/channels_last"]]}))  # on AMX
     polls = []
 
     def poll():
@@ -76,5 +77,8 @@ def test_a_run_killed_outright_has_left_its_last_polled_env_steps_to_resume_from
     run = SimpleNamespace(paths=paths, poll=poll, evals=[])
     with pytest.raises(_Killed):
         _drive(run, cfg, time.monotonic(), 2484, Stop())
-    assert json.loads(paths.progress.read_text()) == {"env_steps": 7484, "updates": 2333, "saved": False}
+    # resumed on a machine without AMX: the run says from which env step its learner ran in fp32
+    assert json.loads(paths.progress.read_text()) == {
+        "env_steps": 7484, "updates": 2333, "saved": False,
+        "learner_runtimes": [[0, "cpu/bf16/channels_last"], [2484, "cpu/fp32/channels_last"]]}
     assert [p.name for p in paths.root.iterdir()] == [paths.progress.name]  # replaced in place, no temp left
