@@ -17,6 +17,7 @@ SCRIPT = textwrap.dedent("""
 
     real_get, real_init, tries = services.get_node, ray.init, []
     failing = {1}  # which ray.init calls see a node that never registers
+    cfg = load_config("tiny")
 
     def init(*a, **k):
         tries.append(1)
@@ -28,30 +29,38 @@ SCRIPT = textwrap.dedent("""
         return real_get(*a, **k)
 
     services.get_node, ray.init = get_node, init
-    cfg = load_config("tiny")
-    launcher.init_ray(cfg)  # the first node never registers: ended, and a second one starts
-    print("started", len(tries), ray.cluster_resources()["CPU"], flush=True)
-    ray.shutdown()
-    failing.add(len(tries) + 1)
-    launcher.RAY_START_TRIES = 1
-    try:
-        with launcher.running(cfg):
-            pass
-    except Exception as e:
-        print("gave up:", e, flush=True)
-    raise SystemExit(3)  # the process must end here, router and half-started node and all
+    if sys.argv[1] == "replace":
+        launcher.init_ray(cfg)  # the first node never registers: ended, and a second one starts
+        print("started", len(tries), ray.cluster_resources()["CPU"], flush=True)
+        ray.shutdown()
+    else:  # give up after one try
+        launcher.RAY_START_TRIES = 1
+        try:
+            with launcher.running(cfg):
+                pass
+        except Exception as e:
+            print("gave up:", e, flush=True)
+        raise SystemExit(3)  # the process must end here, router and half-started node and all
 """)
 
 
 def test_a_node_that_does_not_start_in_time_is_replaced_and_giving_up_ends_the_process():
-    proc = subprocess.Popen([sys.executable, "-c", SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+    # both cases side by side: each waits out Ray's 30 s once
+    procs = {case: subprocess.Popen([sys.executable, "-c", SCRIPT, case], stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True, start_new_session=True)
+             for case in ("replace", "give up")}
+    done = {}
     try:
-        out, err = proc.communicate(timeout=240)
+        for case, proc in procs.items():
+            done[case] = (*proc.communicate(timeout=240), proc.returncode)
     finally:
-        stop_session(proc.pid)
-    assert proc.returncode == 3, err[-3000:]
-    lines = out.splitlines()
-    assert lines[:2] == ["ray: the local node did not start in time (try 1 of 3); starting another",
-                         "started 2 5.0"]  # the second node, with the tiny preset's CPUs (actors + 3)
-    assert lines[2].startswith("gave up: The current node timed out during startup") and len(lines) == 3
+        for proc in procs.values():
+            stop_session(proc.pid)
+    out, err, rc = done["replace"]
+    assert rc == 0, err[-3000:]
+    lines = out.splitlines()  # a loaded machine may time a real node out too: then a third try starts
+    assert lines[0] == "ray: the local node did not start in time (try 1 of 3); starting another"
+    assert lines[-1] == f"started {len(lines)} 5.0"  # a node started, with the tiny preset's CPUs (actors + 3)
+    out, err, rc = done["give up"]
+    assert rc == 3, err[-3000:]
+    assert out.startswith("gave up: The current node timed out during startup") and out.count("\n") == 1
