@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from common.transport import free_port
+from services.run.launcher import RAY_START_TIMEOUT, RAY_START_TRIES
 from tests.deploy.helpers import ROOT, compose
 from tests.processes import stop_session
 
@@ -44,14 +45,19 @@ def ray_head():
     dashboard = free_port()
     ports = {"--port": free_port(), "--dashboard-port": dashboard, "--ray-client-server-port": free_port(),
              "--dashboard-agent-listen-port": free_port(), "--metrics-export-port": free_port()}
-    head = subprocess.Popen([str(BIN / "ray"), "start", "--head", "--node-ip-address=127.0.0.1",
-                             "--dashboard-host=127.0.0.1", *(f"{k}={v}" for k, v in ports.items()),
-                             f"--temp-dir={temp}", "--num-cpus=5", "--disable-usage-stats",
-                             "--log-style=record", "--log-color=false"],
-                            env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    start = [str(BIN / "ray"), "start", "--head", "--node-ip-address=127.0.0.1", "--dashboard-host=127.0.0.1",
+             *(f"{k}={v}" for k, v in ports.items()), f"--temp-dir={temp}", "--num-cpus=5", "--disable-usage-stats",
+             "--log-style=record", "--log-color=false"]
     try:
-        out, _ = head.communicate(timeout=120)
+        # Ray gives the head's node a fixed 30 s to register, which a loaded machine can overrun (as
+        # services/run/launcher.init_ray, tried again after what the failed start left is ended)
+        for attempt in range(RAY_START_TRIES):
+            head = subprocess.Popen(start, env=env, start_new_session=True, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True)
+            out, _ = head.communicate(timeout=120)
+            if head.returncode == 0 or RAY_START_TIMEOUT not in out or attempt == RAY_START_TRIES - 1:
+                break
+            stop_session(head.pid)
         assert head.returncode == 0, out[-3000:]
         assert "Local node IP: 127.0.0.1" in out, out[-3000:]  # the head is on loopback
         yield f"http://127.0.0.1:{dashboard}", env

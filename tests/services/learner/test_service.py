@@ -120,9 +120,12 @@ def test_a_resumed_learner_and_a_restarted_replay_keep_the_runs_samples_per_inse
     learner_from(cfg, source, lambda st: st.step).run(threading.Event())
     source.close()
 
-    def drain(learner) -> int:
-        while learner.step(timeout_s=1.0) is not None:
-            pass
+    def drain(learner, server) -> int:
+        """Update until the limiter refuses: on a loaded machine a batch can take longer than one wait."""
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if learner.step(timeout_s=1.0) is None and not server.limiter.can_sample(cfg.learner.batch_size):
+                break
         return learner.state.step
 
     cfg = config(tmp_path, *spi)
@@ -131,11 +134,11 @@ def test_a_resumed_learner_and_a_restarted_replay_keep_the_runs_samples_per_inse
     learner = learner_from(cfg, source, lambda st: st.step)
     try:
         assert learner.state.step == 6
-        assert drain(learner) == 400 // 16 and server.limiter.samples == 400  # not 6 more
+        assert drain(learner, server) == 400 // 16 and server.limiter.samples == 400  # not 6 more
         restarted = filled_server(cfg)  # the server comes back with 400 more rows and a count of 0
         for _ in range(4):
             restarted.limiter.inserted(100)
         source.client.server = restarted
-        assert drain(learner) == 800 // 16 and restarted.limiter.samples == 800  # not 25 more
+        assert drain(learner, restarted) == 800 // 16 and restarted.limiter.samples == 800  # not 25 more
     finally:
         source.close()
