@@ -389,7 +389,8 @@ def _write_final_eval(run: Planned, eval_stdout: str) -> None:
     progress = _progress(run.dir)
     runtimes = progress.get("learner_runtimes") or [[None, None]]
     _write_json(run.dir / FINAL_EVAL, {**row, "env_steps": progress.get("env_steps"), "updates": row.get("step"),
-                                       "learner_runtime": runtimes[-1][1], "evaluated_by": "sesa study, from the checkpoint"})
+                                       "learner_runtime": runtimes[-1][1],
+                                       "evaluated_by": "sesa study, from the checkpoint"})
 
 
 def run_study(study: Study, only: list[str] | None = None, dry_run: bool = False, runs_root: Path = RUNS_ROOT,

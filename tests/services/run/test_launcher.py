@@ -11,7 +11,8 @@ from common.config import load_config
 from common.build import run_paths
 from services.run.launcher import Progress, Stop, _drive
 
-STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250, "timeouts": 4, "learner_runtime": "cpu/fp32/channels_last"}
+STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250, "timeouts": 4,
+         "learner_runtime": "cpu/fp32/channels_last"}
 
 
 @pytest.mark.parametrize("limits,by_time,total", [
