@@ -229,6 +229,11 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def _first_of(diff: list[str]) -> str:
+    """The first difference, and how many more: what a refusal names."""
+    return diff[0] + (f" and {len(diff) - 1} more" if len(diff) > 1 else "")
+
+
 def _differences(saved: Config, planned: Config, ignored: tuple[str, ...] = ()) -> list[str]:
     a, b = _flat(to_dict(saved)), _flat(to_dict(planned))
     return [f"{k} (saved {a[k]!r}, study {b[k]!r})" for k in a
@@ -254,7 +259,7 @@ def _reused_run(study: Study, variant: str, seed: int, cfg: Config, docs_root: P
         diff.insert(0, f"train.total_env_steps (saved {saved.train.total_env_steps}, study {study.env_steps})")
     if diff:
         raise ConfigError(f"{study.source}: reuse.{variant}: {d} is not run {study.run_name(variant, seed)}: "
-                          f"{diff[0]}{f' and {len(diff) - 1} more' if len(diff) > 1 else ''}")
+                          f"{_first_of(diff)}")
     return d
 
 
@@ -300,9 +305,8 @@ def plan(study: Study, runs_root: Path = RUNS_ROOT, only: list[str] | None = Non
                 saved = _saved_config(d)
                 ignored = ("run.name",) if (d / REUSED).exists() else ()  # a copy keeps its own study's name
                 if diff := _differences(saved, cfg, ignored):
-                    raise ConfigError(f"{d} was started with another config than the study's now: {diff[0]}"
-                                      f"{f' and {len(diff) - 1} more' if len(diff) > 1 else ''}; restore the "
-                                      "study file or move the run directory away")
+                    raise ConfigError(f"{d} was started with another config than the study's now: "
+                                      f"{_first_of(diff)}; restore the study file or move the run directory away")
             if (not only or variant in only) and (not seeds or seed in seeds):
                 ckpt = _latest_checkpoint(d, saved) if state == "trained" else None
                 # trained without its checkpoint (none kept): a resume ends in the launcher's final evaluation
