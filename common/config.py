@@ -290,6 +290,11 @@ class ActorConfig:
     final_eval_episodes: int = opt(100, "episodes of the final evaluation at the end of every run, on the "
                                    "`standard` suite (final_eval.json in the run directory)",
                                    lo=1, hi=50_000)  # hi: a half of a suite (suites.ROTATION_START)
+    collision_margin_m: float = opt(0.0, "training rollouts end an episode as a collision once the footprint is "
+                                    "nearer than this to a surface (m): an inflated footprint, as a costmap "
+                                    "inflates obstacles, so the policy keeps a margin for the depth model's errors; "
+                                    "evaluations and expert episodes keep the true footprint (0 = off)",
+                                    lo=0.0, hi=0.5)
     shield: bool = opt(False, "pass every exploration action through the reactive controller's safety layer "
                        "(reactive.*): one that would hit the camera's scan is replaced, and the executed action "
                        "is the one stored")

@@ -16,6 +16,9 @@ sim.shaping_step per step (a time penalty when negative), sim.shaping_proximity 
 footprint is inside sim.proximity_m of a surface, and sim.shaping_angular times
 |w| / w_max of the executed turn rate (all 0 by default). Truncated after sim.max_episode_steps.
 Every reset draws a new robot pose, obstacle set and goal from the env's seeded generator.
+`collision_margin_m` > 0 inflates the footprint for training rollouts (`actor.collision_margin_m`): a
+step that ends nearer than that to a surface is a collision, and info["closest_obstacle_m"] stays the
+true gap.
 
 The env is kinematic (see common/sim/robot.py) and owns a private PyBullet DIRECT client,
 so any number of envs can live in one process. `render_camera=False` skips the camera
@@ -67,9 +70,12 @@ class NavEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, config: SimConfig | None = None, render_camera: bool = True,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, collision_margin_m: float = 0.0):
         self.cfg = config if config is not None else SimConfig()
         validate(self.cfg, "sim")
+        if not 0.0 <= collision_margin_m < CLOSEST_QUERY_M:
+            raise ValueError(f"collision_margin_m must be in [0, {CLOSEST_QUERY_M}) m, not {collision_margin_m}")
+        self.collision_margin_m = collision_margin_m
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r} is not supported (None or 'rgb_array')")
         self.render_mode = render_mode
@@ -135,11 +141,11 @@ class NavEnv(gym.Env):
             self._path_m += v * dt / n
             place_robot(self.client, self._scene.robot, self._x, self._y, self._yaw)
             closest = self._closest()
-            if closest <= 0.0:
+            if closest <= self.collision_margin_m:
                 break
         self._v, self._w = v, w
         self._steps += 1
-        collision = closest <= 0.0
+        collision = closest <= self.collision_margin_m
         dist = self._goal_distance()
         success = not collision and dist <= self.cfg.goal_radius_m
         reward = step_reward(self.cfg, self._goal_dist - dist, w, collision, success, closest)

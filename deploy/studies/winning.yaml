@@ -12,7 +12,9 @@
 # 30 (the controller's own memory: the collisions left are still side strikes); then the proximity term's reach
 # widened from 0.2 m to 0.3 m (sim.proximity_m: the controller's margins are what spare it the side strikes);
 # then the memory kept by distance as well as by maps (sim.memory_keep_m: the side strikes left are on obstacles
-# seen 18-59 maps before, forgotten while the robot turned in place); seed 1 for the variants that earn it
+# seen 18-59 maps before, forgotten while the robot turned in place); then an inflated footprint for training
+# rollouts (actor.collision_margin_m: the side strikes left touch spots still in the memory, skimmed within the
+# depth model's error); seed 1 for the variants that earn it
 # (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
@@ -35,3 +37,4 @@ variants:
   mem24s30_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_steps=30]
   mem24_prox03m03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.proximity_m=0.3]
   mem24k05_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5]
+  mem24_margin03_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, actor.collision_margin_m=0.03]

@@ -82,8 +82,8 @@ class RolloutWorker:
         self.window = AckWindow(writer, actor, actor_id, self.metrics)
         self.frames = FrameStack(n, spec.frame_stack, spec[DEPTH].shape, spec[STACK].dtype)
         self.pos = np.zeros((n, *spec[POS].shape), spec[POS].dtype)  # P_t of each env
-        self.slots = [EnvSlot(NavEnv(sim), Adder(self.window, i, spec.row_signature, actor.chunk_rows))
-                      for i in range(n)]
+        self.slots = [EnvSlot(NavEnv(sim, collision_margin_m=actor.collision_margin_m),  # training's inflated footprint
+                              Adder(self.window, i, spec.row_signature, actor.chunk_rows)) for i in range(n)]
         for i, env_seed in enumerate(env_seeds(seed, "train", index, n, epoch)):
             self._start(i, env_seed)
         self.t0 = time.monotonic()

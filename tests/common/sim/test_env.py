@@ -118,6 +118,26 @@ def test_collision_terminates_with_the_collision_reward():
     env.close()
 
 
+def test_a_collision_margin_ends_the_episode_that_far_from_the_surface_with_the_true_gap_reported():
+    """Training's inflated footprint (actor.collision_margin_m): the same drive as above ends as a
+    collision on the first step nearer than the margin, the gap in info is still the true one."""
+    margin, per_step = 0.03, 0.22 * SimConfig().control_period_s
+    env = NavEnv(SimConfig(), collision_margin_m=margin)
+    env.reset(options={"layout": _box_ahead(MATTE, 0.4)})
+    for step in range(1, 100):
+        _, reward, terminated, _, info = env.step(FORWARD)
+        if terminated:
+            break
+        assert info["closest_obstacle_m"] > margin
+    gap = 0.4 - ROBOT_RADIUS_M
+    assert step == int(np.ceil((gap - margin) / per_step))  # 12 steps, where the true footprint takes 14
+    assert info["collision"] and info["hit"] == MATTE and reward == SimConfig().reward_collision
+    assert 0.0 < info["closest_obstacle_m"] <= margin
+    env.close()
+    with pytest.raises(ValueError, match="collision_margin_m"):
+        NavEnv(SimConfig(), collision_margin_m=-0.01)
+
+
 @pytest.mark.parametrize("material", [MATTE, BLACK, MIRROR, "wall"])
 def test_a_collision_names_what_was_hit(material):
     env = NavEnv(SimConfig(image_size=16))
