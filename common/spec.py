@@ -30,6 +30,7 @@ WHEEL_RADIUS_M = 0.033
 ROBOT_RADIUS_M = 0.105  # footprint 138 x 178 mm -> circumscribed radius ~0.105 m
 
 CAMERA_NEAR_M = 0.05
+ORACLE_DEPTH = "oracle (renderer depth)"  # the depth model an evaluation names when the renderer's depth is used
 
 # Observation keys (the env's dict observation and the wire/replay field names).
 RGB = "rgb"          # (H, W, 3) uint8, the camera image the depth model reads

@@ -21,7 +21,7 @@ from common.config import Config, ConfigError, ReactiveConfig, SimConfig
 from common.sim.env import NavEnv
 from common.sim.memory import MemoryRing
 from common.sim.wrappers import DepthSource, OracleDepth
-from common.spec import make_spec
+from common.spec import ORACLE_DEPTH, make_spec
 from common.stats import paired_difference
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
 from services.actor.deploy import ExportedPolicy, card_path, load_policy, policy_file
@@ -116,7 +116,8 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
             server.close()
     if out is not None:
         write_episodes(out, s.name, indices, [d.name for d in drivers], runs)
-    head = {"suite": s.name, "first_episode": indices[0], "depth_source": cfg.sim.depth_source}
+    head = {"suite": s.name, "first_episode": indices[0], "depth_source": cfg.sim.depth_source,
+            "depth_model": ORACLE_DEPTH if server is None else server.model}  # bf16 (AMX) and fp32 episodes differ
     result = {**head, "driver": drivers[0].name, **drivers[0].facts, **summarise(runs[0]),
               **({"videos": str(video)} if video is not None else {})}
     if len(drivers) == 2:

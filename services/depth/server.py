@@ -36,7 +36,7 @@ from common import metrics as M
 from common.build import Built, build
 from common.config import Config, DepthConfig, TransportConfig, validate
 from common.health import declare_stats
-from common.spec import quantize_depth
+from common.spec import ORACLE_DEPTH, quantize_depth
 from common.transport import Keys, open_session
 from common.wire import DEFAULT_MAX_BYTES, REASONS, RejectLog, Schemas, WireError, decode, encode
 
@@ -65,9 +65,10 @@ class DepthServer:
     """Transport-free core: `submit(raw, reply)` queues a request; the batcher answers through `reply`."""
 
     def __init__(self, d: DepthConfig, schemas: Schemas, predict: PredictFn, metrics: M.Metrics,
-                 needs_truth: bool = False, max_message_bytes: int = DEFAULT_MAX_BYTES):
+                 needs_truth: bool = False, max_message_bytes: int = DEFAULT_MAX_BYTES, model: str = ""):
+        """`model`: what predicts, and on what (`make_predict`'s description: 'shipped on cpu/fp32/...')."""
         validate(d, "depth")  # refuses a queue that could never take the largest request
-        self.d, self.schemas, self.predict, self.needs_truth = d, schemas, predict, needs_truth
+        self.d, self.schemas, self.predict, self.needs_truth, self.model = d, schemas, predict, needs_truth, model
         self.metrics, self.max_message_bytes = metrics, max_message_bytes
         m = self.metrics  # the hot path's children, looked up once (a lookup costs more than the update)
         self._m = {"bytes": m(M.WIRE_BYTES, endpoint="depth"), "queue": m(M.DEPTH_QUEUE),
@@ -259,8 +260,8 @@ class DepthServer:
 
     def stats(self) -> dict:
         with self.cond:
-            return {**self.counts, "queued_frames": self.queued, "max_batch": self.d.max_batch,
-                    "max_wait_ms": self.d.max_wait_ms, "queue_frames": self.d.queue_frames}
+            return {**self.counts, "model": self.model, "queued_frames": self.queued,
+                    "max_batch": self.d.max_batch, "max_wait_ms": self.d.max_wait_ms, "queue_frames": self.d.queue_frames}
 
 
 # ---- what answers requests ------------------------------------------------------------------
@@ -269,7 +270,7 @@ def make_predict(cfg: Config) -> tuple[PredictFn, bool, str]:
     """(predict, needs_truth, description) for depth.model: shipped weights, TorchScript, ONNX, or oracle."""
     d = cfg.depth
     if d.model == "oracle":
-        return (lambda rgb, truth: np.ascontiguousarray(truth, np.uint16)), True, "oracle (renderer depth)"
+        return (lambda rgb, truth: np.ascontiguousarray(truth, np.uint16)), True, ORACLE_DEPTH
     import torch
 
     from common.runtime import resolve_runtime
@@ -289,7 +290,7 @@ def build_server(cfg: Config, built: Built | None = None, metrics: M.Metrics | N
     predict, needs_truth, what = make_predict(cfg)
     log.info("depth model: %s", what)
     return DepthServer(cfg.depth, built.schemas, predict, metrics or built.metrics("depth"), needs_truth,
-                       cfg.transport.max_message_bytes)
+                       cfg.transport.max_message_bytes, what)
 
 
 # ---- Zenoh wiring ---------------------------------------------------------------------------

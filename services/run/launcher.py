@@ -32,6 +32,7 @@ from common.durable import atomic_write_bytes
 from common.health import declare_stats
 from common.metrics import target_file_name
 from common.service import signals_to
+from common.spec import ORACLE_DEPTH
 from common.transport import Keys, free_port, open_session, weights_key
 
 log = logging.getLogger("sesa.launcher")
@@ -159,10 +160,10 @@ class Run:
         again = {"max_restarts": cfg.train.service_restarts, "max_task_retries": -1}
         self.replay = remote(ServiceActor, "replay", name, **again).remote("replay", d)
         ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
-        self.depth = None
+        self.depth, self.depth_model = None, ORACLE_DEPTH
         if cfg.sim.depth_source == "model":  # the paper's setting: the policy sees predicted depth
             self.depth = remote(ServiceActor, "depth", name, **again).remote("depth", d)
-            ray.get(self.depth.stats.remote())
+            self.depth_model = ray.get(self.depth.stats.remote())["model"]  # bf16 only with AMX or CUDA
         self.learner = remote(ServiceActor, "learner", name, **again).remote("learner", d)
         self.evaluator = remote(EvaluatorActor, "evaluator", name, **again).remote(d, str(self.paths.eval_csv))
         placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
@@ -365,7 +366,8 @@ def final_evaluation(run: Run, stats: dict, stop: Stop, pending: ray.ObjectRef |
         ref = run.evaluate(stats["env_steps"], stats["updates"], min_version=stats["updates"], suite="standard",
                            episodes=episodes, episodes_csv=str(run.paths.final_episodes))
         if (row := _unless_stopped(ref, stop)) is not None:
-            row = {**row, "episodes": episodes, "learner_runtime": stats.get("learner_runtime")}
+            row = {**row, "episodes": episodes, "learner_runtime": stats.get("learner_runtime"),
+                   "depth_model": run.depth_model}  # what the evaluated episodes saw: bf16 depth differs from fp32
             run.paths.final_eval.write_text(json.dumps(row, indent=1))
             run.evals.append(row)
             return row

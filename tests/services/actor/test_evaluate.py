@@ -12,7 +12,7 @@ from common.config import ConfigError, load_config
 from common.sim.env import NavEnv
 from common.sim.layout import BOX, MATTE, Layout, Obstacle
 from common.sim.wrappers import OracleDepth
-from common.spec import make_spec, unscale_action
+from common.spec import ORACLE_DEPTH, make_spec, unscale_action
 from common.stats import paired_difference, wilson
 from common.suites import ROTATION_START, episode_seed, get_suite
 from services.actor.evaluate_checkpoint import ReactivePolicy
@@ -95,6 +95,7 @@ def test_sesa_eval_pairs_two_drivers_on_the_same_episodes(checkpoint, tmp_path, 
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["driver"] == "reactive:camera-oracle" and res["against"]["driver"] == f"checkpoint:{checkpoint}"
     assert (res["suite"], res["episodes"], res["first_episode"]) == ("standard", 4, 0)
+    assert res["depth_model"] == ORACLE_DEPTH  # what the episodes saw; the depth model's name and runtime otherwise
     rows = list(csv.DictReader(open(out)))
     assert all((r["hit_bearing_deg"] != "") == (r["collision"] == "True") for r in rows)  # where it touched
     assert all((r["hit_seen_ago"] == "") == (r["hit_seen_path_m"] == "") for r in rows)  # when it last saw the spot

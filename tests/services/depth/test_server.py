@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from common.config import load_config
+from common.runtime import resolve_runtime
 from common.sim.env import NavEnv
 from common.sim.wrappers import make_env
-from common.spec import make_spec, quantize_depth
+from common.spec import ORACLE_DEPTH, make_spec, quantize_depth
 from common.transport import Keys, open_session
 from common.wire import SCHEMA_VERSION
 from services.depth import data as D
@@ -140,6 +141,7 @@ def test_a_request_larger_than_the_batch_is_split_and_reassembled(served, frames
 def test_model_split_request_matches_unsplit_prediction(served, frames):
     server, sessions, cfg = served
     got = client(sessions[0], cfg).predict(frames.rgb[:10])
+    d = load_config(None, ["depth.max_batch=64"]).depth
     whole = build_server(load_config(None, ["depth.max_batch=64"])).start()  # in-process, unsplit
     try:
         local = LocalDepthClient(whole, SPEC).predict(frames.rgb[:10])
@@ -147,6 +149,9 @@ def test_model_split_request_matches_unsplit_prediction(served, frames):
         whole.close()
     assert server.stats()["batches"] == 3 and whole.stats()["batches"] == 1
     np.testing.assert_allclose(got, local, atol=0.003)
+    # what predicts, and on what: bf16 only where AMX is, and its maps differ from fp32's
+    runtime = resolve_runtime(d.device, d.precision, d.memory_format).describe()
+    assert whole.stats()["model"].startswith("DepthNet(") and whole.stats()["model"].endswith(f" on {runtime}")
 
 
 def raw_request(rgb, truth=None, **extra):
@@ -222,7 +227,7 @@ def test_oracle_mode_needs_truth_and_a_failing_model_does_not_stop_the_server(se
         client(sessions[0], cfg).predict(frames.rgb[:2], truth_for(0, 2))
     server.predict = real
     keeps_answering(sessions, cfg, frames)
-    assert server.stats()["internal"] == 1
+    assert server.stats()["internal"] == 1 and server.stats()["model"] == ORACLE_DEPTH
 
 
 @pytest.mark.parametrize("served", [{}], indirect=True)
