@@ -14,7 +14,7 @@ remembered point, the way a rolling local costmap (ROS nav2's) marks a depth cam
 - `ScanMemory(steps, dt, keep_m)`: the last `steps` scans in the current robot frame, and with
   `keep_m` > 0 what was seen within the last `keep_m` of path; the reactive controller and
   `MemoryRing` both keep theirs in one.
-- `ring(points, bins, range_m)`: points -> (bins,) gaps.
+- `ring(points, bins, range_m)`: points -> (bins,) gaps; `sector_of(bearing, bins)`: which sector.
 - `MemoryRing(sim, rc, n)`: P_t (4,) -> P_t with the ring, (4 + sim.memory_bins,), for n envs;
   with `sim.memory_bins = 0` (the paper's P_t) it hands P_t back unchanged.
 
@@ -96,14 +96,18 @@ class ScanMemory:
         return (self._points - (x, y)) @ rot.T
 
 
+def sector_of(bearing: np.ndarray, bins: int) -> np.ndarray:
+    """Bearings (rad, left positive) -> `ring`'s sector indices: sector 0 centred straight ahead."""
+    return np.floor((np.asarray(bearing) / (2 * np.pi) + 0.5 / bins) * bins).astype(np.int64) % bins
+
+
 def ring(points: np.ndarray, bins: int, range_m: float) -> np.ndarray:
     """(N, 2) robot-frame points -> (bins,) float32: per sector of 360 / bins degrees (sector 0
     centred straight ahead, then counter-clockwise), the gap from the footprint's circumscribed
     disc to the nearest point, clipped to [0, range_m]; range_m where the sector holds none."""
     out = np.full(bins, range_m, np.float32)
     if len(points):
-        bearing = np.arctan2(points[:, 1], points[:, 0])
-        sector = np.floor((bearing / (2 * np.pi) + 0.5 / bins) * bins).astype(np.int64) % bins
+        sector = sector_of(np.arctan2(points[:, 1], points[:, 0]), bins)
         gap = np.clip(np.hypot(points[:, 0], points[:, 1]) - ROBOT_RADIUS_M, 0.0, range_m)
         np.minimum.at(out, sector, gap.astype(np.float32))
     return out

@@ -27,9 +27,9 @@ from common.config import ActorConfig, Config, ConfigError, ReactiveConfig, SimC
 from common.framestack import FrameStack
 from common.networks import Policy, make_policy
 from common.sim.env import NavEnv
-from common.sim.memory import MemoryRing, depth_points
+from common.sim.memory import MemoryRing, depth_points, sector_of
 from common.sim.wrappers import DepthSource
-from common.spec import DEPTH, POS, RGB, Spec
+from common.spec import DEPTH, POS, POS_DIM, RGB, Spec
 from common.stats import wilson
 from common.suites import STANDARD, episode_seed, get_suite, report_episodes, rotation_episodes, suite_sim
 
@@ -43,9 +43,10 @@ OUTCOMES = ("success", "collision", "timeout")
 # one row per driver and episode: `sesa eval --out`, and a run's final evaluation (final_episodes.csv)
 EPISODE_FIELDS = ("driver", "suite", "episode", "seed", "success", "collision", "timeout", "hit", "steps",
                   "return", "path_length_m", "optimal_path_m", "spl", "overrides", "hit_bearing_deg",
-                  "hit_seen_ago", "hit_seen_path_m")
-# absent from files written before them; empty where nothing was hit (or, hit_seen_*, the spot never seen)
-NEWER_FIELDS = ("hit_bearing_deg", "hit_seen_ago", "hit_seen_path_m")
+                  "hit_seen_ago", "hit_seen_path_m", "hit_memory_gap_m")
+# absent from files written before them; empty where nothing was hit (or, hit_seen_*, the spot never seen;
+# hit_memory_gap_m, a driver without the scan memory)
+NEWER_FIELDS = ("hit_bearing_deg", "hit_seen_ago", "hit_seen_path_m", "hit_memory_gap_m")
 SEEN_M = 0.05  # a scan point this close to the contact point: the camera saw the spot the robot touched
 
 
@@ -103,6 +104,7 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
         shield.reset()
         overridden = shield.overrides
     while True:
+        acted_on = pos
         with torch.no_grad():
             a = policy.act(torch.from_numpy(frames.stack), torch.from_numpy(pos[None]), deterministic=True)
         a = a[0].numpy() if shield is None else shield.filter(a[0].numpy(), frames.newest[0], obs[POS])
@@ -119,7 +121,16 @@ def run_episode(env: NavEnv, depth: DepthSource, policy: Policy | ExportedPolicy
         recorder.frame(env.pose, obs[RGB], frames.newest[0], None)
         recorder.close()
     return {**episode_row(info, total), **sightings.last_seen(info),
+            "hit_memory_gap_m": _memory_gap(info, acted_on, memory),
             **({"overrides": shield.overrides - overridden} if shield is not None else {})}
+
+
+def _memory_gap(info: dict, pos: np.ndarray, memory: MemoryRing) -> float | None:
+    """At a collision, the scan memory's gap (m) in the sector of the contact on the last P_t the driver
+    acted on: what it was told of the spot it then touched (the range cap: nothing remembered there)."""
+    if info["hit_bearing_deg"] is None or not memory.bins:
+        return None
+    return float(pos[POS_DIM + int(sector_of(np.radians(info["hit_bearing_deg"]), memory.bins))])
 
 
 def episode_row(info: dict, total: float) -> dict:
@@ -162,7 +173,8 @@ def write_episodes(out: str | Path, suite: str, indices, names: list[str], runs:
                             "hit": e["hit"] or "", "hit_bearing_deg": _blank(e["hit_bearing_deg"], 1),
                             # the ROS robot bench's episodes (services/robot/sim_robot.py) have no sightings
                             "hit_seen_ago": _blank(e.get("hit_seen_ago")),
-                            "hit_seen_path_m": _blank(e.get("hit_seen_path_m"), 3)})
+                            "hit_seen_path_m": _blank(e.get("hit_seen_path_m"), 3),
+                            "hit_memory_gap_m": _blank(e.get("hit_memory_gap_m"), 3)})
 
 
 def _blank(value, digits: int | None = None):

@@ -437,6 +437,7 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
     for r in rows + again:  # what the runs reached differs (the actors are asynchronous), within the budget's terms
         assert int(r["env_steps"]) >= 300 and int(r["updates"]) > 0 and 0.0 <= float(r["final_success"]) <= 1.0
         assert r["learner_runtimes"] == f"{TINY_RUNTIME} from 0"  # what trained it: bf16 only where AMX is
+        assert r["final_depth_model"] == launchers["depth_model"]  # and what the final evaluation's episodes saw
     for root in (straight, stopped):
         docs = root / DOCS_ROOT / "tiny-pair"
         assert {p.name for p in (docs / "sesa-s0").iterdir()} >= {"config.yaml", "eval.csv", "progress.json",

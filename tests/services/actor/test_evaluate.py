@@ -11,6 +11,7 @@ import torch
 from common.config import ConfigError, load_config
 from common.sim.env import NavEnv
 from common.sim.layout import BOX, MATTE, Layout, Obstacle
+from common.sim.memory import MemoryRing
 from common.sim.wrappers import OracleDepth
 from common.spec import ORACLE_DEPTH, make_spec, unscale_action
 from common.stats import paired_difference, wilson
@@ -174,12 +175,16 @@ class _Ahead:
 @pytest.mark.parametrize("height, ago", [(0.5, 1), (0.03, None)])
 def test_an_episode_says_when_the_camera_last_saw_the_spot_it_hit(height, ago):
     """Straight into a box: the map before the hit saw its face, one step (0.022 m) of path before.
-    A box lower than the scan's floor band (reactive.floor_m, 0.05 m) is never a scan point."""
+    A box lower than the scan's floor band (reactive.floor_m, 0.05 m) is never seen where it is touched.
+    With the scan memory, what it told the driver of the tall box's face on the last step: the gap
+    left then (0.295 m to drive at 0.022 m a step: 0.009 m before the 14th)."""
     sim = CFG.sim
     box = Obstacle(BOX, 0.6, 0.0, 0.0, (0.2, 0.3), height, MATTE, (0.5, 0.5, 0.5, 1.0))  # near face x = 0.4
     env = _OnLayout(sim, Layout((box,), (0.0, 0.0, 0.0), (-2.0, 0.0)))
+    with_memory = dataclasses.replace(sim, memory_bins=24)
     try:
         e = run_episode(env, OracleDepth(), _Ahead(), sim.frame_stack, 0)
+        m = run_episode(env, OracleDepth(), _Ahead(), sim.frame_stack, 0, memory=MemoryRing(with_memory, CFG.reactive))
     finally:
         env.close()
     assert e["collision"] and e["hit"] == MATTE and abs(e["hit_bearing_deg"]) < 1.0
@@ -188,3 +193,8 @@ def test_an_episode_says_when_the_camera_last_saw_the_spot_it_hit(height, ago):
         assert e["hit_seen_path_m"] is None
     else:
         assert e["hit_seen_path_m"] == pytest.approx(0.022)
+    assert e["hit_memory_gap_m"] is None  # no memory, nothing told
+    same = ("collision", "steps", "hit_bearing_deg", "hit_seen_ago", "return")  # the memory changes only what is told
+    assert {k: m[k] for k in same} == {k: e[k] for k in same}
+    if ago is not None:
+        assert m["hit_memory_gap_m"] == pytest.approx(0.295 - 13 * 0.022, abs=0.002)
