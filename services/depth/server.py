@@ -66,7 +66,8 @@ class DepthServer:
 
     def __init__(self, d: DepthConfig, schemas: Schemas, predict: PredictFn, metrics: M.Metrics,
                  needs_truth: bool = False, max_message_bytes: int = DEFAULT_MAX_BYTES, model: str = ""):
-        """`model`: what predicts, and on what (`make_predict`'s description: 'shipped on cpu/fp32/...')."""
+        """`model`: what predicts, and on what (`make_predict`'s description, e.g.
+        'DepthNet(depth_32.pt) on cpu/fp32/channels_last')."""
         validate(d, "depth")  # refuses a queue that could never take the largest request
         self.d, self.schemas, self.predict, self.needs_truth, self.model = d, schemas, predict, needs_truth, model
         self.metrics, self.max_message_bytes = metrics, max_message_bytes
@@ -260,8 +261,8 @@ class DepthServer:
 
     def stats(self) -> dict:
         with self.cond:
-            return {**self.counts, "model": self.model, "queued_frames": self.queued,
-                    "max_batch": self.d.max_batch, "max_wait_ms": self.d.max_wait_ms, "queue_frames": self.d.queue_frames}
+            return {**self.counts, "model": self.model, "queued_frames": self.queued, "max_batch": self.d.max_batch,
+                    "max_wait_ms": self.d.max_wait_ms, "queue_frames": self.d.queue_frames}
 
 
 # ---- what answers requests ------------------------------------------------------------------

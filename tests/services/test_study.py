@@ -422,7 +422,7 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
     ours = json.loads((trained / "final_eval.json").read_text())
     kept = ("suite", "episodes", "first_episode", "env_steps", "updates", "learner_runtime", "depth_model")
     assert {k: ours[k] for k in kept} == {k: launchers[k] for k in kept}
-    assert launchers["depth_model"]  # what the evaluated episodes saw (the depth model and its runtime, or the renderer)
+    assert launchers["depth_model"]  # what the evaluated episodes saw: the depth model and its runtime, or the renderer
     assert set(launchers) - set(ours) <= {"weight_version", "wall_s"}  # the evaluator process's own facts
     # the same policy (the launcher's final weights are its last checkpoint) on the same seeded episodes
     same = ("success_rate", "collision_rate", "timeout_rate", "mean_return")

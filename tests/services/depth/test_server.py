@@ -151,7 +151,8 @@ def test_model_split_request_matches_unsplit_prediction(served, frames):
     np.testing.assert_allclose(got, local, atol=0.003)
     # what predicts, and on what: bf16 only where AMX is, and its maps differ from fp32's
     runtime = resolve_runtime(d.device, d.precision, d.memory_format).describe()
-    assert whole.stats()["model"].startswith("DepthNet(") and whole.stats()["model"].endswith(f" on {runtime}")
+    model = whole.stats()["model"]
+    assert model.startswith("DepthNet(") and model.endswith(f" on {runtime}")
 
 
 def raw_request(rgb, truth=None, **extra):
