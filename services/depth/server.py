@@ -261,8 +261,9 @@ class DepthServer:
 
     def stats(self) -> dict:
         with self.cond:
-            return {**self.counts, "model": self.model, "queued_frames": self.queued, "max_batch": self.d.max_batch,
-                    "max_wait_ms": self.d.max_wait_ms, "queue_frames": self.d.queue_frames}
+            return {**self.counts, "model": self.model, "queued_frames": self.queued,
+                    "max_batch": self.d.max_batch, "max_wait_ms": self.d.max_wait_ms,
+                    "queue_frames": self.d.queue_frames}
 
 
 # ---- what answers requests ------------------------------------------------------------------
