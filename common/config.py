@@ -54,6 +54,11 @@ class RunConfig:
         check_segment(self.name, "run.name")  # the run name becomes a Zenoh key segment
 
 
+# SimConfig keys added after expert data sets, their directory names and policy cards were first written:
+# a record leaves each out while it is at this value (off), so what was written before it stays valid
+SIM_ADDED_LATER = {"memory_keep_m": 0.0, "memory_clear": False}
+
+
 @dataclass
 class SimConfig:
     image_size: int = opt(64, "camera image side in pixels (square RGB and depth)", lo=16, hi=512)
@@ -99,6 +104,10 @@ class SimConfig:
                                "far since (m of path; turning in place costs none), so an obstacle seen while "
                                "dithering beside it is not forgotten after sim.memory_steps maps (0 = only those)",
                                lo=0.0, hi=20.0)
+    memory_clear: bool = opt(False, "the scan memory drops what the camera's current scan shows empty (a remembered "
+                             "point in view, nearer than the scan's depth there), as a costmap's raytrace clears "
+                             "cells: with sim.memory_keep_m, turning in place clears stale points instead of "
+                             "keeping them")
     depth_source: str = opt("oracle", "where the policy's depth maps come from: the depth model (the paper's "
                             "setting; the default and paper presets) or the renderer (oracle: the ablation, "
                             "and the tests' fast path)", choices=("oracle", "model"))

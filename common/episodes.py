@@ -53,7 +53,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from common.config import SimConfig, to_dict
+from common.config import SIM_ADDED_LATER, SimConfig, to_dict
 from common.durable import atomic_write_bytes, read_manifest_json
 from common.spec import ACTION, OBSERVATION, PLACE, RGB, TERMINATED, TRUNCATED, RowField, Spec, make_spec
 
@@ -197,8 +197,9 @@ def sim_meta(sim: SimConfig) -> dict:
     if not sim.memory_bins:
         for key in ("memory_bins", "memory_steps", "memory_range_m"):
             meta.pop(key)
-    if not sim.memory_keep_m:  # added later: what was written before it had it off
-        meta.pop("memory_keep_m")
+    for key, off in SIM_ADDED_LATER.items():
+        if meta[key] == off:
+            meta.pop(key)
     return meta
 
 

@@ -45,7 +45,8 @@ import yaml
 from tqdm import tqdm
 
 from common.build import CONFIG, EVAL_CSV, FINAL_EPISODES, FINAL_EVAL, PROGRESS
-from common.config import Config, ConfigError, check_segment, load_config, parse_override, preset_path, to_dict
+from common.config import (SIM_ADDED_LATER, Config, ConfigError, check_segment, load_config, parse_override,
+                           preset_path, to_dict)
 from common.durable import atomic_write_bytes
 from common.service import signals_to
 from services.plots import (CONFIDENCE, REPS, curve_estimates, final_estimates, improvement,
@@ -188,8 +189,9 @@ def expert_data_dir(study: Study, variant: str, seed: int) -> str:
                "depth_model": [cfg.depth.model, cfg.depth.model_path]}
     made_of["sim"].pop("depth_source")  # the stored depth is ground truth whichever source the policy sees
     made_of["sim"].pop("frame_stack")   # stacks are assembled at sample time from the stored frames
-    if not cfg.sim.memory_keep_m:       # added later: the data sets made before it keep their names
-        made_of["sim"].pop("memory_keep_m")
+    for key, off in SIM_ADDED_LATER.items():  # the data sets made before these keep their names
+        if made_of["sim"][key] == off:
+            made_of["sim"].pop(key)
     made_of["expert"].pop("out")
     digest = hashlib.sha256(json.dumps(made_of, sort_keys=True).encode()).hexdigest()[:8]
     return f"data/expert-{Path(study.preset).stem}-s{seed}-{digest}"

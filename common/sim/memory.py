@@ -11,9 +11,9 @@ remembered point, the way a rolling local costmap (ROS nav2's) marks a depth cam
 
 - `depth_points(depth, sim, rc)`: a depth map -> obstacle points in the robot frame (per image
   column, the nearest pixel at obstacle height, as ROS's depthimage_to_laserscan does).
-- `ScanMemory(steps, dt, keep_m)`: the last `steps` scans in the current robot frame, and with
-  `keep_m` > 0 what was seen within the last `keep_m` of path; the reactive controller and
-  `MemoryRing` both keep theirs in one.
+- `ScanMemory(steps, dt, keep_m, clear)`: the last `steps` scans in the current robot frame, and with
+  `keep_m` > 0 what was seen within the last `keep_m` of path; with `clear` (`FreeSpace`, `sim.memory_clear`)
+  less what the new scan shows empty. The reactive controller and `MemoryRing` both keep theirs in one.
 - `ring(points, bins, range_m)`: points -> (bins,) gaps; `sector_of(bearing, bins)`: which sector.
 - `MemoryRing(sim, rc, n)`: P_t (4,) -> P_t with the ring, (4 + sim.memory_bins,), for n envs;
   with `sim.memory_bins = 0` (the paper's P_t) it hands P_t back unchanged.
@@ -36,18 +36,61 @@ from common.spec import POS_DIM, ROBOT_RADIUS_M
 CELL_M = 0.02  # sim.memory_keep_m's grid: under half a 32-px column's width at 1 m (4.4 cm), so a gap moves < 1.5 cm
 
 
-def depth_points(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
-    """(H, W) depth along the optical axis -> (N, 2): per column, the nearest pixel whose point lies
-    between rc.floor_m and rc.top_m above the floor (background, at the far clip, is no point)."""
+def column_depths(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
+    """(H, W) depth along the optical axis -> (W,): per column, the nearest pixel whose point lies between
+    rc.floor_m and rc.top_m above the floor; inf where the column holds none (background, at the far clip)."""
     n = depth.shape[1]
-    f = 0.5 * n / math.tan(math.radians(sim.fov_deg) / 2)
-    slope = (0.5 * n - (np.arange(n) + 0.5)) / f  # per row: up; per column: left (square pixels)
+    slope = (0.5 * n - (np.arange(n) + 0.5)) / focal_px(sim, n)  # per row: up (square pixels)
     height = sim.camera_height_m + depth * slope[:, None]
     obstacle = (height > rc.floor_m) & (height < rc.top_m) & (depth < 0.99 * sim.depth_max_m)
-    near = np.where(obstacle, depth, np.inf).min(axis=0)
+    return np.where(obstacle, depth, np.inf).min(axis=0)
+
+
+def focal_px(sim: SimConfig, columns: int) -> float:
+    return 0.5 * columns / math.tan(math.radians(sim.fov_deg) / 2)
+
+
+def scan_points(near: np.ndarray, sim: SimConfig) -> np.ndarray:
+    """`column_depths` -> (N, 2) robot-frame obstacle points, one per column that holds one."""
+    n = len(near)
+    slope = (0.5 * n - (np.arange(n) + 0.5)) / focal_px(sim, n)  # per column: left
     seen = np.isfinite(near)
     z = near[seen].astype(np.float64)
     return np.stack([CAMERA_X_M + z, z * slope[seen]], 1)
+
+
+def depth_points(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
+    """(H, W) depth -> (N, 2): per column, the nearest obstacle pixel's point in the robot frame (as ROS's
+    depthimage_to_laserscan does)."""
+    return scan_points(column_depths(depth, sim, rc), sim)
+
+
+class FreeSpace:
+    """What the current scan shows empty: a remembered point that lies in the camera's view, nearer than
+    what its column (and both neighbours, so an obstacle's edge is not cleared) sees now, by more than the
+    depth's error, is gone, as a costmap's raytrace clears cells a ray passes through (ROS nav2's
+    obstacle layer). Dead reckoning and the depth model's noise no longer pile up in view; what is out
+    of view (the robot's sides) stays as long as the memory keeps it."""
+
+    MIN_M = 0.1        # nearer than this to the camera (its near clip is 0.05 m): never cleared
+    MARGIN_M = 0.05    # a point must lie this much nearer than the scan's depth there, plus
+    REL = 0.1          # this share of its depth (the depth model's AbsRel: 0.026 overall, 0.097 on mirrors)
+
+    def __init__(self, sim: SimConfig):
+        self.sim = sim
+        self.far = 0.99 * sim.depth_max_m
+
+    def cleared(self, points: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """(N, 2) robot-frame points and this scan's `column_depths` -> (N,) bool: shown empty now."""
+        n = len(near)
+        free = np.minimum(near, self.far)
+        free = np.minimum(free, np.minimum(np.r_[free[1:], np.inf], np.r_[np.inf, free[:-1]]))
+        x = points[:, 0] - CAMERA_X_M
+        ahead = x > self.MIN_M
+        col = np.round(0.5 * n - 0.5 - focal_px(self.sim, n) * points[:, 1] / np.where(ahead, x, 1.0))
+        in_view = ahead & (col >= 0) & (col <= n - 1)
+        j = np.clip(col, 0, n - 1).astype(np.int64)
+        return in_view & (x < free[j] - self.MARGIN_M - self.REL * x)
 
 
 class ScanMemory:
@@ -59,14 +102,17 @@ class ScanMemory:
     With `keep_m` > 0 a point also stays until the robot has driven `keep_m` of path since it was
     last seen. A robot that dithers or turns in place beside an obstacle forgets nothing then.
     Points are kept on a CELL_M grid (the newest sighting per cell), so a long stay in one place
-    does not grow the memory."""
+    does not grow the memory.
 
-    def __init__(self, steps: int, dt: float, keep_m: float = 0.0):
+    With `clear` (a FreeSpace), `update(points, pos, near)` first drops what the new scan's
+    `column_depths` `near` shows empty."""
+
+    def __init__(self, steps: int, dt: float, keep_m: float = 0.0, clear: FreeSpace | None = None):
         if steps < 1:
             raise ValueError(f"ScanMemory needs steps >= 1, not {steps}")
         if keep_m < 0:
             raise ValueError(f"ScanMemory needs keep_m >= 0, not {keep_m}")
-        self.steps, self.dt, self.keep_m = steps, dt, keep_m
+        self.steps, self.dt, self.keep_m, self.clear = steps, dt, keep_m, clear
         self.reset()
 
     def reset(self) -> None:
@@ -75,12 +121,20 @@ class ScanMemory:
         self._step, self._odo = 0, 0.0  # scans taken, path driven (m)
         self._points, self._seen = np.zeros((0, 2)), np.zeros((0, 2))  # start frame; (step, odo) last seen
 
-    def update(self, points: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    def update(self, points: np.ndarray, pos: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
+        if (self.clear is None) != (near is None):
+            raise ValueError("ScanMemory.update: a clearing memory needs the scan's column depths, and only it")
         v = float(pos[2])
         x, y, yaw = self._pose = integrate(*self._pose, v, float(pos[3]), self.dt)
         c, s = math.cos(yaw), math.sin(yaw)
         rot = np.array([[c, s], [-s, c]])  # rows: world -> robot axes
         new = points @ rot + (x, y)
+        if self.clear is not None:  # before the new scan goes in: it is the one that shows where is empty
+            def kept(start_frame: np.ndarray) -> np.ndarray:
+                return ~self.clear.cleared((start_frame - (x, y)) @ rot.T, near)
+            self._scans = [scan[kept(scan)] for scan in self._scans]
+            keep = kept(self._points)
+            self._points, self._seen = self._points[keep], self._seen[keep]
         if not self.keep_m:
             self._scans.append(new)
             del self._scans[:-self.steps]
@@ -120,7 +174,8 @@ class MemoryRing:
 
     def __init__(self, sim: SimConfig, rc: ReactiveConfig, n: int = 1):
         self.sim, self.rc, self.bins = sim, rc, sim.memory_bins
-        self.memories = [ScanMemory(sim.memory_steps, sim.control_period_s, sim.memory_keep_m) for _ in range(n)]
+        self.memories = [ScanMemory(sim.memory_steps, sim.control_period_s, sim.memory_keep_m,
+                                    FreeSpace(sim) if sim.memory_clear else None) for _ in range(n)]
 
     @classmethod
     def bare(cls, sim: SimConfig, n: int = 1) -> "MemoryRing":
@@ -140,5 +195,6 @@ class MemoryRing:
             raise ValueError(f"MemoryRing: P_t of shape {pos.shape}, expected ({POS_DIM},) from the env")
         if not self.bins:
             return pos
-        points = self.memories[i].update(depth_points(depth, self.sim, self.rc), pos)
+        near = column_depths(depth, self.sim, self.rc)
+        points = self.memories[i].update(scan_points(near, self.sim), pos, near if self.sim.memory_clear else None)
         return np.concatenate([pos, ring(points, self.bins, self.sim.memory_range_m)])

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from common.config import Config, ConfigError
+from common.config import SIM_ADDED_LATER, Config, ConfigError
 from common.durable import atomic_write_bytes, sha256_file
 from common.export import export_network, onnx_session
 from common.networks import Policy, make_policy
@@ -61,7 +61,7 @@ class DeployedPolicy(nn.Module):
         return action, twist
 
 
-MEMORY_SETTINGS = ("memory_steps", "memory_range_m", "memory_keep_m")  # on the card with sim.memory_bins > 0
+MEMORY_SETTINGS = ("memory_steps", "memory_range_m", "memory_keep_m", "memory_clear")  # on the card with sim.memory_bins > 0
 POLICY_PREFIX = "policy."  # the policy's share of the learner's `nets` state dict
 FIRST_CONV = "encoder.convs.0.weight"  # (channels, stacked maps, 3, 3) in every variant
 
@@ -157,8 +157,9 @@ class ExportedPolicy:
             raise PolicyExportError(f"{path}: exported for P_t of {card['inputs'][POS][1:]}, the configured sim "
                                     f"gives {list(spec[POS].shape)} (sim.memory_bins)")
         made = card.get("sim", {})  # the scan memory P_t was made with: a mismatch gives the same width, other numbers
-        if differ := [f"sim.{k}={made.get(k, 0.0)} (this config: {getattr(cfg.sim, k)})" for k in MEMORY_SETTINGS
-                      if cfg.sim.memory_bins and made.get(k, 0.0) != getattr(cfg.sim, k)]:  # keep_m: 0 before it was
+        was = {k: made.get(k, SIM_ADDED_LATER.get(k)) for k in MEMORY_SETTINGS}  # a card older than a key: off
+        if differ := [f"sim.{k}={was[k]} (this config: {getattr(cfg.sim, k)})" for k in MEMORY_SETTINGS
+                      if cfg.sim.memory_bins and was[k] != getattr(cfg.sim, k)]:
             raise PolicyExportError(f"{path}: exported from a run whose scan memory had {', '.join(differ)}")
         self.card, self.name = card, f"{card['file_format']}:{path}"
         if card["file_format"] == "onnx":

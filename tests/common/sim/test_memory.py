@@ -1,6 +1,7 @@
 """The scan memory of P_t (sim.memory_bins): sectors where the points are, an obstacle the camera
 has passed still in its sector at its true gap, one seen before turning in place still there with
-sim.memory_keep_m, and the same P_t from every producer."""
+sim.memory_keep_m, what the current scan shows empty cleared with sim.memory_clear, and the same P_t
+from every producer."""
 
 import numpy as np
 import pytest
@@ -8,7 +9,8 @@ import pytest
 from common.config import ConfigError, ReactiveConfig, SimConfig
 from common.sim.env import NavEnv
 from common.sim.layout import BOX, MATTE, Layout, Obstacle
-from common.sim.memory import CELL_M, MemoryRing, ScanMemory, ring
+from common.sim.memory import CELL_M, FreeSpace, MemoryRing, ScanMemory, column_depths, focal_px, ring, scan_points
+from common.sim.robot import CAMERA_X_M
 from common.sim.wrappers import OracleDepth, make_env
 from common.spec import DEPTH, POS, POS_DIM, RGB, ROBOT_RADIUS_M, make_spec, unscale_action
 
@@ -102,6 +104,59 @@ def test_memory_keep_m_forgets_by_path_driven_and_does_not_grow_in_place():
     assert len(memory.update(nothing, spin)) == 0
     with pytest.raises(ValueError, match="keep_m"):
         ScanMemory(steps=2, dt=0.1, keep_m=-1.0)
+
+
+def test_free_space_clears_what_the_scan_sees_through_and_nothing_else():
+    sim, n = SimConfig(image_size=32), 32
+    f = focal_px(sim, n)
+
+    def at(column: int, depth: float) -> list[float]:  # a robot-frame point on a column's ray
+        return [CAMERA_X_M + depth, depth * (0.5 * n - (column + 0.5)) / f]
+
+    wall = np.full(n, 0.8)  # the scan sees a surface 0.8 m ahead in every column
+    points = np.array([at(16, 0.5),    # seen through: cleared
+                       at(16, 0.75),   # at the surface, within the depth's error: kept
+                       at(0, 0.5),     # the view's edge column: cleared
+                       [0.0, 0.5],     # beside the robot, out of view: kept
+                       [-0.5, 0.0],    # behind: kept
+                       at(16, 0.08)])  # nearer than FreeSpace.MIN_M: kept
+    np.testing.assert_array_equal(FreeSpace(sim).cleared(points, wall), [True, False, True, False, False, False])
+    # an obstacle's edge: columns 16+ see it at 0.5 m, 0-15 see nothing. A point remembered on it in
+    # column 15 (the next column sees the obstacle) is kept; in column 14 it is cleared
+    edge = np.where(np.arange(n) >= 16, 0.5, np.inf)
+    np.testing.assert_array_equal(FreeSpace(sim).cleared(np.array([at(15, 0.5), at(14, 0.5)]), edge), [False, True])
+    with pytest.raises(ValueError, match="column depths"):
+        ScanMemory(steps=2, dt=0.1, clear=FreeSpace(sim)).update(np.zeros((0, 2)), np.zeros(4))
+
+
+def test_memory_clear_drops_a_phantom_in_view_and_keeps_the_box_out_of_view():
+    """As above (the box ahead-left, then 15 maps turning right in place, sim.memory_keep_m), with a
+    phantom point in the first scan, ahead-right where nothing is: without clearing it stays as long
+    as the box; with sim.memory_clear the next scan, which sees through it, drops it, and the box
+    (seen where it is) stays at the same gaps."""
+    phantom = np.array([[0.6, -0.3]])
+    turn = unscale_action(0.0, -1.0)
+    gaps = {}
+    for clear in (False, True):
+        sim = SimConfig(image_size=32, memory_bins=12, memory_steps=4, memory_keep_m=0.3, memory_clear=clear)
+        env, memory = NavEnv(sim), ScanMemory(4, sim.control_period_s, 0.3, FreeSpace(sim) if clear else None)
+        try:
+            obs, _ = env.reset(options={"layout": PASS_BY})
+            for step in range(16):
+                near = column_depths(obs[DEPTH], sim, RC)
+                seen = scan_points(near, sim)
+                points = memory.update(np.concatenate([seen, phantom]) if step == 0 else seen, obs[POS],
+                                       near if clear else None)
+                obs, *_ = env.step(turn)
+            gaps[clear] = ring(points, sim.memory_bins, sim.memory_range_m)
+        finally:
+            env.close()
+    # turned by 86 degrees, the phantom (at -26.6 degrees) is at +59: sector 2 (45-75)
+    assert abs(gaps[False][2] - (np.hypot(0.6, 0.3) - ROBOT_RADIUS_M)) < 0.04
+    assert gaps[True][2] == 1.0
+    np.testing.assert_array_equal(np.delete(gaps[True], 2), np.delete(gaps[False], 2))
+    assert gaps[True][3] < 1.0 and gaps[True][4] < 1.0  # the box, behind-left now
+    assert all(m.clear is not None for m in MemoryRing(sim, RC, n=2).memories)  # sim.memory_clear reaches the ring
 
 
 def test_the_policy_env_and_the_episode_loop_give_the_same_pos():

@@ -34,6 +34,8 @@ def test_it_acts_under_the_default_preset_and_a_changed_file_is_refused(tmp_path
 
     with pytest.raises(PolicyExportError, match=r"sim.memory_keep_m=0.0 \(this config: 0.5\)"):
         ExportedPolicy("shipped", load_config("default", ["sim.memory_keep_m=0.5"]))  # P_t as wide, other numbers
+    with pytest.raises(PolicyExportError, match=r"sim.memory_clear=False \(this config: True\)"):
+        ExportedPolicy("shipped", load_config("default", ["sim.memory_clear=true"]))  # a card older than the key: off
 
     changed = tmp_path / SHIPPED.name
     shutil.copy(card_path(SHIPPED), card_path(changed))
