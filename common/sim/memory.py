@@ -67,8 +67,8 @@ def depth_points(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.nd
 
 class FreeSpace:
     """What the current scan shows empty: a remembered point that lies in the camera's view, nearer than
-    what its column (and both neighbours, so an obstacle's edge is not cleared) sees now, by more than the
-    depth's error, is gone, as a costmap's raytrace clears cells a ray passes through (ROS nav2's
+    what the two columns whose rays bracket it and one more either side see now (so an obstacle's edge
+    is not cleared), by more than the depth's error, is gone, as a costmap's raytrace clears cells a ray passes through (ROS nav2's
     obstacle layer). Dead reckoning and the depth model's noise no longer pile up in view; what is out
     of view (the robot's sides) stays as long as the memory keeps it."""
 
@@ -84,13 +84,17 @@ class FreeSpace:
         """(N, 2) robot-frame points and this scan's `column_depths` -> (N,) bool: shown empty now."""
         n = len(near)
         free = np.minimum(near, self.far)
-        free = np.minimum(free, np.minimum(np.r_[free[1:], np.inf], np.r_[np.inf, free[:-1]]))
         x = points[:, 0] - CAMERA_X_M
         ahead = x > self.MIN_M
-        col = np.round(0.5 * n - 0.5 - focal_px(self.sim, n) * points[:, 1] / np.where(ahead, x, 1.0))
+        # between the two columns whose rays bracket the point's bearing: a point beyond the outermost
+        # column's ray is not seen by any (a wall beside the robot, at a grazing angle, would be cleared)
+        col = 0.5 * n - 0.5 - focal_px(self.sim, n) * points[:, 1] / np.where(ahead, x, 1.0)
         in_view = ahead & (col >= 0) & (col <= n - 1)
-        j = np.clip(col, 0, n - 1).astype(np.int64)
-        return in_view & (x < free[j] - self.MARGIN_M - self.REL * x)
+        lo = np.clip(np.floor(col), 0, n - 1).astype(np.int64)
+        seen = np.full(len(points), np.inf)
+        for j in (lo - 1, lo, lo + 1, lo + 2):  # the bracketing rays and one more either side
+            seen = np.minimum(seen, free[np.clip(j, 0, n - 1)])
+        return in_view & (x < seen - self.MARGIN_M - self.REL * x)
 
 
 class ScanMemory:

@@ -110,21 +110,23 @@ def test_free_space_clears_what_the_scan_sees_through_and_nothing_else():
     sim, n = SimConfig(image_size=32), 32
     f = focal_px(sim, n)
 
-    def at(column: int, depth: float) -> list[float]:  # a robot-frame point on a column's ray
+    def at(column: float, depth: float) -> list[float]:  # a robot-frame point on a column's ray
         return [CAMERA_X_M + depth, depth * (0.5 * n - (column + 0.5)) / f]
 
     wall = np.full(n, 0.8)  # the scan sees a surface 0.8 m ahead in every column
     points = np.array([at(16, 0.5),    # seen through: cleared
                        at(16, 0.75),   # at the surface, within the depth's error: kept
-                       at(0, 0.5),     # the view's edge column: cleared
+                       at(0, 0.5),     # on the outermost column's ray: cleared
+                       at(-0.3, 0.5),  # beyond it, where no ray goes: kept
                        [0.0, 0.5],     # beside the robot, out of view: kept
                        [-0.5, 0.0],    # behind: kept
                        at(16, 0.08)])  # nearer than FreeSpace.MIN_M: kept
-    np.testing.assert_array_equal(FreeSpace(sim).cleared(points, wall), [True, False, True, False, False, False])
-    # an obstacle's edge: columns 16+ see it at 0.5 m, 0-15 see nothing. A point remembered on it in
-    # column 15 (the next column sees the obstacle) is kept; in column 14 it is cleared
+    np.testing.assert_array_equal(FreeSpace(sim).cleared(points, wall), [True, False, True, False, False, False, False])
+    # an obstacle's edge: columns 16+ see it at 0.5 m, 0-15 see nothing. A point remembered on it up to
+    # two columns from the first that sees it is kept; three columns away it is cleared
     edge = np.where(np.arange(n) >= 16, 0.5, np.inf)
-    np.testing.assert_array_equal(FreeSpace(sim).cleared(np.array([at(15, 0.5), at(14, 0.5)]), edge), [False, True])
+    np.testing.assert_array_equal(FreeSpace(sim).cleared(np.array([at(15, 0.5), at(14.5, 0.5), at(14, 0.5),
+                                                                   at(13, 0.5)]), edge), [False, False, False, True])
     with pytest.raises(ValueError, match="column depths"):
         ScanMemory(steps=2, dt=0.1, clear=FreeSpace(sim)).update(np.zeros((0, 2)), np.zeros(4))
 
