@@ -61,7 +61,8 @@ class DeployedPolicy(nn.Module):
         return action, twist
 
 
-MEMORY_SETTINGS = ("memory_steps", "memory_range_m", "memory_keep_m", "memory_clear")  # on the card with sim.memory_bins > 0
+# on the card with sim.memory_bins > 0
+MEMORY_SETTINGS = ("memory_steps", "memory_range_m", "memory_keep_m", "memory_clear")
 POLICY_PREFIX = "policy."  # the policy's share of the learner's `nets` state dict
 FIRST_CONV = "encoder.convs.0.weight"  # (channels, stacked maps, 3, 3) in every variant
 
