@@ -69,8 +69,8 @@ class FreeSpace:
     """What the current scan shows empty: a remembered point that lies in the camera's view, nearer than
     what the two columns whose rays bracket it and one more either side see now (so an obstacle's edge
     is not cleared), by more than the depth's error, is gone, as a costmap's raytrace clears the cells
-    a ray passes through (ROS nav2's obstacle layer). Dead reckoning and the depth model's noise no longer pile up in view; what is out
-    of view (the robot's sides) stays as long as the memory keeps it."""
+    a ray passes through (ROS nav2's obstacle layer). Dead reckoning and the depth model's noise no
+    longer pile up in view; what is out of view (the robot's sides) stays as long as the memory keeps it."""
 
     MIN_M = 0.1        # nearer than this to the camera (its near clip is 0.05 m): never cleared
     MARGIN_M = 0.05    # a point must lie this much nearer than the scan's depth there, plus
