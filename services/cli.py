@@ -420,7 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     which.add_argument("--paired", nargs=2, metavar=("FIRST", "SECOND"), help="pair two episodes files already "
                        "written (`sesa eval --out`, or two runs' final_episodes.csv; any two configs, e.g. frame "
                        "stacks) on the episodes both hold: each one's rates and the paired success difference; runs "
-                       "nothing")
+                       "nothing. FILE@DRIVER takes that driver's rows of a file of two (e.g. @reactive), else "
+                       "its first driver's")
     which.add_argument("--driver", choices=("reactive",), help="reactive: the reactive controller on the camera, "
                        "through the depth model (the renderer's depth with sim.depth_source=oracle)")
     p.add_argument("--against", help="a second driver on the same episodes (a checkpoint, a policy file, "

@@ -143,8 +143,9 @@ def evaluate_exported(cfg: Config, path: str | Path, episodes: int | None = None
 def paired_runs(first: str | Path, second: str | Path) -> dict:
     """Two episodes files (`sesa eval --out`, or two runs' final_episodes.csv: any configs, e.g. two
     frame stacks) paired on the episodes both hold: each one's figures, and the success difference
-    first - second with Newcombe's paired interval. They must share at least one suite episode."""
-    a, b = read_episodes(first), read_episodes(second)
+    first - second with Newcombe's paired interval. They must share at least one suite episode.
+    `FILE@DRIVER` takes that driver's rows of a file of two (`read_episodes`), else its first's."""
+    a, b = (read_episodes(*_file_and_driver(p)) for p in (first, second))
     both = sorted(a.keys() & b.keys())
     if not both:
         raise ConfigError(f"{first} and {second} share no suite episode")
@@ -159,3 +160,9 @@ def paired_runs(first: str | Path, second: str | Path) -> dict:
         wins[name] = flags["success"]
     out["paired"] = paired_difference(wins["first"], wins["second"])
     return out
+
+
+def _file_and_driver(spec: str | Path) -> tuple[str, str | None]:
+    """'FILE@DRIVER' -> (FILE, DRIVER); a path that exists as given (an '@' in a file name) is a file alone."""
+    path, at, driver = str(spec).rpartition("@")
+    return (path, driver) if at and driver and not Path(spec).exists() else (str(spec), None)

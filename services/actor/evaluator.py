@@ -182,15 +182,20 @@ def _blank(value, digits: int | None = None):
     return "" if value is None else value if digits is None else round(value, digits)
 
 
-def read_episodes(path: str | Path) -> dict[tuple[str, int], dict]:
-    """One driver's rows of a file `write_episodes` made, by (suite, episode); a file of two drivers
-    (`sesa eval --against ... --out`) gives its first driver's."""
+def read_episodes(path: str | Path, driver: str | None = None) -> dict[tuple[str, int], dict]:
+    """One driver's rows of a file `write_episodes` made, by (suite, episode): `driver`'s (its name, or
+    the part before the name's first ':', e.g. 'reactive'), else the file's first driver's (a file of two
+    drivers, `sesa eval --against ... --out`, holds both)."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     if not rows or not set(EPISODE_FIELDS) - set(NEWER_FIELDS) <= set(rows[0]):
         raise ConfigError(f"{path}: not an episodes file (`sesa eval --out`, a run's final_episodes.csv)")
-    first = rows[0]["driver"]
-    return {(r["suite"], int(r["episode"])): r for r in rows if r["driver"] == first}
+    names = list(dict.fromkeys(r["driver"] for r in rows))
+    chosen = [n for n in names if driver in (n, n.split(":", 1)[0])] if driver else names[:1]
+    if len(chosen) != 1:
+        raise ConfigError(f"{path}: {'no' if not chosen else 'more than one'} driver {driver!r}; "
+                          f"it holds {', '.join(names)}")
+    return {(r["suite"], int(r["episode"])): r for r in rows if r["driver"] == chosen[0]}
 
 
 class Evaluator:

@@ -127,6 +127,11 @@ def test_sesa_eval_pairs_two_drivers_on_the_same_episodes(checkpoint, tmp_path, 
     assert apart["paired"] == res["paired"]
     assert apart["first"]["success_rate"] == res["success_rate"]
     assert apart["second"]["success_rate"] == res["against"]["success_rate"]
+    # either driver of the file of two, by name or by the part before its ':'
+    assert main(["eval", "--paired", f"{out}@checkpoint", f"{out}@{res['driver']}"]) == 0
+    swapped = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert swapped["first"]["driver"] == res["against"]["driver"] and swapped["second"]["driver"] == res["driver"]
+    assert swapped["paired"] == paired_difference(wins[res["against"]["driver"]], wins[res["driver"]])
 
 
 def test_sesa_eval_paired_refuses_files_that_do_not_pair(tmp_path, capsys):
@@ -140,7 +145,8 @@ def test_sesa_eval_paired_refuses_files_that_do_not_pair(tmp_path, capsys):
     a = write("a.csv", [("standard", 0, 10), ("standard", 1, 11)])
     for other, message in ((write("b.csv", [("standard", 5, 15)]), "share no suite episode"),
                            (write("c.csv", [("standard", 1, 99)]), "standard episode 1 has another seed in each"),
-                           (str(tmp_path / "eval.csv"), "not an episodes file")):
+                           (str(tmp_path / "eval.csv"), "not an episodes file"),
+                           (a + "@reactive", "no driver 'reactive'; it holds d")):
         if other.endswith("eval.csv"):
             (tmp_path / "eval.csv").write_text("env_steps,success_rate\n5000,0.5\n")
         assert main(["eval", "--paired", a, other]) == 1
