@@ -157,7 +157,8 @@ def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
         return 0
     kind, spec = next((k, v) for k, v in (("checkpoint", args.checkpoint), ("policy", args.policy),
                                           ("reactive", args.driver)) if v)
-    drivers = [make_driver(cfg, spec, kind, args.shield)] + ([make_driver(cfg, args.against)] if args.against else [])
+    drivers = [make_driver(cfg, spec, kind, args.shield, args.untrained_memory)] + \
+        ([make_driver(cfg, args.against, untrained_memory=args.untrained_memory)] if args.against else [])
     print(json.dumps(evaluate_suite(cfg, drivers, args.suite, args.episodes, args.out, args.video)))
     return 0
 
@@ -432,6 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="the suite's first N reported episodes")
     p.add_argument("--shield", action="store_true", help="every action of the first driver passes the reactive "
                    "controller's safety layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
+    p.add_argument("--untrained-memory", action="store_true", help="drive a policy file with this config's scan "
+                   "memory (sim.memory_keep_m, ...) where its card says it was trained with another: an experiment; "
+                   "the JSON's memory_trained says what it was trained with")
     p.add_argument("--out", help="a CSV file for one row per driver and episode")
     p.add_argument("--video", metavar="DIR", help="an MP4 per driver and episode in DIR: the top-down map with the "
                    "path, the camera frame, the depth the driver saw, the action")

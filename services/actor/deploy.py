@@ -139,7 +139,9 @@ def policy_file(name: str | Path) -> Path:
 class ExportedPolicy:
     """An exported policy file run as the evaluator's policy: `act(stack, pos, deterministic=True)`."""
 
-    def __init__(self, path: str | Path, cfg: Config):
+    def __init__(self, path: str | Path, cfg: Config, untrained_memory: bool = False):
+        """`untrained_memory`: drive with the config's scan memory settings where the card's differ (an
+        experiment: the policy was not trained with them); `memory_trained` then says what it was."""
         path = policy_file(path)
         try:
             card = json.loads(card_path(path).read_text())
@@ -159,9 +161,12 @@ class ExportedPolicy:
                                     f"gives {list(spec[POS].shape)} (sim.memory_bins)")
         made = card.get("sim", {})  # the scan memory P_t was made with: a mismatch gives the same width, other numbers
         was = {k: made.get(k, SIM_ADDED_LATER.get(k)) for k in MEMORY_SETTINGS}  # a card older than a key: off
-        if differ := [f"sim.{k}={was[k]} (this config: {getattr(cfg.sim, k)})" for k in MEMORY_SETTINGS
-                      if cfg.sim.memory_bins and was[k] != getattr(cfg.sim, k)]:
-            raise PolicyExportError(f"{path}: exported from a run whose scan memory had {', '.join(differ)}")
+        differ = [f"sim.{k}={was[k]} (this config: {getattr(cfg.sim, k)})" for k in MEMORY_SETTINGS
+                  if cfg.sim.memory_bins and was[k] != getattr(cfg.sim, k)]
+        if differ and not untrained_memory:
+            raise PolicyExportError(f"{path}: exported from a run whose scan memory had {', '.join(differ)} "
+                                    "(--untrained-memory drives it with this config's all the same)")
+        self.memory_trained = {k: was[k] for k in MEMORY_SETTINGS} if differ else None
         self.card, self.name = card, f"{card['file_format']}:{path}"
         if card["file_format"] == "onnx":
             try:

@@ -67,16 +67,20 @@ class Driver:
     shield: Shield | None = None
 
 
-def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = False) -> Driver:
+def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = False,
+                untrained_memory: bool = False) -> Driver:
     """kind 'checkpoint' (a ckpt-*.sesa), 'policy' (an exported file with its card), 'reactive';
-    None: 'reactive' by that name, a policy file when its card lies beside it, else a checkpoint."""
+    None: 'reactive' by that name, a policy file when its card lies beside it, else a checkpoint.
+    `untrained_memory`: a policy file driven with the config's scan memory where its card's differs."""
     if kind is None:
         kind = REACTIVE if spec == REACTIVE else "policy" if card_path(policy_file(spec)).exists() else "checkpoint"
     if kind == REACTIVE:
         name, policy, facts = f"reactive:camera-{cfg.sim.depth_source}", ReactivePolicy(cfg.reactive, cfg.sim), {}
     elif kind == "policy":
-        policy = ExportedPolicy(spec, cfg)
+        policy = ExportedPolicy(spec, cfg, untrained_memory)
         name, facts = f"policy:{spec}", {"policy": str(spec), "step": int(policy.card["learner_step"])}
+        if policy.memory_trained:
+            facts["memory_trained"] = policy.memory_trained
     else:
         policy, body = load_policy(cfg, spec)  # the network is the checkpoint's, whatever the preset says
         name, facts = f"checkpoint:{spec}", {"checkpoint": str(spec), "step": int(body["step"])}

@@ -13,6 +13,7 @@ from common.config import load_config
 from common.durable import sha256_file
 from common.spec import POS, make_spec
 from services.actor.deploy import SHIPPED, ExportedPolicy, PolicyExportError, card_path
+from services.actor.evaluate_checkpoint import make_driver
 from services.cli import main
 
 
@@ -36,6 +37,10 @@ def test_it_acts_under_the_default_preset_and_a_changed_file_is_refused(tmp_path
         ExportedPolicy("shipped", load_config("default", ["sim.memory_keep_m=0.5"]))  # P_t as wide, other numbers
     with pytest.raises(PolicyExportError, match=r"sim.memory_clear=False \(this config: True\)"):
         ExportedPolicy("shipped", load_config("default", ["sim.memory_clear=true"]))  # a card older than the key: off
+    kept = make_driver(load_config("default", ["sim.memory_keep_m=0.5"]), "shipped", "policy", untrained_memory=True)
+    assert kept.facts["memory_trained"]["memory_keep_m"] == 0.0  # an experiment, and its JSON says so
+    np.testing.assert_array_equal(kept.policy.act(stack, torch.zeros(3, *spec[POS].shape)).numpy(), action)
+    assert "memory_trained" not in make_driver(cfg, "shipped", "policy", untrained_memory=True).facts
 
     changed = tmp_path / SHIPPED.name
     shutil.copy(card_path(SHIPPED), card_path(changed))
