@@ -39,8 +39,7 @@ CELL_M = 0.02  # sim.memory_keep_m's grid: under half a 32-px column's width at 
 def column_depths(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
     """(H, W) depth along the optical axis -> (W,): per column, the nearest pixel whose point lies between
     rc.floor_m and rc.top_m above the floor; inf where the column holds none (background, at the far clip)."""
-    n = depth.shape[1]
-    slope = (0.5 * n - (np.arange(n) + 0.5)) / focal_px(sim, n)  # per row: up (square pixels)
+    slope = ray_slopes(sim, depth.shape[1])  # per row: up (square pixels)
     height = sim.camera_height_m + depth * slope[:, None]
     obstacle = (height > rc.floor_m) & (height < rc.top_m) & (depth < 0.99 * sim.depth_max_m)
     return np.where(obstacle, depth, np.inf).min(axis=0)
@@ -50,10 +49,14 @@ def focal_px(sim: SimConfig, columns: int) -> float:
     return 0.5 * columns / math.tan(math.radians(sim.fov_deg) / 2)
 
 
+def ray_slopes(sim: SimConfig, n: int) -> np.ndarray:
+    """(n,): each pixel centre's ray, across over along the optical axis (a column's: left; a row's: up)."""
+    return (0.5 * n - (np.arange(n) + 0.5)) / focal_px(sim, n)
+
+
 def scan_points(near: np.ndarray, sim: SimConfig) -> np.ndarray:
     """`column_depths` -> (N, 2) robot-frame obstacle points, one per column that holds one."""
-    n = len(near)
-    slope = (0.5 * n - (np.arange(n) + 0.5)) / focal_px(sim, n)  # per column: left
+    slope = ray_slopes(sim, len(near))
     seen = np.isfinite(near)
     z = near[seen].astype(np.float64)
     return np.stack([CAMERA_X_M + z, z * slope[seen]], 1)
@@ -109,7 +112,7 @@ class ScanMemory:
     does not grow the memory.
 
     With `clear` (a FreeSpace), `update(points, pos, near)` first drops what the new scan's
-    `column_depths` `near` shows empty."""
+    `column_depths` `near` shows empty; without it `near` is not needed and not read."""
 
     def __init__(self, steps: int, dt: float, keep_m: float = 0.0, clear: FreeSpace | None = None):
         if steps < 1:
@@ -126,8 +129,8 @@ class ScanMemory:
         self._points, self._seen = np.zeros((0, 2)), np.zeros((0, 2))  # start frame; (step, odo) last seen
 
     def update(self, points: np.ndarray, pos: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
-        if (self.clear is None) != (near is None):
-            raise ValueError("ScanMemory.update: a clearing memory needs the scan's column depths, and only it")
+        if self.clear is not None and near is None:
+            raise ValueError("ScanMemory.update: a clearing memory needs the scan's column depths")
         v = float(pos[2])
         x, y, yaw = self._pose = integrate(*self._pose, v, float(pos[3]), self.dt)
         c, s = math.cos(yaw), math.sin(yaw)
@@ -200,5 +203,5 @@ class MemoryRing:
         if not self.bins:
             return pos
         near = column_depths(depth, self.sim, self.rc)
-        points = self.memories[i].update(scan_points(near, self.sim), pos, near if self.sim.memory_clear else None)
+        points = self.memories[i].update(scan_points(near, self.sim), pos, near)
         return np.concatenate([pos, ring(points, self.bins, self.sim.memory_range_m)])

@@ -147,8 +147,7 @@ def test_memory_clear_drops_a_phantom_in_view_and_keeps_the_box_out_of_view():
             for step in range(16):
                 near = column_depths(obs[DEPTH], sim, RC)
                 seen = scan_points(near, sim)
-                points = memory.update(np.concatenate([seen, phantom]) if step == 0 else seen, obs[POS],
-                                       near if clear else None)
+                points = memory.update(np.concatenate([seen, phantom]) if step == 0 else seen, obs[POS], near)
                 obs, *_ = env.step(turn)
             gaps[clear] = ring(points, sim.memory_bins, sim.memory_range_m)
         finally:
