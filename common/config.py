@@ -205,6 +205,11 @@ class LearnerConfig:
                            lo=0.0, hi=1e4)
     bc_q_filter: bool = opt(True, "clone an expert action only where both critics rate it above the policy's "
                             "(Nair et al. 2018's Q-filter), so the policy may outgrow the expert")
+    policy_average: float = opt(0.0, "decay of an exponential moving average of the policy's weights over updates, "
+                                "the policy that evaluations, checkpoints' exported policies and `sesa eval` drive "
+                                "(0 = off: the last weights; 0.999 averages about the last 1,000 updates). The "
+                                "rollout actors explore with the last weights either way (docs/LEARNER.md)",
+                                lo=0.0, hi=0.999999)
     max_grad_norm: float = opt(0.0, "clip each network's gradient to this global norm (0 = no clipping; "
                                "non-finite gradients are always refused)", lo=0.0, hi=1e6)
     device: str = opt("auto", "where the learner runs: auto = CUDA when present, else CPU",

@@ -227,16 +227,22 @@ class Critic(nn.Module):
         return self.heads(self.encoder(stack), pos, action)
 
 
-class Networks(nn.Module):
-    """policy, critic and the target critic (its own encoder copy, never trained by gradients)."""
+# the shares of `Networks.state_dict()` (a learner checkpoint's `nets`) that drive: the last policy, its average
+POLICY_PREFIX, AVERAGE_PREFIX = "policy.", "policy_average."
 
-    def __init__(self, variant: str, policy: Policy, critic: Critic):
+
+class Networks(nn.Module):
+    """policy, critic and the target critic (its own encoder copy, never trained by gradients); with
+    `average`, also `policy_average`, a moving average of the policy's weights (never trained either)."""
+
+    def __init__(self, variant: str, policy: Policy, critic: Critic, average: bool = False):
         super().__init__()
         self.variant = variant
         self.shared_encoder = policy.encoder is critic.encoder
         self.policy, self.critic = policy, critic
         self.critic_target = copy.deepcopy(critic)
         self.critic_target.requires_grad_(False)
+        self.policy_average = copy.deepcopy(policy).requires_grad_(False) if average else None
 
     def actor_parameters(self) -> list[nn.Parameter]:
         """What the actor loss trains: in `sesa` the head only, the encoder belongs to the critic."""
@@ -265,7 +271,7 @@ def make_networks(spec: S.Spec, cfg: LearnerConfig) -> Networks:
     policy = make_policy(spec, cfg)
     critic_encoder = policy.encoder if vd.shared_encoder else Encoder(spec, cfg, vd)
     critic = Critic(critic_encoder, QHead(spec, cfg, vd), QHead(spec, cfg, vd))
-    return Networks(cfg.variant, policy, critic)
+    return Networks(cfg.variant, policy, critic, average=cfg.policy_average > 0)
 
 
 def policy_params(policy: Policy) -> dict[str, np.ndarray]:

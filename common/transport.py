@@ -224,8 +224,9 @@ class Keys:
 
     @classmethod
     def weights_of_every_run(cls) -> str:
-        """`weights` of any run: the pattern the router's access control guards (transport.weights_publishers)."""
-        return f"{cls._ROOT}/*/{cls._WEIGHTS}"
+        """`weights` and `weights_average` of any run: the pattern the router's access control guards
+        (transport.weights_publishers); `**` matches no chunk too."""
+        return f"{cls._ROOT}/*/{cls._WEIGHTS}/**"
 
     @classmethod
     def priorities_of_every_run(cls) -> str:
@@ -262,6 +263,11 @@ class Keys:
     @property
     def weights(self) -> str:
         return f"{self.prefix}/{self._WEIGHTS}"
+
+    @property
+    def weights_average(self) -> str:
+        """The moving average of the policy's weights (learner.policy_average), which the evaluator drives."""
+        return f"{self.prefix}/{self._WEIGHTS}/average"
 
     def stats(self, service: str = "*") -> str:
         return f"{self.prefix}/stats/{service}"

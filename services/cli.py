@@ -415,7 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="a driver (a checkpoint's or exported policy, or the reactive controller) on a "
                        "held-out suite: rates with Wilson 95%% intervals, SPL; paired against a second driver")
     which = p.add_mutually_exclusive_group(required=True)
-    which.add_argument("--checkpoint", help="a ckpt-*.sesa file written by the learner")
+    which.add_argument("--checkpoint", help="a ckpt-*.sesa file written by the learner: the moving average of its "
+                       "policy's weights where it keeps one (learner.policy_average), else its last; CKPT@last: "
+                       "its last weights (also for --against)")
     which.add_argument("--policy", help="a policy file written by `sesa export-policy` (its .json card beside it), "
                        "or 'shipped': the policy the project trained (services/actor/shipped/)")
     which.add_argument("--paired", nargs=2, metavar=("FIRST", "SECOND"), help="pair two episodes files already "
@@ -444,7 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("export-policy", help="a checkpoint's deterministic policy as an ONNX or TorchScript file "
                        "(depth stack + P_t -> action and twist) with a JSON card, for a robot")
-    p.add_argument("--checkpoint", required=True, help="a ckpt-*.sesa file written by the learner")
+    p.add_argument("--checkpoint", required=True, help="a ckpt-*.sesa file written by the learner: the moving "
+                   "average of its policy's weights where it keeps one (learner.policy_average), else its last "
+                   "(the card's `weights` says which)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
     p.add_argument("--out", required=True, help="file to write (atomically); the card goes to OUT.json")
     _config_args(p)

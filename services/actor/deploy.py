@@ -36,7 +36,7 @@ import torch.nn as nn
 from common.config import SIM_ADDED_LATER, Config, ConfigError
 from common.durable import atomic_write_bytes, sha256_file
 from common.export import export_network, onnx_session
-from common.networks import Policy, make_policy
+from common.networks import AVERAGE_PREFIX, POLICY_PREFIX, Policy, make_policy
 from common.spec import ACTION, EXPORT_FORMATS, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, STACK, Spec, make_spec
 
 CARD_FORMAT, CARD_VERSION = "sesa-policy", 1
@@ -63,16 +63,24 @@ class DeployedPolicy(nn.Module):
 
 # on the card with sim.memory_bins > 0
 MEMORY_SETTINGS = ("memory_steps", "memory_range_m", "memory_keep_m", "memory_clear")
-POLICY_PREFIX = "policy."  # the policy's share of the learner's `nets` state dict
 FIRST_CONV = "encoder.convs.0.weight"  # (channels, stacked maps, 3, 3) in every variant
+# which of a checkpoint's policies: the moving average of its weights (learner.policy_average) or the last ones
+AVERAGE, LAST = "average", "last"
 
 
-def load_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
+def policy_weights(body: dict, last: bool = False) -> str:
+    """What a checkpoint's deployed policy is: its average where it keeps one (unless `last`), else its last."""
+    return AVERAGE if not last and any(k.startswith(AVERAGE_PREFIX) for k in body["nets"]) else LAST
+
+
+def load_policy(cfg: Config, path: str | Path, last: bool = False) -> tuple[Policy, dict]:
     """The deterministic policy of a learner checkpoint, on CPU, with the checkpoint's network shape: its
-    `policy.` weights alone, no learner state (critics, targets, optimizers) built to get at them."""
+    policy's weights alone (the moving average's where it keeps one, unless `last`; `policy_weights` says
+    which), no learner state (critics, targets, optimizers) built to get at them."""
     from services.learner.checkpoint import SHAPE_FIELDS, read_checkpoint, saved_field
 
     body = read_checkpoint(path)
+    prefix = AVERAGE_PREFIX if policy_weights(body, last) == AVERAGE else POLICY_PREFIX
     first = body["nets"].get(POLICY_PREFIX + FIRST_CONV)
     if first is not None and first.shape[1] != cfg.sim.frame_stack:  # the stack is the sim's, not the learner's
         raise ConfigError(f"{path} reads {first.shape[1]} stacked depth maps, sim.frame_stack={cfg.sim.frame_stack}: "
@@ -83,8 +91,7 @@ def load_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
     spec = make_spec(cfg.sim)
     policy = make_policy(spec, learner_cfg)
     try:
-        policy.load_state_dict({k[len(POLICY_PREFIX):]: v for k, v in body["nets"].items()
-                                if k.startswith(POLICY_PREFIX)})
+        policy.load_state_dict({k[len(prefix):]: v for k, v in body["nets"].items() if k.startswith(prefix)})
     except RuntimeError:  # a size mismatch: P_t's width is the sim's (sim.memory_bins), not the learner's
         raise ConfigError(f"{path} does not read this sim's P_t of {spec[POS].shape[0]} "
                           f"(sim.memory_bins={cfg.sim.memory_bins}): evaluate it with its run's config "
@@ -95,7 +102,7 @@ def load_policy(cfg: Config, path: str | Path) -> tuple[Policy, dict]:
 def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: Path) -> dict:
     return {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": fmt, "sha256": sha256_file(out),
             "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
-            "learner_step": int(body["step"]), "variant": body["config"]["variant"],
+            "learner_step": int(body["step"]), "weights": policy_weights(body), "variant": body["config"]["variant"],
             "inputs": {STACK: [None, spec.frame_stack, spec.image_size, spec.image_size],
                        POS: [None, *spec[POS].shape]},
             "outputs": {"action": [None, *spec[ACTION].shape], "twist": [None, *spec[ACTION].shape]},  # (v, w)

@@ -24,12 +24,13 @@ from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import ORACLE_DEPTH, make_spec
 from common.stats import paired_difference
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
-from services.actor.deploy import ExportedPolicy, card_path, load_policy, policy_file
+from services.actor.deploy import LAST, ExportedPolicy, card_path, load_policy, policy_file, policy_weights
 from services.actor.video import video_path
 from services.actor.evaluator import read_episodes, run_episode, summarise, write_episodes
 from services.actor.reactive import ReactiveController, Shield, depth_points
 
 REACTIVE = "reactive"
+LAST_SUFFIX = "@" + LAST  # CKPT@last: a checkpoint's last policy weights, not their moving average
 
 
 def local_depth(cfg: Config, source: str) -> tuple[DepthSource, object | None]:
@@ -69,7 +70,8 @@ class Driver:
 
 def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = False,
                 untrained_memory: bool = False) -> Driver:
-    """kind 'checkpoint' (a ckpt-*.sesa), 'policy' (an exported file with its card), 'reactive';
+    """kind 'checkpoint' (a ckpt-*.sesa: its deployed policy, `deploy.policy_weights`; CKPT@last: its last
+    weights where it keeps an average), 'policy' (an exported file with its card), 'reactive';
     None: 'reactive' by that name, a policy file when its card lies beside it, else a checkpoint.
     `untrained_memory`: a policy file driven with the config's scan memory where its card's differs."""
     if kind is None:
@@ -82,8 +84,10 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
         if policy.memory_trained:
             facts["memory_trained"] = policy.memory_trained
     else:
-        policy, body = load_policy(cfg, spec)  # the network is the checkpoint's, whatever the preset says
-        name, facts = f"checkpoint:{spec}", {"checkpoint": str(spec), "step": int(body["step"])}
+        path, last = (spec[:-len(LAST_SUFFIX)], True) if spec.endswith(LAST_SUFFIX) else (spec, False)
+        policy, body = load_policy(cfg, path, last)  # the network is the checkpoint's, whatever the preset says
+        name, facts = f"checkpoint:{spec}", {"checkpoint": path, "step": int(body["step"]),
+                                             "weights": policy_weights(body, last)}
     return Driver(name + ("+shield" if shield else ""), policy, facts,
                   Shield(cfg.reactive, cfg.sim) if shield else None)
 

@@ -18,6 +18,7 @@ from common.transport import open_session, weights_key
 from services.actor.depth_source import make_depth_source
 from services.actor.evaluator import evaluator_from
 from services.actor.rollout import worker_from
+from services.actor.deploy import AVERAGE, LAST
 from services.actor.weights import WeightsListener
 from services.replay.client import ReplayClient, TransitionWriter
 
@@ -67,7 +68,8 @@ class Rollout:
 
 
 class EvaluatorProcess:
-    """An `Evaluator` acting with the broadcast weights, its values on /metrics."""
+    """An `Evaluator` acting with the broadcast weights (the policy average's with learner.policy_average),
+    its values on /metrics."""
 
     def __init__(self, cfg: Config, csv_path: str | Path | None):
         self.cfg = cfg
@@ -80,7 +82,8 @@ class EvaluatorProcess:
         self.evaluator.weights = WeightsListener(self.session, built.keys, built.spec,
                                                  self.evaluator.policy, cfg.learner.variant,
                                                  cfg.transport.max_message_bytes, metrics,
-                                                 weights_key(cfg.transport))
+                                                 weights_key(cfg.transport),
+                                                 average=cfg.learner.policy_average > 0)  # what is deployed
         self.evaluations = 0
         self.health = declare_stats(self.session, built.keys, "evaluator", lambda: {
             "evaluations": self.evaluations, "weight_version": self.evaluator.version,
@@ -98,7 +101,7 @@ class EvaluatorProcess:
                         self.evaluator.weights.latest_version, min_version, wait_s)
         row = self.evaluator.evaluate(env_steps, updates, **kwargs)
         self.evaluations += 1
-        return row
+        return {**row, "weights": AVERAGE if self.evaluator.weights.average else LAST}
 
     def run(self, stop: threading.Event, poll_s: float = 5.0) -> None:
         """Standalone (no launcher to ask it): evaluate whenever the replay server has stored another

@@ -39,16 +39,18 @@ class WeightsListener:
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, policy: Policy, variant: str,
-                 max_bytes: int, metrics: M.Metrics | None = None, key: bytes | None = None):
+                 max_bytes: int, metrics: M.Metrics | None = None, key: bytes | None = None, average: bool = False):
+        """`average`: the policy average's stream (`Keys.weights_average`), not the last weights'."""
         self.schema = make_schemas(spec)["weights"]
-        self.variant, self.max_bytes, self.metrics, self.key = variant, max_bytes, metrics, key
+        self.variant, self.max_bytes, self.metrics, self.key, self.average = variant, max_bytes, metrics, key, average
         self.shapes = {k: tuple(v.shape) for k, v in policy.state_dict().items()}
         self.rejects = RejectLog(log, "weights")
         if metrics is not None:
             metrics.zeros(M.WIRE_REJECTS, endpoint=["weights"], reason=REASONS)
         self.overflows = 0
         self._latest: tuple[int, dict[str, np.ndarray], float] | None = None  # swapped whole: no lock
-        self._sub = session.declare_subscriber(keys.weights, zenoh.handlers.RingChannel(QUEUE))
+        self._sub = session.declare_subscriber(keys.weights_average if average else keys.weights,
+                                               zenoh.handlers.RingChannel(QUEUE))
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read, name="weights-reader", daemon=True)
         self._reader.start()

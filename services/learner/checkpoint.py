@@ -28,6 +28,7 @@ import torch
 
 from common.config import ABLATION_SWITCHES, LearnerConfig
 from common.durable import atomic_open
+from common.networks import AVERAGE_PREFIX, POLICY_PREFIX
 from services.learner.sac import LearnerState
 
 log = logging.getLogger(__name__)
@@ -160,7 +161,7 @@ def load_into(state: LearnerState, body: dict[str, Any], source: str = "checkpoi
             raise CheckpointError(f"{source}: learner.{name}={saved_field(saved, name)!r} in the checkpoint, "
                                   f"{getattr(state.cfg, name)!r} now")
     try:
-        state.nets.load_state_dict(body["nets"])
+        state.nets.load_state_dict(_with_average(state, body["nets"], source))
     except RuntimeError as e:  # another image size or stack depth
         raise CheckpointError(f"{source}: weights do not fit this network ({e})") from None
     state.critic_opt.load_state_dict(body["critic_opt"])
@@ -171,6 +172,20 @@ def load_into(state: LearnerState, body: dict[str, Any], source: str = "checkpoi
         state.log_alpha.copy_(body["log_alpha"])  # in place: the alpha optimizer holds this tensor
     state.step, state.skipped = int(body["step"]), int(body["skipped"])
     _set_rng_state(state, body["rng"])
+
+
+def _with_average(state: LearnerState, nets: dict[str, torch.Tensor], source: str) -> dict[str, torch.Tensor]:
+    """`nets` fitted to whether this learner keeps a policy average (learner.policy_average may change on
+    resume): a saved average is dropped when it keeps none; one it keeps but the checkpoint lacks begins at
+    the checkpoint's policy."""
+    saved = any(k.startswith(AVERAGE_PREFIX) for k in nets)
+    if state.nets.policy_average is None:
+        return {k: v for k, v in nets.items() if not k.startswith(AVERAGE_PREFIX)}
+    if not saved:
+        log.info("%s has no policy average: it begins at the checkpoint's policy", source)
+        return {**nets, **{AVERAGE_PREFIX + k[len(POLICY_PREFIX):]: v.clone() for k, v in nets.items()
+                           if k.startswith(POLICY_PREFIX)}}
+    return nets
 
 
 def restore_latest(directory: str | Path, state: LearnerState) -> tuple[Path | None, dict]:

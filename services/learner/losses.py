@@ -62,3 +62,10 @@ def temperature_loss(log_alpha: torch.Tensor, logp: torch.Tensor, target_entropy
 def polyak_update(target: list[torch.Tensor], online: list[torch.Tensor], tau: float) -> None:
     """theta' <- tau * theta + (1 - tau) * theta', in place, for every pair."""
     torch._foreach_lerp_(target, online, tau)
+
+
+def average_weight(decay: float, step: int) -> float:
+    """The share of the new weights in the policy average's update `step` (0-based): 1 - decay, with the
+    decay ramped up from 0.1 as (1 + step) / (10 + step) while that is smaller (timm's EMA warm-up), so the
+    average soon forgets the random initial weights instead of carrying them for ~1/(1 - decay) updates."""
+    return 1.0 - min(decay, (1.0 + step) / (10.0 + step))

@@ -2,8 +2,9 @@
 
 One update reads top to bottom as the paper: the soft target (Eq. 2) under no_grad, the
 IS-weighted critic loss (Eq. 3), the actor loss on detached features (Eq. 1), the temperature
-loss, then the optimizer steps and the Polyak update of the target critic. As in Acme's SAC,
-every loss is computed from the same parameters theta_k and the steps are applied together:
+loss, then the optimizer steps and the Polyak updates of the target critic (and of the policy
+average, learner.policy_average). As in Acme's SAC, every loss is computed from the same
+parameters theta_k and the steps are applied together:
 one forward of the encoder on s_t serves both critic and actor, and a bad batch is refused
 as a whole (no half-applied update).
 
@@ -81,9 +82,10 @@ def make_learner_state(spec: S.Spec, cfg: LearnerConfig, seed: int = 0,
     )
 
 
-def export_policy(state: LearnerState) -> dict[str, np.ndarray]:
-    """The policy's weights as the `params` map of a wire `weights` message (a copy)."""
-    return policy_params(state.nets.policy)
+def export_policy(state: LearnerState, average: bool = False) -> dict[str, np.ndarray]:
+    """The policy's weights (with `average`, the moving average's) as the `params` map of a wire `weights`
+    message (a copy)."""
+    return policy_params(state.nets.policy_average if average else state.nets.policy)
 
 
 # ---- batches --------------------------------------------------------------------------------
@@ -232,6 +234,9 @@ def update(state: LearnerState, batch: Batch, timer=_no_timer) -> tuple[LearnerS
             opt.zero_grad(set_to_none=True)
         # after the critic step, so the target trails the weights just learned
         L.polyak_update(list(nets.critic_target.parameters()), nets.critic_parameters(), cfg.tau)
+        if nets.policy_average is not None:  # of every policy weight, the critic-trained shared encoder's too
+            L.polyak_update(list(nets.policy_average.parameters()), list(nets.policy.parameters()),
+                            L.average_weight(cfg.policy_average, state.step))
     state.step += 1
     return state, _metrics(state, out, norms, refused=False), out.td_abs.double().cpu().numpy()
 

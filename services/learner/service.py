@@ -5,7 +5,8 @@
 The loop reads a `BatchSource` (the Zenoh replay client with prefetching in production, an
 in-process table in tests), so the update never waits when a batch is ready. Weights go out
 on `learner/weights` as a wire `weights` message whose `version` is the update step (monotonic
-across restarts, since the step is checkpointed). Checkpoints are written every
+across restarts, since the step is checkpointed), and with `learner.policy_average` the policy
+average's on `learner/weights/average`, which the evaluator drives. Checkpoints are written every
 `learner.checkpoint_every` updates and on SIGTERM; on start the newest good one is restored.
 """
 
@@ -72,24 +73,29 @@ class BatchSource:
 class WeightPublisher:
     """The weight broadcast: latest-value messages, which a receiver that stopped reading misses rather than
     holding up the router (common/transport.latest_value_publisher); the run's final weights, which its last
-    evaluation waits for, go once more as a blocking message (`publish_final`)."""
+    evaluation waits for, go once more as a blocking message (`publish_final`). With `average`
+    (learner.policy_average), the policy average goes beside them on `weights_average`, same version."""
 
-    def __init__(self, session: zenoh.Session, schemas: Schemas, keys: Keys, variant: str, sign_key: bytes | None):
+    def __init__(self, session: zenoh.Session, schemas: Schemas, keys: Keys, variant: str, sign_key: bytes | None,
+                 average: bool = False):
         self.schema, self.variant, self.key = schemas["weights"], variant, sign_key
-        self.pub = latest_value_publisher(session, keys.weights)
-        self.final = reliable_publisher(session, keys.weights)
+        topics = [(keys.weights, False)] + ([(keys.weights_average, True)] if average else [])
+        self.pubs = [(latest_value_publisher(session, k), reliable_publisher(session, k), avg) for k, avg in topics]
 
-    def _message(self, state: LearnerState) -> bytes:
-        raw = encode(self.schema, {"version": state.step, "variant": self.variant, "params": export_policy(state)})
+    def _message(self, state: LearnerState, average: bool) -> bytes:
+        raw = encode(self.schema, {"version": state.step, "variant": self.variant,
+                                   "params": export_policy(state, average)})
         return raw if self.key is None else seal(raw, self.key)  # signed: actors drop what does not verify
 
     def publish(self, state: LearnerState) -> int:
-        self.pub.put(self._message(state))
+        for pub, _, average in self.pubs:
+            pub.put(self._message(state, average))
         return state.step
 
     def publish_final(self, state: LearnerState) -> None:
         """The last weights again, not to be dropped (a listener ignores a version it already has)."""
-        self.final.put(self._message(state))
+        for _, final, average in self.pubs:
+            final.put(self._message(state, average))
 
 
 # ---- diagnostics: one row per logging interval (docs/LEARNER.md) ---------------------------
@@ -363,7 +369,7 @@ class LearnerService:
         client = ReplayClient(self.session, built.keys, built.spec)
         self.source = BatchSource(client, cfg.learner.batch_size, cfg.learner.prefetch)
         self.publisher = WeightPublisher(self.session, built.schemas, built.keys, cfg.learner.variant,
-                                         weights_key(cfg.transport))
+                                         weights_key(cfg.transport), average=cfg.learner.policy_average > 0)
         self.learner = learner_from(cfg, self.source, self.publisher.publish, built, self.metrics)
         self.health = declare_stats(self.session, built.keys, "learner", self.stats)
         log.info("learner %s on %s, step %d", cfg.learner.variant, self.learner.state.runtime.describe(),

@@ -102,6 +102,7 @@ def start_router(cfg: Config):
 
 RAY_START_TRIES = 3  # Ray gives a new local node a fixed 30 s to register; a loaded machine can need more
 RAY_START_TIMEOUT = "timed out during startup"  # Ray raises a bare Exception for it; its message tells it
+NODE_EXIT_S = 10.0  # how long a local Ray node's processes get to end after ray.shutdown() before a SIGKILL
 
 
 def init_ray(cfg: Config, tries: int | None = None) -> None:
@@ -129,8 +130,8 @@ def init_ray(cfg: Config, tries: int | None = None) -> None:
             _end_children()  # the half-started node holds its ports: a new one beside it never registers
 
 
-def _end_children() -> None:
-    """SIGKILL every process below this one: before the run's services start, only a local Ray node's."""
+def _descendants() -> set[int]:
+    """Every process below this one."""
     below: dict[int, list[int]] = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
@@ -138,12 +139,41 @@ def _end_children() -> None:
         except (OSError, IndexError, ValueError):
             continue  # ended meanwhile
         below.setdefault(ppid, []).append(int(stat.parent.name))
-    todo = list(below.get(os.getpid(), []))
+    out, todo = set(), list(below.get(os.getpid(), []))
     while todo:
         pid = todo.pop()
+        out.add(pid)
         todo += below.get(pid, [])
+    return out
+
+
+def _end_children() -> None:
+    """SIGKILL every process below this one: before the run's services start, only a local Ray node's."""
+    for pid in _descendants():
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def reap(pids: set[int], grace_s: float = NODE_EXIT_S) -> list[str]:
+    """Wait up to `grace_s` for `pids` to end, then SIGKILL the rest; returns their command lines. A local
+    Ray node's workers outlive `ray.shutdown()` when one does not see its raylet go (seen after the wire fuzz
+    test: four service workers, orphaned, still busy 39 minutes on)."""
+    deadline = time.monotonic() + grace_s
+    while (left := [p for p in pids if _alive(p)]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    killed = []
+    for pid in left:
+        with contextlib.suppress(OSError):
+            killed.append(Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode().strip())
+            os.kill(pid, signal.SIGKILL)
+    return killed
 
 
 class Run:
@@ -241,6 +271,7 @@ def running(cfg: Config, steps_before: int = 0, stop: Stop | None = None) -> Ite
     the driver uncleanly."""
     router, transport = start_router(cfg)
     cfg = dataclasses.replace(cfg, transport=transport)
+    before = _descendants()
     try:
         init_ray(cfg)
     except BaseException:
@@ -250,7 +281,11 @@ def running(cfg: Config, steps_before: int = 0, stop: Stop | None = None) -> Ite
         with stop.installed() if stop is not None else contextlib.nullcontext():
             yield Run(cfg, router, steps_before)
     finally:
+        node = _descendants() - before  # a local node's processes (none when joining a cluster)
         ray.shutdown()
+        if killed := reap(node):
+            log.warning("%d processes of the local Ray node outlived ray.shutdown() by %.0f s, killed: %s",
+                        len(killed), NODE_EXIT_S, killed)
         router.close()
 
 

@@ -162,26 +162,31 @@ def test_only_the_weights_publishers_may_publish_weights_through_the_router(tmp_
     # A put also reaches the subscribers of its own session without passing the router, so the actor that
     # listens and the actor that tries to publish are two sessions with the same credentials.
     learner, actor, rogue = (open_session(client(u)) for u in ("learner", "actor", "actor"))
-    got = []
+    got, got_average = [], []
     sub = actor.declare_subscriber(Keys("t").weights, lambda s: got.append((str(s.kind), s.payload.to_bytes())))
+    sub_average = actor.declare_subscriber(Keys("t").weights_average, lambda s: got_average.append(s.payload.to_bytes()))
     try:
         time.sleep(0.5)
         publisher = reliable_publisher(learner, Keys("t").weights)
         publisher.put(b"v1")
         rogue.put(Keys("t").weights, b"v999")
         rogue.delete(Keys("t").weights)
+        rogue.put(Keys("t").weights_average, b"a999")  # the policy average's key is the learner's alone too
+        reliable_publisher(learner, Keys("t").weights_average).put(b"a1")
         publisher.put(b"v2")
         deadline = time.monotonic() + 5
         while len(got) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)  # time for anything else to arrive
         assert [payload for _, payload in got] == [b"v1", b"v2"] and all("PUT" in kind for kind, _ in got)
+        assert got_average == [b"a1"]
         # The rest of the data plane is untouched for the actor: inserts, acks, sampling.
         assert send_chunks(TransitionWriter(rogue, Keys("t"), SPEC, "a0"), range(2))
         assert ReplayClient(rogue, Keys("t"), SPEC, timeout_s=5).sample(4, "test", 0)["frames"].shape == (4, 5, 16, 16)
         assert server.stats()["agent_rows_total"] == 20
     finally:
         sub.undeclare()
+        sub_average.undeclare()
         for s in (rogue, actor, learner):
             s.close()
         replay.close()

@@ -13,7 +13,7 @@ import zenoh
 from common.config import TransportConfig
 from common.transport import Keys, open_session, request
 from services.bench.fuzz import attack, endpoint_key, make_attack
-from services.run.launcher import prepare, running
+from services.run.launcher import _alive, prepare, running
 
 N = 10_000
 RATE = 500  # messages/s over all endpoints: the attack is paced over the 100 s it is measured
@@ -70,6 +70,9 @@ def test_ten_thousand_bad_messages_per_endpoint_while_a_run_goes_on(tmp_path):
         session.close()
         assert [ray.get(h.pid.remote()) for h in (run.replay, run.learner, run.depth)] == pids  # nobody died
         assert all(a["pid"] == b["pid"] for a, b in zip(before["actors"], final["actors"]))
+        pids += [a["pid"] for a in final["actors"]]
+    # no worker of the run's Ray node is left behind (four once were, busy long after the test)
+    assert not [pid for pid in pids if _alive(pid)]
     # Every bad message counted where it arrived: the replay's three endpoints, the depth server,
     # and every actor's weights listener; every bad query was answered.
     counts = {"replay": final["replay"]["rejected"] - before["replay"]["rejected"], "depth": depth["rejected"],

@@ -24,22 +24,26 @@ def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
     # which may be dropped, and then once more as a blocking one)
     final = json.loads((run / "final_eval.json").read_text())
     assert final["weight_version"] == final["updates"] == out["updates"], (final, out["updates"])
+    assert final["weights"] == "last"
     with open(run / "eval.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) >= 2 and {"success_rate", "spl", "mean_return"} <= set(rows[0])
     assert (run / "train_curve.png").stat().st_size > 1000 and (run / "eval_curve.png").exists()
     assert list((run / "learner").glob("ckpt-*.sesa")) and list((run / "replay").glob("snapshot-*.json"))
 
-    # Resumed with signed weights (transport.weights_key_file): the actors take the learner's signed ones.
+    # Resumed with signed weights (transport.weights_key_file): the actors take the learner's signed ones;
+    # and with a policy average, begun at the checkpoint's policy: the evaluator drives it.
     key = tmp_path / "weights.key"
     key.write_text("3a9c0e51b7d24f68a1c3e5f7092b4d6f\n")
     with pytest.raises(ConfigError, match="weights_key_file"):  # refused before anything starts
         prepare("tiny", [f"transport.weights_key_file={tmp_path / 'missing.key'}"], resume=str(run))
     # as long as the first run: time for the resumed learner to publish (the env step count goes on from it)
     target = out["env_steps"] + 3000
-    resumed = train(prepare("tiny", [f"train.total_env_steps={target}", f"transport.weights_key_file={key}"],
-                            resume=str(run)))
+    resumed = train(prepare("tiny", [f"train.total_env_steps={target}", f"transport.weights_key_file={key}",
+                                     "learner.policy_average=0.9"], resume=str(run)))
     assert resumed["env_steps"] >= target and resumed["updates"] > out["updates"]  # the learner went on
+    final = json.loads((run / "final_eval.json").read_text())
+    assert final["weights"] == "average" and final["weight_version"] == resumed["updates"], final
     assert resumed["rows_stored"] == resumed["rows_sent"] + out["rows_sent"]  # replay restored its snapshot
     assert resumed["last_eval"]["weight_version"] > out["last_eval"]["weight_version"]
 

@@ -443,3 +443,15 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
         assert {p.name for p in (docs / "sesa-s0").iterdir()} >= {"config.yaml", "eval.csv", "progress.json",
                                                                    "final_eval.json", "eval_curve.png"}
         assert set(json.loads((docs / "summary.json").read_text())["final"]) == {"sesa", "sac"}
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "deploy" / "studies").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_study_plans_against_the_committed_results(path, tmp_path, monkeypatch):
+    monkeypatch.chdir(REPO)  # presets, expert data names and reused runs resolve as `sesa study run` does there
+    study = load_study(path)
+    runs = plan(study, runs_root=tmp_path, docs_root=REPO / DOCS_ROOT)
+    assert len(runs) == len(study.variants) * len(study.seeds)
+    finished = {r.name for r in runs if r.state == "finished"}
+    for r in runs:  # what the docs hold is the study's: a run there counts as finished, with the study's config
+        if (REPO / DOCS_ROOT / study.name / r.name / "final_eval.json").exists():
+            assert r.name in finished, r

@@ -141,3 +141,31 @@ def test_a_checkpoint_of_another_frame_stack_is_refused_in_one_line(tmp_path, ca
     assert err.startswith("sesa eval: ") and err.endswith("sim.frame_stack=8"), err
     policy, _ = load_policy(cfg8, ckpt)  # with its own stack it loads
     assert policy.encoder.convs[0].weight.shape[1] == 8
+
+
+def test_a_checkpoint_with_a_policy_average_deploys_the_average_and_at_last_its_last_weights(tmp_path):
+    from services.actor.evaluate_checkpoint import make_driver
+
+    state = make_learner_state(SPEC, dataclasses.replace(CFG.learner, variant="sesa", policy_average=0.99), seed=3)
+    with torch.no_grad():
+        for p in state.nets.policy_average.parameters():
+            p.mul_(0.5)
+    ckpt = save_checkpoint(tmp_path, state)
+    stack, pos = (torch.from_numpy(a) for a in _inputs(3))
+
+    def acts(net):
+        with torch.no_grad():
+            return net.act(stack, pos, deterministic=True).numpy()
+    for last, net in ((False, state.nets.policy_average), (True, state.nets.policy)):
+        np.testing.assert_array_equal(acts(load_policy(CFG, ckpt, last=last)[0]), acts(net.eval()))
+    drivers = [make_driver(CFG, s) for s in (str(ckpt), f"{ckpt}@last")]
+    assert [d.facts["weights"] for d in drivers] == ["average", "last"]
+    assert drivers[1].facts["checkpoint"] == str(ckpt)
+    np.testing.assert_array_equal(acts(drivers[1].policy), acts(state.nets.policy))
+    out = tmp_path / "policy.onnx"
+    assert main(["export-policy", "--checkpoint", str(ckpt), "--format", "onnx", "--out", str(out),
+                 "--preset", "tiny"]) == 0
+    assert json.loads(out.with_name("policy.onnx.json").read_text())["weights"] == "average"
+    action, _ = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(
+        ["action", "twist"], {STACK: stack.numpy(), POS: pos.numpy()})
+    np.testing.assert_allclose(action, acts(state.nets.policy_average), atol=1e-5)

@@ -3,6 +3,7 @@
 import time
 
 import numpy as np
+import torch
 
 from common.config import LearnerConfig, SimConfig
 from common.networks import make_policy, policy_params
@@ -131,4 +132,32 @@ def test_weights_beyond_any_training_run_are_refused_and_counted(zenoh_router):
                                         "endpoint": "weights", "reason": "weights"}) == 1.0
     finally:
         listener.close()
+        session.close()
+
+
+def test_the_policy_average_goes_on_its_own_key_and_the_evaluators_listener_takes_it(zenoh_router):
+    from services.learner.sac import make_learner_state
+    from services.learner.service import WeightPublisher
+
+    spec, lcfg = make_spec(SimConfig(image_size=32)), LearnerConfig(device="cpu", policy_average=0.99)
+    state = make_learner_state(spec, lcfg, seed=1)
+    with torch.no_grad():
+        for p in state.nets.policy_average.parameters():
+            p.mul_(0.5)  # an average unlike the last weights
+    state.step = 7
+    session = open_session(zenoh_router)
+    last, average = (W.WeightsListener(session, Keys("w"), spec, make_policy(spec, lcfg), lcfg.variant, 1 << 24,
+                                       average=a) for a in (False, True))
+    time.sleep(0.2)
+    try:
+        pub = WeightPublisher(session, make_schemas(spec), Keys("w"), lcfg.variant, None, average=True)
+        pub.publish_final(state)
+        _until(lambda: last.latest_version == 7 and average.latest_version == 7)
+        for listener, net in ((last, state.nets.policy), (average, state.nets.policy_average)):
+            policy = make_policy(spec, lcfg)
+            listener.apply_newer(policy, -1)
+            assert all(np.array_equal(v.numpy(), net.state_dict()[k].numpy()) for k, v in policy.state_dict().items())
+    finally:
+        last.close()
+        average.close()
         session.close()

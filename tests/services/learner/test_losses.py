@@ -87,3 +87,12 @@ def test_the_q_filter_keeps_only_expert_actions_the_critic_rates_above_the_polic
     q_pi = torch.tensor([4.0, 3.0, 2.0])  # a tie is not "better": the policy is kept
     loss, share = L.bc_loss(mean, expert_action, is_expert, q_expert, q_pi)
     assert share.item() == pytest.approx(1 / 3) and loss.item() == pytest.approx(2.0 / 3)
+
+
+def test_the_policy_average_weight_is_one_minus_decay_after_a_warm_up():
+    assert L.average_weight(0.999, 0) == pytest.approx(0.9)  # the first update nearly replaces the initial weights
+    assert L.average_weight(0.999, 8) == pytest.approx(1 - 9 / 18)
+    assert L.average_weight(0.999, 10**6) == pytest.approx(0.001)  # then exactly 1 - decay
+    assert L.average_weight(0.9, 89) == pytest.approx(0.1) and L.average_weight(0.9, 70) > 0.1
+    weights = [L.average_weight(0.999, k) for k in range(20_000)]
+    assert all(a >= b for a, b in zip(weights, weights[1:]))  # the decay only ever rises

@@ -252,3 +252,35 @@ def test_behaviour_cloning_leaves_the_critic_update_alone():
     _, mb, pb = sac.update(b, batch)
     assert ma["loss_critic"] == pytest.approx(mb["loss_critic"]) and np.array_equal(pa, pb)
     assert mb["loss_actor"] != pytest.approx(ma["loss_actor"])
+
+
+@pytest.mark.parametrize("variant", ["sesa", "sac"])
+def test_the_policy_average_trails_every_policy_weight_and_trains_nothing(variant):
+    state = make_state(variant=variant, policy_average=0.99)
+    assert make_state(variant=variant).nets.policy_average is None  # off by default: no copy kept
+    avg = state.nets.policy_average
+    with torch.no_grad():  # an average that differs from the policy, so the step is visible
+        for p in avg.parameters():
+            p.add_(0.1)
+    before = [p.clone() for p in avg.parameters()]
+    state.step = 1000  # past the warm-up: the weight is 1 - decay
+    state, metrics, _ = sac.update(state, make_batch(0))
+    assert metrics["refused"] == 0
+    for a, b, o in zip(avg.parameters(), before, state.nets.policy.parameters()):
+        torch.testing.assert_close(a, 0.01 * o + 0.99 * b, rtol=1e-6, atol=1e-7)  # the shared encoder's too
+    assert not any(p.requires_grad for p in avg.parameters())
+    optimized = {id(p) for opt in (state.critic_opt, state.actor_opt) for g in opt.param_groups for p in g["params"]}
+    assert not optimized & {id(p) for p in avg.parameters()}
+    params = sac.export_policy(state, average=True)
+    assert params.keys() == sac.export_policy(state).keys()
+    assert not np.array_equal(params["head.net.4.weight"], sac.export_policy(state)["head.net.4.weight"])
+
+
+def test_a_refused_update_leaves_the_policy_average_alone():
+    state = make_state(policy_average=0.9)
+    before = [p.clone() for p in state.nets.policy_average.parameters()]
+    batch = make_batch(0)
+    batch["reward"][0] = float("nan")
+    state, metrics, _ = sac.update(state, batch)
+    assert metrics["refused"] == 1
+    assert all(torch.equal(a, b) for a, b in zip(state.nets.policy_average.parameters(), before))

@@ -2,6 +2,8 @@
 
 import json
 import signal
+import subprocess
+import sys
 import time
 from types import SimpleNamespace
 
@@ -9,7 +11,7 @@ import pytest
 
 from common.config import load_config
 from common.build import run_paths
-from services.run.launcher import Progress, Stop, _drive
+from services.run.launcher import Progress, Stop, _descendants, _drive, reap
 
 STATS = {"env_steps": 1200, "updates": 300, "weight_version": 250, "timeouts": 4,
          "learner_runtime": "cpu/fp32/channels_last"}
@@ -83,3 +85,16 @@ def test_a_run_killed_outright_has_left_its_last_polled_env_steps_to_resume_from
         "env_steps": 7484, "updates": 2333, "saved": False,
         "learner_runtimes": [[0, "cpu/bf16/channels_last"], [2484, "cpu/fp32/channels_last"]]}
     assert [p.name for p in paths.root.iterdir()] == [paths.progress.name]  # replaced in place, no temp left
+
+
+def test_what_outlives_the_grace_is_killed_and_named_and_what_ended_is_left_alone():
+    stuck = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    done = subprocess.Popen([sys.executable, "-c", "pass"])
+    done.wait()  # ended (and reaped) before the grace: nothing to kill
+    assert stuck.pid in _descendants()
+    t0 = time.monotonic()
+    killed = reap({stuck.pid, done.pid}, grace_s=0.5)
+    assert time.monotonic() - t0 >= 0.5  # it waited the grace out first
+    assert killed == [f"{sys.executable} -c import time; time.sleep(60)"]
+    assert stuck.wait(10) == -signal.SIGKILL
+    assert reap({stuck.pid}, grace_s=5.0) == []  # a zombie or a gone process ends the wait at once

@@ -1,0 +1,16 @@
+# The default preset with its evaluations and exported policy driven by a moving average of the policy's
+# weights (learner.policy_average, docs/LEARNER.md) against its last weights: does the average make every run
+# reach the bar's 95%? The last weights' runs are the ablation study's full network (`reuse`), which is the
+# default preset as it is. beta = 0.9995 (about the last 2,000 updates) is the average that drove 97% where
+# no_cwsa-s0's own weights drove 82% (docs/RESULTS.md). Seed 2 first: its last weights ended at 87%.
+# `sesa study run deploy/studies/average.yaml`; results: docs/studies/average/.
+name: average
+preset: default
+env_steps: 100000
+seeds: [2, 0, 1]
+overrides: []
+variants:
+  last: [learner.variant=sesa]
+  average: [learner.variant=sesa, learner.policy_average=0.9995]
+reuse:
+  last: ablation/sesa
