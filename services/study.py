@@ -335,7 +335,7 @@ def command(study: Study, run: Planned) -> list[str]:
     if run.action == "evaluate":  # the episodes of the launcher's final evaluation: the standard suite's first N
         episodes = load_config(run.dir / CONFIG).actor.final_eval_episodes
         return [*sesa, "eval", "--checkpoint", str(run.checkpoint), "--suite", "standard",
-                "--episodes", str(episodes), "--preset", str(run.dir / CONFIG)]
+                "--episodes", str(episodes), "--preset", str(run.dir / CONFIG), "--out", str(run.dir / FINAL_EPISODES)]
     if run.action == "start":
         return [*train, "--preset", study.preset, *run.overrides]
     # the saved config holds the rest; the budget again, so a study whose env_steps grew extends its runs
@@ -354,7 +354,9 @@ class _Stopper:
         if signum == signal.SIGTERM and self.child is not None and self.child.poll() is None:
             self.child.send_signal(signal.SIGTERM)
         if self.signal is None:
-            tqdm.write(f"study: {signal.Signals(signum).name}, stopping after the run in progress")
+            tqdm.write("study: SIGTERM, passed on to the run in progress, which halts, saves and evaluates (another "
+                       "SIGTERM skips its final evaluation); the study stops after it" if signum == signal.SIGTERM
+                       else f"study: {signal.Signals(signum).name}, stopping after the run in progress")
         self.signal = signum
 
     def run(self, cmd: list[str], capture: bool = False) -> tuple[int, str]:

@@ -15,10 +15,10 @@ from common.build import build
 from common.config import Config
 from common.health import declare_stats
 from common.transport import open_session, weights_key
+from services.actor.deploy import AVERAGE, LAST
 from services.actor.depth_source import make_depth_source
 from services.actor.evaluator import evaluator_from
 from services.actor.rollout import worker_from
-from services.actor.deploy import AVERAGE, LAST
 from services.actor.weights import WeightsListener
 from services.replay.client import ReplayClient, TransitionWriter
 

@@ -20,6 +20,7 @@ from rliable import metrics
 
 from common.config import ConfigError, dump_yaml, load_config
 from common.runtime import resolve_runtime
+from services.actor.evaluator import read_episodes
 from services.cli import main
 from services.run.launcher import resolve_paths
 from services.study import (DOCS_ROOT, REUSED, RUNS_ROOT, STUDY_JSON, collect, command, expert_data_dir, load_study,
@@ -144,7 +145,8 @@ def test_the_plan_starts_new_runs_resumes_partial_ones_and_skips_finished_ones(t
         "sesa-s1": ("trained", "evaluate"), "sac-s1": ("new", "start")}
     assert command(study, runs["sesa-s1"])[3:] == [
         "eval", "--checkpoint", str((trained / "learner" / "ckpt-000000000452.sesa").resolve()), "--suite", "standard",
-        "--episodes", "2", "--preset", "runs/studies/mini/sesa-s1/config.yaml"]  # tiny: actor.final_eval_episodes=2
+        "--episodes", "2", "--preset", "runs/studies/mini/sesa-s1/config.yaml",  # tiny: actor.final_eval_episodes=2
+        "--out", "runs/studies/mini/sesa-s1/final_episodes.csv"]
     (trained / "learner" / "ckpt-000000000452.sesa").unlink()
     (trained / "learner" / "ckpt-000000000400.sesa").unlink()  # none kept: a resume, the launcher evaluates
     assert {r.name: r.action for r in plan(study)}["sesa-s1"] == "resume"
@@ -407,7 +409,9 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
     trained = straight / RUNS_ROOT / "tiny-pair" / "sesa-s0"
     progress = json.loads((trained / "progress.json").read_text())
     launchers = json.loads((trained / "final_eval.json").read_text())
+    launchers_episodes = read_episodes(trained / "final_episodes.csv")
     (trained / "final_eval.json").unlink()
+    (trained / "final_episodes.csv").unlink()
     p_straight = _study_process(straight, straight / "tiny-pair.yaml", "final")
 
     assert p.wait(timeout=500) == 0, (stopped / "again.err").read_text()[-3000:]
@@ -420,7 +424,7 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
         [("sesa-s0", "evaluate", "finished"), ("sac-s0", "skip", "finished")]
     assert json.loads((trained / "progress.json").read_text()) == progress  # no training
     ours = json.loads((trained / "final_eval.json").read_text())
-    kept = ("suite", "episodes", "first_episode", "env_steps", "updates", "learner_runtime", "depth_model")
+    kept = ("suite", "episodes", "first_episode", "env_steps", "updates", "learner_runtime", "depth_model", "weights")
     assert {k: ours[k] for k in kept} == {k: launchers[k] for k in kept}
     assert launchers["depth_model"]  # what the evaluated episodes saw: the depth model and its runtime, or the renderer
     assert set(launchers) - set(ours) <= {"weight_version", "wall_s"}  # the evaluator process's own facts
@@ -428,6 +432,11 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
     same = ("success_rate", "collision_rate", "timeout_rate", "mean_return")
     assert {k: ours[k] for k in same} == {k: launchers[k] for k in same}
     assert ours["mean_path_length_m"] == pytest.approx(launchers["mean_path_length_m"], rel=1e-3)
+    ours_episodes = read_episodes(trained / "final_episodes.csv")  # so it pairs with another run's, as the launcher's
+    assert ours_episodes.keys() == launchers_episodes.keys()
+    outcome = ("success", "collision", "timeout", "steps")
+    assert [[e[k] for k in outcome] for e in ours_episodes.values()] == \
+        [[e[k] for k in outcome] for e in launchers_episodes.values()]
 
     rows, again = _rows_of(straight), _rows_of(stopped)
     assert [[r[c] for c in IDENTITY] for r in rows] == [[r[c] for c in IDENTITY] for r in again] == \
