@@ -156,12 +156,13 @@ def test_a_checkpoint_with_a_policy_average_deploys_the_average_and_at_last_its_
     def acts(net):
         with torch.no_grad():
             return net.act(stack, pos, deterministic=True).numpy()
-    for last, net in ((False, state.nets.policy_average), (True, state.nets.policy)):
-        np.testing.assert_array_equal(acts(load_policy(CFG, ckpt, last=last)[0]), acts(net.eval()))
+    assert not np.allclose(acts(state.nets.policy), acts(state.nets.policy_average), atol=1e-3)
+    for last, net in ((False, state.nets.policy_average), (True, state.nets.policy)):  # atol: another conv layout
+        np.testing.assert_allclose(acts(load_policy(CFG, ckpt, last=last)[0]), acts(net.eval()), atol=1e-5)
     drivers = [make_driver(CFG, s) for s in (str(ckpt), f"{ckpt}@last")]
     assert [d.facts["weights"] for d in drivers] == ["average", "last"]
     assert drivers[1].facts["checkpoint"] == str(ckpt)
-    np.testing.assert_array_equal(acts(drivers[1].policy), acts(state.nets.policy))
+    np.testing.assert_allclose(acts(drivers[1].policy), acts(state.nets.policy), atol=1e-5)
     out = tmp_path / "policy.onnx"
     assert main(["export-policy", "--checkpoint", str(ckpt), "--format", "onnx", "--out", str(out),
                  "--preset", "tiny"]) == 0
