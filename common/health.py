@@ -14,7 +14,7 @@ from typing import Callable
 import zenoh
 
 from common.config import TransportConfig
-from common.transport import Keys, open_session, request
+from common.transport import Keys, close_session, open_session, request
 from common.wire import STATS, WireError, decode, encode
 
 log = logging.getLogger("sesa.health")
@@ -49,4 +49,4 @@ def ask_stats(transport: TransportConfig, keys: Keys, name: str, timeout_s: floa
             log.info("%s answered with an unreadable message: %s", name, e)
             return None
     finally:
-        session.close()
+        close_session(session)

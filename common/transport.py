@@ -11,6 +11,7 @@ Every key lives under one run prefix `sesa/<run>/`, so runs never cross-talk.
 from __future__ import annotations
 
 import json
+import logging
 import re
 import socket
 import time
@@ -21,6 +22,7 @@ import zenoh
 
 from common.config import KEY_SEGMENT, ConfigError, TransportConfig, check_segment  # noqa: F401 (key names)
 
+log = logging.getLogger(__name__)
 
 
 def make_zenoh_config(t: TransportConfig) -> zenoh.Config:
@@ -149,8 +151,21 @@ def weights_key(t: TransportConfig) -> bytes | None:
 
 
 def open_session(t: TransportConfig) -> zenoh.Session:
-    """A Zenoh session with the project's safe defaults. Close it (or use `with`) when done."""
+    """A Zenoh session with the project's safe defaults. Close it with `close_session` when done."""
     return zenoh.open(make_zenoh_config(t))
+
+
+def close_session(session: zenoh.Session) -> bool:
+    """Close `session`; False, with a warning, where Zenoh gives up. A close flushes each link's queue and
+    Zenoh allows it 10 s, which a peer that stopped reading (or a loaded machine) can outlast; it then raises,
+    and a service closing on its way out would skip what comes after (the replay's final snapshot). The
+    sockets go with the process."""
+    try:
+        session.close()
+    except zenoh.ZError as e:
+        log.warning("a Zenoh session did not close in time (%s); its links go with the process", e)
+        return False
+    return True
 
 
 def reliable_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:

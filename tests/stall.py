@@ -12,7 +12,18 @@ import time
 from pathlib import Path
 
 from common.config import TransportConfig
-from common.transport import free_port, in_order, open_session, reliable_publisher, request
+from common.transport import close_session, free_port, in_order, open_session, reliable_publisher, request
+
+
+@contextlib.contextmanager
+def session(t: TransportConfig):
+    """A session closed by `close_session`. What these helpers measure is the stall; a close after it that
+    outlasts Zenoh's 10 s on a loaded machine (the queue to a stalled peer is flushed first) is logged."""
+    s = open_session(t)
+    try:
+        yield s
+    finally:
+        close_session(s)
 
 
 def stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: int = 300,
@@ -29,9 +40,9 @@ def stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: i
         if len(got) == 1:
             time.sleep(stall_s)
 
-    router = contextlib.nullcontext() if router_ep else open_session(
+    router = contextlib.nullcontext() if router_ep else session(
         TransportConfig(mode="router", listen=[ep], block_close_s=block_close_s))
-    with router, open_session(t) as slow, open_session(t) as sender:
+    with router, session(t) as slow, session(t) as sender:
         # on the receiving thread itself, where a stall holds up the link (behind the default callback
         # thread's queue it would not)
         sub = slow.declare_subscriber("t/stall", in_order(stall))
@@ -71,8 +82,8 @@ def flows_while_a_subscriber_hangs(weights_publisher, hang_s: float = 12.0) -> t
     ep = f"tcp/127.0.0.1:{free_port()}"
     t = TransportConfig(mode="client", connect=[ep])
     stop = threading.Event()
-    with open_session(TransportConfig(mode="router", listen=[ep])) as _router, open_session(t) as learner, \
-            open_session(t) as replay, open_session(t) as server, open_session(t) as asker:
+    with session(TransportConfig(mode="router", listen=[ep])) as _router, session(t) as learner, \
+            session(t) as replay, session(t) as server, session(t) as asker:
         hung = subprocess.Popen([sys.executable, "-c", HUNG_SUBSCRIBER, ep], stdout=subprocess.PIPE, text=True,
                                 cwd=Path(__file__).resolve().parents[1])
         try:

@@ -14,7 +14,7 @@ from pathlib import Path
 from common.build import build
 from common.config import Config
 from common.health import declare_stats
-from common.transport import open_session, weights_key
+from common.transport import close_session, open_session, weights_key
 from services.actor.deploy import AVERAGE, LAST
 from services.actor.depth_source import make_depth_source
 from services.actor.evaluator import evaluator_from
@@ -64,7 +64,7 @@ class Rollout:
         self.worker.weights.close()
         self.worker.close()
         self.http.close()
-        self.session.close()
+        close_session(self.session)
 
 
 class EvaluatorProcess:
@@ -126,4 +126,4 @@ class EvaluatorProcess:
         self.evaluator.weights.close()
         self.evaluator.close()
         self.http.close()
-        self.session.close()
+        close_session(self.session)

@@ -37,7 +37,7 @@ from common.build import Built, build
 from common.config import Config, DepthConfig, TransportConfig, validate
 from common.health import declare_stats
 from common.spec import ORACLE_DEPTH, quantize_depth
-from common.transport import Keys, open_session
+from common.transport import Keys, close_session, open_session
 from common.wire import DEFAULT_MAX_BYTES, REASONS, RejectLog, Schemas, WireError, decode, encode
 
 log = logging.getLogger("sesa.depth")
@@ -320,7 +320,7 @@ class ZenohDepth:
     def close(self) -> None:
         for d in self._decl:
             d.undeclare()
-        self.session.close()
+        close_session(self.session)
 
 
 class DepthService:

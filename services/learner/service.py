@@ -29,7 +29,7 @@ from common.build import Built, RunPaths, build
 from common.config import Config, LearnerConfig
 from common.health import declare_stats
 from common.spec import Spec
-from common.transport import Keys, latest_value_publisher, open_session, reliable_publisher, weights_key
+from common.transport import Keys, close_session, latest_value_publisher, open_session, reliable_publisher, weights_key
 from common.wire import Schemas, WireError, encode, seal
 from services.learner.checkpoint import restore_latest, save_checkpoint
 from services.learner.sac import (GRAD_NETWORKS, METRIC_NAMES, TD_QUANTILES, LearnerState, StageTimer, batch_from_wire,
@@ -387,7 +387,7 @@ class LearnerService:
         finally:
             self.health.undeclare()
             self.source.close()
-            self.session.close()
+            close_session(self.session)
             self.http.close()
 
 

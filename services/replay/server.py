@@ -38,7 +38,7 @@ from common.episodes import EpisodeFormatError
 from common.health import declare_stats
 from common.limits import RowLimits, priority_cap
 from common.spec import Spec, episode_rows
-from common.transport import KEY_SEGMENT, Keys, open_session, reliable_publisher
+from common.transport import KEY_SEGMENT, Keys, close_session, open_session, reliable_publisher
 from common.wire import (DEFAULT_MAX_BYTES, REASONS, STEP_FIRST, STEP_LAST, RejectLog, Schemas, WireError, decode,
                          encode)
 from services.replay.rate_limiter import RateLimiter
@@ -390,8 +390,8 @@ class ZenohReplay:
             th.join(timeout=10)
         for d in self._decl:
             d.undeclare()
-        self.insert_session.close()
-        self.query_session.close()
+        close_session(self.insert_session)
+        close_session(self.query_session)
 
 
 def server_from(cfg: Config, table: Table, built: Built | None = None,
@@ -465,11 +465,13 @@ class ReplayService:
                     self.server.snapshot(self.snapshots)
                     next_snap = time.monotonic() + every
         finally:
-            self.zenoh.close()
-            self.server.snapshot(self.snapshots)
-            if self.server.wal is not None:
-                self.server.wal.close()
-            self.http.close()
+            try:
+                self.zenoh.close()
+            finally:  # the snapshot whatever the endpoints' close did: it is what a restart restores
+                self.server.snapshot(self.snapshots)
+                if self.server.wal is not None:
+                    self.server.wal.close()
+                self.http.close()
 
 
 def serve(cfg: Config, stop: threading.Event) -> None:

@@ -1,4 +1,5 @@
 import json
+import logging
 import threading
 import time
 
@@ -6,8 +7,8 @@ import pytest
 import zenoh
 
 from common.config import ConfigError, TransportConfig
-from common.transport import (Keys, free_port, latest_value_publisher, make_zenoh_config, open_session, reliable_publisher,
-                              request)
+from common.transport import (Keys, close_session, free_port, latest_value_publisher, make_zenoh_config, open_session,
+                              reliable_publisher, request)
 from tests.stall import flows_while_a_subscriber_hangs, stalled_subscriber_receives
 
 
@@ -96,3 +97,16 @@ def test_a_stalled_receiver_loses_nothing_to_a_closed_link():
     # Zenoh closes a link whose blocking send waited block_close_s: shown with 1 s against a 2.5 s stall
     assert stalled_subscriber_receives(block_close_s=1.0) < 300
     assert stalled_subscriber_receives(block_close_s=TransportConfig().block_close_s) == 300
+
+
+def test_a_close_zenoh_gives_up_on_is_logged_not_raised(caplog):
+    # Zenoh raises where a close outlasts its 10 s of flushing; a service on its way out logs it and goes on
+    class DoesNotClose:
+        def close(self):
+            raise zenoh.ZError("close operation timed out!")
+
+    with caplog.at_level(logging.WARNING, logger="common.transport"):
+        assert close_session(DoesNotClose()) is False
+    assert "did not close in time (close operation timed out!)" in caplog.text
+    session = open_session(TransportConfig(mode="router", listen=[f"tcp/127.0.0.1:{free_port()}"]))
+    assert close_session(session) and session.is_closed()

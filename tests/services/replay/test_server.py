@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from common.config import load_config
 from common.transport import Keys, open_session
 from common.wire import STEP_FIRST, STEP_MID, decode, encode
 from services.replay.client import ReplayClient, ReplayNotReady, TransitionWriter
-from services.replay.server import ZenohReplay, server_from
+from services.replay.server import ReplayService, ZenohReplay, build_server, server_from
 from services.replay.table import Table
 from tests.services.replay.helpers import SPEC, rows
 
@@ -181,6 +182,36 @@ def test_service_snapshots_on_sigterm_and_restores(zenoh_router, tmp_path):
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(30)
+        session.close()
+
+
+def test_the_last_snapshot_is_written_though_a_zenoh_session_does_not_close_in_time(zenoh_router, tmp_path):
+    # Zenoh gives a close 10 s to flush to a peer that stopped reading and then raises; the service's way out
+    # must still write the snapshot a restart restores, and close its log.
+    cfg = config(zenoh_router, snapshot_dir=tmp_path, snapshot_every_s=0, min_size=1)
+    cfg.sim.memory_bins = 0  # the helpers' rows: the paper's P_t of 4
+    service = ReplayService(cfg)
+    session = open_session(zenoh_router)
+    stuck = service.zenoh.query_session
+
+    class DoesNotClose:
+        def __getattr__(self, name):
+            return getattr(stuck, name)
+
+        def close(self):
+            raise zenoh.ZError("close operation timed out!")
+
+    try:
+        time.sleep(0.3)
+        assert send_chunks(TransitionWriter(session, Keys("t"), SPEC, "a0"), range(3))
+        service.zenoh.query_session = DoesNotClose()
+        stop = threading.Event()
+        stop.set()
+        service.run(stop)
+        st = build_server(cfg).stats()
+        assert st["restored_agent_rows"] == 30 and st["wal_replayed_chunks"] == 0  # from the snapshot alone
+    finally:
+        stuck.close()
         session.close()
 
 
