@@ -74,6 +74,7 @@ def _cmd_train(args: argparse.Namespace, cfg: Config) -> int:
 
 def _cmd_router(args: argparse.Namespace, cfg: Config) -> int:
     from common.service import stop_on_signals
+    from common.transport import close_session
     from services.run.launcher import start_router
 
     if cfg.train.router_listen.endswith(":0"):
@@ -82,7 +83,7 @@ def _cmd_router(args: argparse.Namespace, cfg: Config) -> int:
     router, client = start_router(cfg)
     print(json.dumps({"router": client.connect[0]}), flush=True)
     stop.wait()
-    router.close()
+    close_session(router)
     return 0
 
 

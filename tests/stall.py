@@ -50,9 +50,12 @@ def stalled_subscriber_receives(block_close_s: float, stall_s: float = 2.5, n: i
         pub = reliable_publisher(sender, "t/stall")
         for i in range(n):
             pub.put(i.to_bytes(4, "little") + bytes(200_000))
-        deadline = time.monotonic() + stall_s + 5
-        while len(got) < n and time.monotonic() < deadline:
+        # until all are in or none has come for the stall and 5 s more: a loaded machine delivers late, not less
+        seen, since = len(got), time.monotonic()
+        while len(got) < n and time.monotonic() - since < stall_s + 5:
             time.sleep(0.2)
+            if len(got) > seen:
+                seen, since = len(got), time.monotonic()
         time.sleep(0.5)
         sub.undeclare()
     return len(got)

@@ -33,7 +33,7 @@ from common.health import declare_stats
 from common.metrics import target_file_name
 from common.service import signals_to
 from common.spec import ORACLE_DEPTH
-from common.transport import Keys, free_port, open_session, weights_key
+from common.transport import Keys, close_session, free_port, open_session, weights_key
 
 log = logging.getLogger("sesa.launcher")
 
@@ -275,7 +275,7 @@ def running(cfg: Config, steps_before: int = 0, stop: Stop | None = None) -> Ite
     try:
         init_ray(cfg)
     except BaseException:
-        router.close()  # an open router session beside Ray's failed start keeps the process from exiting
+        close_session(router)  # an open router session beside Ray's failed start keeps the process from exiting
         raise
     try:
         with stop.installed() if stop is not None else contextlib.nullcontext():
@@ -286,7 +286,7 @@ def running(cfg: Config, steps_before: int = 0, stop: Stop | None = None) -> Ite
         if killed := reap(node):
             log.warning("%d processes of the local Ray node outlived ray.shutdown() by %.0f s, killed: %s",
                         len(killed), NODE_EXIT_S, killed)
-        router.close()
+        close_session(router)
 
 
 class Progress:
