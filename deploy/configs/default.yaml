@@ -1,7 +1,9 @@
 # Default preset: CPU-sized, learns on one 2-core machine (`sesa train` with no flags). Tuned for a policy that
 # drives as well as the reactive controller (issue 16; docs/RESULTS.md "Toward a policy that beats the
 # controller", the winning study's mem24_prox03_bc4: 97% and 98% on the standard suite at 100k env steps, two
-# seeds): the paper's state plus the scan memory, dense reward shaping and behaviour cloning of the expert items.
+# seeds): the paper's state plus the scan memory, dense reward shaping and behaviour cloning of the expert items;
+# the average of the policy's weights drives and is exported ("Driving a moving average...": 94% and 97% with it,
+# seeds 2 and 0, where the same seeds' last weights had ended at 87% and 89%).
 # The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
@@ -16,6 +18,7 @@ expert:
   out: data/expert-default-mem   # P_t carries the scan memory: not the data sets of the earlier default
 learner:                     # CPU-sized networks (paper sizes: `--preset paper`)
   bc_weight: 4               # clone the replay's expert items, Q-filtered (docs/LEARNER.md)
+  policy_average: 0.9995     # evaluations drive and checkpoints export an average of the last ~2,000 updates' policies
   conv_channels: 16
   hidden_1: 256
   hidden_2: 256

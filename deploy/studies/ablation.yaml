@@ -5,7 +5,7 @@ name: ablation
 preset: default
 env_steps: 100000
 seeds: [0, 1, 2]
-overrides: []
+overrides: [learner.policy_average=0]  # its finished runs' policies are their last weights
 variants:
   sesa: [learner.variant=sesa]
   no_shared_encoder: [learner.variant=sesa, learner.shared_encoder=false]
