@@ -14,7 +14,8 @@
 # then the memory kept by distance as well as by maps (sim.memory_keep_m: the side strikes left are on obstacles
 # seen 18-59 maps before, forgotten while the robot turned in place); then an inflated footprint for training
 # rollouts (actor.collision_margin_m: the side strikes left touch spots still in the memory, skimmed within the
-# depth model's error); seed 1 for the variants that earn it
+# depth model's error); then the memory kept by distance again, with the policy average the default preset now
+# drives (learner.policy_average: the last weights' dips out of the final figure); seed 1 for the variants that earn it
 # (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
@@ -38,3 +39,4 @@ variants:
   mem24_prox03m03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.proximity_m=0.3]
   mem24k05_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5]
   mem24_margin03_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, actor.collision_margin_m=0.03]
+  mem24k05_avg_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995]
