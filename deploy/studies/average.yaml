@@ -1,8 +1,9 @@
 # The default preset with its evaluations and exported policy driven by a moving average of the policy's
 # weights (learner.policy_average, docs/LEARNER.md) against its last weights: does the average make every run
 # reach the bar's 95%? The last weights' runs are the ablation study's full network (`reuse`), which was the
-# default preset before the average was turned on in it (now pinned off for `last`). beta = 0.9995 (about the last 2,000 updates) is the average that drove 97% where
-# no_cwsa-s0's own weights drove 82% (docs/RESULTS.md). Seed 2 first: its last weights ended at 87%.
+# default preset before the average was turned on in it (so `last` pins it off). beta = 0.9995 (about the last
+# 2,000 updates) is the average that drove 97% where no_cwsa-s0's own weights drove 82% (docs/RESULTS.md).
+# Seed 2 first: its last weights ended at 87%.
 # `sesa study run deploy/studies/average.yaml`; results: docs/studies/average/.
 name: average
 preset: default
