@@ -187,7 +187,7 @@ def test_service_snapshots_on_sigterm_and_restores(zenoh_router, tmp_path):
 
 def test_the_last_snapshot_is_written_though_a_zenoh_session_does_not_close_in_time(zenoh_router, tmp_path):
     # Zenoh gives a close 10 s to flush to a peer that stopped reading and then raises; the service's way out
-    # must still write the snapshot a restart restores, and close its log.
+    # must still write the snapshot a restart restores.
     cfg = config(zenoh_router, snapshot_dir=tmp_path, snapshot_every_s=0, min_size=1)
     cfg.sim.memory_bins = 0  # the helpers' rows: the paper's P_t of 4
     service = ReplayService(cfg)
