@@ -367,6 +367,9 @@ class DepthConfig:
     test_scenes: int = opt(300, "held-out scenes for the accuracy report (never trained or selected on)",
                            lo=1, hi=1_000_000)
     views_per_scene: int = opt(10, "camera poses rendered per scene", lo=1, hi=10_000)
+    close_views: float = opt(0.0, "share of the views drawn with the robot 1-20 cm from the obstacle it faces, "
+                             "the range a scan memory is built from beside an obstacle (0: the data set as "
+                             "before the option)", lo=0.0, hi=1.0)
     epochs: int = opt(25, "training epochs over the training split", lo=1, hi=10_000)
     batch_size: int = opt(64, "training batch size", lo=1, hi=65_536)
     lr: float = opt(2e-3, "peak AdamW learning rate (one-cycle schedule)", lo=1e-7, hi=1.0)

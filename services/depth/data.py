@@ -31,6 +31,7 @@ The manifest lists every shard with its frame count and sha256; `load_split` che
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import json
@@ -65,6 +66,7 @@ N_WALLS = 4                 # the scene body's first links are the four walls, t
 AIMED_FRACTION = 0.5        # views turned towards an obstacle (close-ups of black/mirror surfaces)
 AIM_JITTER_RAD = 0.45       # an aimed view looks within this angle of the obstacle's centre
 POSE_MARGIN_M = 0.01        # the robot disc stays this far from every surface
+CLOSE_GAP_M = 0.2           # a close view (depth.close_views): the disc within this of the obstacle it looks at
 
 
 def split_seeds(split: str, cfg: DepthConfig) -> range:
@@ -138,17 +140,26 @@ class SceneRenderer:
             p.disconnect(self.client)
 
 
-def sample_poses(rng: np.random.Generator, layout: Layout, sim: SimConfig, n: int) -> np.ndarray:
+def sample_poses(rng: np.random.Generator, layout: Layout, sim: SimConfig, n: int, close: float = 0.0
+                 ) -> np.ndarray:
     """(n, 3) robot poses where the robot disc touches nothing.
 
     Half look in a uniformly random direction; half are turned towards a random obstacle
     (from 0.2-2.5 m away), so close views of black and mirror-like surfaces are common: those
     are the views a navigating robot must get right, and the ones a LiDAR cannot.
+    With `close` > 0 (depth.close_views), that share of the views is first drawn from the last
+    centimetres instead: the disc 1-20 cm from an obstacle, which lies anywhere in the view. A robot
+    passing or turning beside an obstacle sees these, and its scan memory is built from them
+    (docs/RESULTS.md: the memory's gap is 1.4-2.6 cm too near there with a model trained without them).
+    With `close` = 0 the draws are those of a data set made before the option.
     """
     poses = np.zeros((n, 3), np.float32)
     lim = 0.5 * sim.arena_size_m
     need = ROBOT_RADIUS_M + POSE_MARGIN_M
     for i in range(n):
+        if close and layout.obstacles and rng.random() < close:
+            poses[i] = _close_pose(rng, layout, sim, need)
+            continue
         aimed = layout.obstacles and rng.random() < AIMED_FRACTION
         while True:
             if aimed:
@@ -165,22 +176,43 @@ def sample_poses(rng: np.random.Generator, layout: Layout, sim: SimConfig, n: in
     return poses
 
 
-def render_scene(renderer: SceneRenderer, seed: int, views: int) -> Frames:
+def _close_pose(rng: np.random.Generator, layout: Layout, sim: SimConfig, need: float) -> np.ndarray:
+    """A pose with the disc's gap to one obstacle uniform in [POSE_MARGIN_M, CLOSE_GAP_M], facing it with the
+    obstacle's centre anywhere within the camera's half field of view, and touching nothing else."""
+    lim, half_fov = 0.5 * sim.arena_size_m, math.radians(sim.fov_deg) / 2
+    while True:
+        o = layout.obstacles[int(rng.integers(len(layout.obstacles)))]
+        alone = dataclasses.replace(layout, obstacles=(o,))
+        a, want = rng.uniform(-math.pi, math.pi), ROBOT_RADIUS_M + rng.uniform(POSE_MARGIN_M, CLOSE_GAP_M)
+        d = np.array([math.cos(a), math.sin(a)])
+        lo, hi = 0.0, max(o.size) * math.sqrt(2) + want  # the signed distance grows along a ray out of a convex body
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if clearance_at(alone, 1e6, np.array([[o.x, o.y]]) + mid * d)[0] < want else (lo, mid)
+        x, y = o.x + hi * d[0], o.y + hi * d[1]
+        yaw = math.atan2(o.y - y, o.x - x) + rng.uniform(-half_fov, half_fov)
+        if abs(x) < lim and abs(y) < lim and clearance_at(layout, sim.arena_size_m, np.array([[x, y]]))[0] >= need:
+            return np.array([x, y, math.atan2(math.sin(yaw), math.cos(yaw))], np.float32)
+
+
+def render_scene(renderer: SceneRenderer, seed: int, views: int, close: float = 0.0) -> Frames:
     rng = np.random.default_rng(seed)
     layout = draw_layout(rng, renderer.sim)
     renderer.load(layout)
-    poses = sample_poses(rng, layout, renderer.sim, views)
+    poses = sample_poses(rng, layout, renderer.sim, views, close)
     out = [renderer.render(*(float(v) for v in pose)) for pose in poses]
     return Frames(rgb=np.stack([o[0] for o in out]), depth_mm=quantize_depth(np.stack([o[1] for o in out])),
                   material=np.stack([o[2] for o in out]), scene=np.full(views, seed, np.int64), pose=poses)
 
 
-def render_scenes(sim: SimConfig, seeds: range | list[int], views: int, progress: str | None = None) -> Frames:
-    """Render `views` poses in each scene seed; the data set's unit (tests render held-out sets with it)."""
+def render_scenes(sim: SimConfig, seeds: range | list[int], views: int, progress: str | None = None,
+                  close: float = 0.0) -> Frames:
+    """Render `views` poses in each scene seed (`close`: the share of close views, `sample_poses`); the data
+    set's unit (tests render held-out sets with it)."""
     renderer = SceneRenderer(sim)
     try:
         it = tqdm(seeds, desc=progress, unit="scene") if progress else seeds
-        return Frames.concat([render_scene(renderer, int(s), views) for s in it])
+        return Frames.concat([render_scene(renderer, int(s), views, close) for s in it])
     finally:
         renderer.close()
 
@@ -213,14 +245,14 @@ def make_data(sim: SimConfig, cfg: DepthConfig, out: str | Path | None = None, o
         raise FileExistsError(f"{out} already holds a depth data set; pass --overwrite or --out elsewhere")
     manifest = {"format": FORMAT, "version": VERSION, "camera": camera_facts(sim),
                 "materials": {str(k): v for k, v in MATERIAL_CODES.items()}, "splits": {},
-                "meta": {"sim": to_dict(sim), "views_per_scene": cfg.views_per_scene}}
+                "meta": {"sim": to_dict(sim), "views_per_scene": cfg.views_per_scene, "close_views": cfg.close_views}}
     per_shard = max(1, SHARD_FRAMES // cfg.views_per_scene)
     for split in SPLITS:
         seeds = split_seeds(split, cfg)
         shards, counts = [], np.zeros(len(MATERIAL_CODES), np.int64)
         bar = tqdm(total=len(seeds), desc=f"depth data {split}", unit="scene")
         for k, chunk in enumerate(_chunks(seeds, per_shard)):
-            frames = render_scenes(sim, chunk, cfg.views_per_scene)
+            frames = render_scenes(sim, chunk, cfg.views_per_scene, close=cfg.close_views)
             counts += np.bincount(frames.material.ravel(), minlength=len(MATERIAL_CODES))
             shards.append(_write_shard(out / split / f"shard_{k:04d}.npz", frames))
             bar.update(len(chunk))

@@ -56,6 +56,23 @@ def test_poses_are_collision_free_and_views_deterministic():
     assert a.depth_mm.min() >= 50 and a.depth_mm.max() <= SIM.depth_max_m * 1000
 
 
+def test_close_views_put_the_robot_in_the_last_centimetres_before_an_obstacle_it_sees():
+    from common.sim.arena import draw_layout
+
+    rng = np.random.default_rng(3)
+    layout = draw_layout(rng, SIM)
+    poses = D.sample_poses(rng, layout, SIM, 200, close=1.0)
+    gap = clearance_at(layout, SIM.arena_size_m, poses[:, :2]) - ROBOT_RADIUS_M
+    assert gap.min() >= D.POSE_MARGIN_M - 1e-6 and gap.max() <= D.CLOSE_GAP_M + 1e-6
+    assert 0.05 < np.median(gap) < 0.15  # spread over the range, not piled at one end
+    frames = D.render_scenes(SIM, [5, 6], 4, close=1.0)
+    obstacle = np.isin(frames.material, (D.MATTE_OBSTACLE, D.BLACK_OBSTACLE, D.MIRROR_OBSTACLE)).mean((1, 2))
+    assert (obstacle > 0.1).all(), obstacle  # the obstacle it is beside is in the picture
+    assert (frames.depth_mm.reshape(8, -1).min(1) < 1000 * (D.CLOSE_GAP_M + 0.2)).all()
+    plain = D.render_scenes(SIM, [5, 6], 4)
+    assert np.isin(plain.material, (D.MATTE_OBSTACLE, D.BLACK_OBSTACLE, D.MIRROR_OBSTACLE)).mean() < obstacle.mean()
+
+
 def test_splits_never_share_a_scene_seed():
     cfg = DepthConfig(train_scenes=1_000_000, val_scenes=1_000_000, test_scenes=1_000_000)
     splits = [set(D.split_seeds(s, cfg)) for s in D.SPLITS]
