@@ -56,7 +56,7 @@ class RunConfig:
 
 # SimConfig keys added after expert data sets, their directory names and policy cards were first written:
 # a record leaves each out while it is at this value (off), so what was written before it stays valid
-SIM_ADDED_LATER = {"memory_keep_m": 0.0, "memory_clear": False}
+SIM_ADDED_LATER = {"memory_keep_m": 0.0, "memory_clear": False, "memory_replace_in_view": False}
 
 
 @dataclass
@@ -108,11 +108,18 @@ class SimConfig:
                              "point in view, nearer than the scan's depth there), as a costmap's raytrace clears "
                              "cells: with sim.memory_keep_m, turning in place clears stale points instead of "
                              "keeping them")
+    memory_replace_in_view: bool = opt(False, "in the camera's view the scan memory keeps only the current scan (each "
+                                       "spot its latest sighting, not the nearest of many, which the depth model's "
+                                       "noise puts too near); out of view it keeps what it saw last. Replaces "
+                                       "sim.memory_clear")
     depth_source: str = opt("oracle", "where the policy's depth maps come from: the depth model (the paper's "
                             "setting; the default and paper presets) or the renderer (oracle: the ablation, "
                             "and the tests' fast path)", choices=("oracle", "model"))
 
     def check(self) -> None:
+        if self.memory_clear and self.memory_replace_in_view:
+            raise ConfigError("sim.memory_clear and sim.memory_replace_in_view are two rules for the same view: "
+                              "choose one (replacing drops every remembered point in view, cleared or not)")
         if self.obstacles_min > self.obstacles_max:
             raise ConfigError(f"sim.obstacles_min={self.obstacles_min} is larger than "
                               f"sim.obstacles_max={self.obstacles_max}")

@@ -13,7 +13,7 @@ remembered point, the way a rolling local costmap (ROS nav2's) marks a depth cam
   column, the nearest pixel at obstacle height, as ROS's depthimage_to_laserscan does).
 - `ScanMemory(steps, dt, keep_m, clear)`: the last `steps` scans in the current robot frame, and with
   `keep_m` > 0 what was seen within the last `keep_m` of path; with `clear` (`FreeSpace`, `sim.memory_clear`)
-  less what the new scan shows empty. The reactive controller and `MemoryRing` both keep theirs in one.
+  less what the new scan shows empty, or (`NewestInView`, `sim.memory_replace_in_view`) less all it covers. The reactive controller and `MemoryRing` both keep theirs in one.
 - `ring(points, bins, range_m)`: points -> (bins,) gaps; `sector_of(bearing, bins)`: which sector.
 - `MemoryRing(sim, rc, n)`: P_t (4,) -> P_t with the ring, (4 + sim.memory_bins,), for n envs;
   with `sim.memory_bins = 0` (the paper's P_t) it hands P_t back unchanged.
@@ -88,16 +88,38 @@ class FreeSpace:
         n = len(near)
         free = np.minimum(near, self.far)
         x = points[:, 0] - CAMERA_X_M
-        ahead = x > self.MIN_M
-        # between the two columns whose rays bracket the point's bearing: a point beyond the outermost
-        # column's ray is not seen by any (a wall beside the robot, at a grazing angle, would be cleared)
-        col = 0.5 * n - 0.5 - focal_px(self.sim, n) * points[:, 1] / np.where(ahead, x, 1.0)
-        in_view = ahead & (col >= 0) & (col <= n - 1)
+        in_view, col = view_columns(self.sim, points, n, self.MIN_M)
         lo = np.clip(np.floor(col), 0, n - 1).astype(np.int64)
         seen = np.full(len(points), np.inf)
         for j in (lo - 1, lo, lo + 1, lo + 2):  # the bracketing rays and one more either side
             seen = np.minimum(seen, free[np.clip(j, 0, n - 1)])
         return in_view & (x < seen - self.MARGIN_M - self.REL * x)
+
+
+def view_columns(sim: SimConfig, points: np.ndarray, n: int, min_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2) robot-frame points -> (in view, image column): in view when more than `min_m` ahead of the camera
+    and between its outermost columns' rays (a point beyond them is seen by none: a wall beside the robot)."""
+    x = points[:, 0] - CAMERA_X_M
+    ahead = x > min_m
+    col = 0.5 * n - 0.5 - focal_px(sim, n) * points[:, 1] / np.where(ahead, x, 1.0)
+    return ahead & (col >= 0) & (col <= n - 1), col
+
+
+class NewestInView:
+    """What the camera sees now replaces what the memory holds in its view (`sim.memory_replace_in_view`): a
+    remembered point in view is dropped whatever the scan's depth there, and the new scan goes in. Each spot
+    then keeps its latest sighting, not the nearest of many: with the depth model's noise, the nearest of 16
+    scans' points of one surface lies 1.4-2.6 cm too near (docs/RESULTS.md). Out of view (the robot's sides,
+    where its side strikes happen) the memory keeps what the camera last saw there."""
+
+    NEAR_M = 0.05  # the camera's near clip: nearer than this a point is not seen, so it is kept
+
+    def __init__(self, sim: SimConfig):
+        self.sim = sim
+
+    def cleared(self, points: np.ndarray, near: np.ndarray) -> np.ndarray:
+        """(N, 2) robot-frame points and this scan's `column_depths` -> (N,) bool: in the view it covers."""
+        return view_columns(self.sim, points, len(near), self.NEAR_M)[0]
 
 
 class ScanMemory:
@@ -114,7 +136,7 @@ class ScanMemory:
     With `clear` (a FreeSpace), `update(points, pos, near)` first drops what the new scan's
     `column_depths` `near` shows empty; without it `near` is not needed and not read."""
 
-    def __init__(self, steps: int, dt: float, keep_m: float = 0.0, clear: FreeSpace | None = None):
+    def __init__(self, steps: int, dt: float, keep_m: float = 0.0, clear: FreeSpace | NewestInView | None = None):
         if steps < 1:
             raise ValueError(f"ScanMemory needs steps >= 1, not {steps}")
         if keep_m < 0:
@@ -157,6 +179,11 @@ class ScanMemory:
         return (self._points - (x, y)) @ rot.T
 
 
+def clearing(sim: SimConfig) -> FreeSpace | NewestInView | None:
+    """The scan memory's rule for what the current scan removes: sim.memory_replace_in_view, sim.memory_clear."""
+    return NewestInView(sim) if sim.memory_replace_in_view else FreeSpace(sim) if sim.memory_clear else None
+
+
 def sector_of(bearing: np.ndarray, bins: int) -> np.ndarray:
     """Bearings (rad, left positive) -> `ring`'s sector indices: sector 0 centred straight ahead."""
     return np.floor((np.asarray(bearing) / (2 * np.pi) + 0.5 / bins) * bins).astype(np.int64) % bins
@@ -181,8 +208,8 @@ class MemoryRing:
 
     def __init__(self, sim: SimConfig, rc: ReactiveConfig, n: int = 1):
         self.sim, self.rc, self.bins = sim, rc, sim.memory_bins
-        self.memories = [ScanMemory(sim.memory_steps, sim.control_period_s, sim.memory_keep_m,
-                                    FreeSpace(sim) if sim.memory_clear else None) for _ in range(n)]
+        self.memories = [ScanMemory(sim.memory_steps, sim.control_period_s, sim.memory_keep_m, clearing(sim))
+                         for _ in range(n)]
 
     @classmethod
     def bare(cls, sim: SimConfig, n: int = 1) -> "MemoryRing":

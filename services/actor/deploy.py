@@ -62,7 +62,7 @@ class DeployedPolicy(nn.Module):
 
 
 # on the card with sim.memory_bins > 0
-MEMORY_SETTINGS = ("memory_steps", "memory_range_m", "memory_keep_m", "memory_clear")
+MEMORY_SETTINGS = ("memory_steps", "memory_range_m", "memory_keep_m", "memory_clear", "memory_replace_in_view")
 FIRST_CONV = "encoder.convs.0.weight"  # (channels, stacked maps, 3, 3) in every variant
 # which of a checkpoint's policies: the moving average of its weights (learner.policy_average) or the last ones
 AVERAGE, LAST = "average", "last"

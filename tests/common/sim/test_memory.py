@@ -1,7 +1,7 @@
 """The scan memory of P_t (sim.memory_bins): sectors where the points are, an obstacle the camera
 has passed still in its sector at its true gap, one seen before turning in place still there with
-sim.memory_keep_m, what the current scan shows empty cleared with sim.memory_clear, and the same P_t
-from every producer."""
+sim.memory_keep_m, what the current scan shows empty cleared with sim.memory_clear, what it covers
+replaced with sim.memory_replace_in_view, and the same P_t from every producer."""
 
 import numpy as np
 import pytest
@@ -9,7 +9,8 @@ import pytest
 from common.config import ConfigError, ReactiveConfig, SimConfig
 from common.sim.env import NavEnv
 from common.sim.layout import BOX, MATTE, Layout, Obstacle
-from common.sim.memory import CELL_M, FreeSpace, MemoryRing, ScanMemory, column_depths, focal_px, ring, scan_points
+from common.sim.memory import (CELL_M, FreeSpace, MemoryRing, NewestInView, ScanMemory, column_depths, focal_px, ring,
+                               scan_points)
 from common.sim.robot import CAMERA_X_M
 from common.sim.wrappers import OracleDepth, make_env
 from common.spec import DEPTH, POS, POS_DIM, RGB, ROBOT_RADIUS_M, make_spec, unscale_action
@@ -158,6 +159,54 @@ def test_memory_clear_drops_a_phantom_in_view_and_keeps_the_box_out_of_view():
     np.testing.assert_array_equal(np.delete(gaps[True], 2), np.delete(gaps[False], 2))
     assert gaps[True][3] < 1.0 and gaps[True][4] < 1.0  # the box, behind-left now
     assert all(m.clear is not None for m in MemoryRing(sim, RC, n=2).memories)  # sim.memory_clear reaches the ring
+
+
+def test_newest_in_view_covers_the_camera_s_view_whatever_the_depth_there():
+    sim = SimConfig(image_size=32)
+    n, f = 32, focal_px(sim, 32)
+    at = lambda col, z: [CAMERA_X_M + z, (0.5 * n - 0.5 - col) * z / f]  # noqa: E731  a point on a column's ray
+    points = np.array([at(16, 0.5), at(0.2, 2.0), at(30.8, 0.3), at(-0.6, 0.5), at(10, 0.03), [-0.3, 0.0], [0.0, 0.4]])
+    # nothing seen in any column, or a wall right behind each point: either way all the view holds goes
+    for near in (np.full(n, np.inf), np.full(n, 0.2)):
+        np.testing.assert_array_equal(NewestInView(sim).cleared(points, near),
+                                      [True, True, True, False, False, False, False])  # not: beyond the outermost
+        # ray, nearer than the near clip, behind, beside
+
+
+def test_memory_replace_in_view_keeps_the_newest_sighting_in_view_and_the_last_one_out_of_view():
+    """Driving past the box, the first scan holds a point 4 cm nearer than the box's face, as the depth model's
+    noise puts one. A memory without the rule keeps it (the nearest of all sightings) while the box is in view;
+    sim.memory_clear keeps it too (within its margin); with sim.memory_replace_in_view the next scan replaces
+    it, and once the box has left the view it is still remembered beside the robot at its true gap."""
+    gaps = {}
+    for rule in ("none", "clear", "replace", "no noise", "replace, no noise"):
+        sim = SimConfig(image_size=32, memory_bins=12, memory_steps=60, memory_clear=rule == "clear",
+                        memory_replace_in_view=rule.startswith("replace"))
+        env, memory = NavEnv(sim), MemoryRing(sim, RC).memories[0]
+        try:
+            obs, _ = env.reset(options={"layout": PASS_BY})
+            for step in range(51):
+                near = column_depths(obs[DEPTH], sim, RC)
+                seen = scan_points(near, sim)
+                if step == 0 and not rule.endswith("no noise"):
+                    nearest = seen[np.argmin(np.hypot(*seen.T))]
+                    seen = np.concatenate([seen, [nearest * (1 - 0.04 / np.hypot(*nearest))]])
+                points = memory.update(seen, obs[POS], near)
+                if step == 1:
+                    gaps[rule, "in view"] = ring(points, sim.memory_bins, sim.memory_range_m)
+                obs, *_ = env.step(AHEAD)
+            gaps[rule, "passed"] = ring(points, sim.memory_bins, sim.memory_range_m)
+        finally:
+            env.close()
+    box = 1  # sector 1 (15-45 degrees): the box ahead-left at the start
+    for rule in ("none", "clear"):
+        assert gaps[rule, "in view"][box] < gaps["no noise", "in view"][box] - 0.03
+    np.testing.assert_array_equal(gaps["replace", "in view"], gaps["replace, no noise", "in view"])
+    np.testing.assert_array_equal(gaps["replace", "passed"], gaps["replace, no noise", "passed"])
+    # out of view the box is remembered where the camera last saw it: beside the robot, at its true gap
+    assert abs(gaps["replace", "passed"][3] - (0.25 - ROBOT_RADIUS_M)) < 0.04
+    with pytest.raises(ConfigError, match="memory_replace_in_view"):
+        SimConfig(memory_clear=True, memory_replace_in_view=True).check()
 
 
 def test_the_policy_env_and_the_episode_loop_give_the_same_pos():
