@@ -19,7 +19,7 @@ import torch
 from common.config import load_config
 from common.sim.env import NavEnv
 from common.sim.layout import clearance_at
-from common.sim.memory import MemoryRing, ScanMemory, column_depths, ray_slopes, ring, scan_points, sector_of
+from common.sim.memory import MemoryRing, NewestInView, ScanMemory, column_depths, ray_slopes, ring, scan_points, sector_of
 from common.spec import POS_DIM, ROBOT_RADIUS_M
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
 from services.actor.deploy import load_policy
@@ -51,8 +51,10 @@ def q25_columns(depth, sim, rc):
     return out
 
 
+NEWEST = "min, the newest scan alone (no memory)"
+REPLACE = "min, sim.memory_replace_in_view"
 COLUMN_STATS = {"min (as now)": column_depths, "median of 3 rows, then min": median3_columns,
-                "25th percentile": q25_columns}
+                "25th percentile": q25_columns, NEWEST: column_depths, REPLACE: column_depths}
 RAW_BANDS = (-ROBOT_RADIUS_M, -0.06, -0.04, -0.02, -0.01, 0.0)
 BANDS = (0.0, 0.005, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 
@@ -103,9 +105,11 @@ def main() -> None:
         return points
 
     memory.step, memory.memories[0].update = recorded, unclipped
-    # the same states read by other column statistics: memories of their own beside the one the policy drives on
-    others = {name: ScanMemory(cfg.sim.memory_steps, cfg.sim.control_period_s, cfg.sim.memory_keep_m)
-              for name in COLUMN_STATS}
+    # the same states read by other column statistics or memory rules: memories of their own beside the one the
+    # policy drives on (which is the first, as the run's config has it, when that config has no rule of its own)
+    others = {name: ScanMemory(1 if name == NEWEST else cfg.sim.memory_steps, cfg.sim.control_period_s,
+                               0.0 if name == NEWEST else cfg.sim.memory_keep_m,
+                               NewestInView(cfg.sim) if name == REPLACE else None) for name in COLUMN_STATS}
     alt = {name: [] for name in COLUMN_STATS}
     reset = memory.reset
 
@@ -118,7 +122,8 @@ def main() -> None:
         out = recorded(i, d, pos)
         for name, m in others.items():
             near = COLUMN_STATS[name](d, cfg.sim, cfg.reactive)
-            alt[name].append(ring(m.update(scan_points(near, cfg.sim), np.asarray(pos, np.float32)), bins, range_m))
+            alt[name].append(ring(m.update(scan_points(near, cfg.sim), np.asarray(pos, np.float32), near), bins,
+                                  range_m))
         return out
 
     memory.reset, memory.step = restarted, recorded_all
@@ -161,16 +166,19 @@ def main() -> None:
             q = ", ".join(f"{v:.3f}" for v in np.quantile(true_a[sel], [0.05, 0.25, 0.5, 0.75, 0.95]))
             print(f"| [{lo:g}, {hi:g}) | {int(sel.sum())} | {q} |")
 
-    print("\n| column statistic, the same states | gap error, true < 0.2 m and told (m): median abs / median signed (told - true) "
-          "| true < 2 cm: told median, told 'nothing there' | told < 1 cm: true quantiles 5/50/95% |")
-    print("|---|---|---|---|")
+    print("\n| column statistic (or memory), the same states | gap error, true < 0.2 m and told (m): median abs / median signed (told - true) "
+          "| the same, only sectors the newest scan sees | true < 2 cm: told median, told 'nothing there' "
+          "| told < 1 cm: true quantiles 5/50/95% |")
+    print("|---|---|---|---|---|")
+    in_view = np.concatenate(alt[NEWEST]) < range_m
     for name, rings in alt.items():
         t = np.concatenate(rings)
         both = near & (true_a < 0.2) & (t < range_m)
-        err = t[both] - true_a[both]
+        err, seen = t[both] - true_a[both], (t - true_a)[both & in_view]
         close, touch = near & (true_a < 0.02), near & (t < 0.01)
         q = ", ".join(f"{v:.3f}" for v in np.quantile(true_a[touch], [0.05, 0.5, 0.95])) if touch.any() else ""
-        print(f"| {name} | {np.median(np.abs(err)):.3f} / {np.median(err):+.3f} | {np.median(t[close]):.3f}, "
+        print(f"| {name} | {np.median(np.abs(err)):.3f} / {np.median(err):+.3f} | {np.median(np.abs(seen)):.3f} / "
+              f"{np.median(seen):+.3f} | {np.median(t[close]):.3f}, "
               f"{np.mean(t[close] >= range_m):.0%} | {q} ({int(touch.sum())}) |")
 
 
