@@ -15,8 +15,9 @@
 # seen 18-59 maps before, forgotten while the robot turned in place); then an inflated footprint for training
 # rollouts (actor.collision_margin_m: the side strikes left touch spots still in the memory, skimmed within the
 # depth model's error); then the memory kept by distance again, with the policy average the default preset now
-# drives (learner.policy_average: the last weights' dips out of the final figure); seed 1 for the variants that earn it
-# (docs/RESULTS.md says which ran).
+# drives (learner.policy_average: the last weights' dips out of the final figure); then that with only the newest scan
+# kept in view (sim.memory_replace_in_view: the nearest of 16 scans' noisy points of a surface lies 1.4-2.6 cm too
+# near, and a "touching" reading means a true 2-8 cm); seed 1 for the variants that earn it (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
 preset: default
@@ -40,3 +41,4 @@ variants:
   mem24k05_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5]
   mem24_margin03_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, actor.collision_margin_m=0.03]
   mem24k05_avg_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995]
+  mem24k05r_avg_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, sim.memory_replace_in_view=true, learner.policy_average=0.9995]
