@@ -13,7 +13,8 @@ remembered point, the way a rolling local costmap (ROS nav2's) marks a depth cam
   column, the nearest pixel at obstacle height, as ROS's depthimage_to_laserscan does).
 - `ScanMemory(steps, dt, keep_m, clear)`: the last `steps` scans in the current robot frame, and with
   `keep_m` > 0 what was seen within the last `keep_m` of path; with `clear` (`FreeSpace`, `sim.memory_clear`)
-  less what the new scan shows empty, or (`NewestInView`, `sim.memory_replace_in_view`) less all it covers. The reactive controller and `MemoryRing` both keep theirs in one.
+  less what the new scan shows empty, or (`NewestInView`, `sim.memory_replace_in_view`) less all it covers.
+  The reactive controller and `MemoryRing` both keep theirs in one.
 - `ring(points, bins, range_m)`: points -> (bins,) gaps; `sector_of(bearing, bins)`: which sector.
 - `MemoryRing(sim, rc, n)`: P_t (4,) -> P_t with the ring, (4 + sim.memory_bins,), for n envs;
   with `sim.memory_bins = 0` (the paper's P_t) it hands P_t back unchanged.
@@ -133,8 +134,8 @@ class ScanMemory:
     Points are kept on a CELL_M grid (the newest sighting per cell), so a long stay in one place
     does not grow the memory.
 
-    With `clear` (a FreeSpace), `update(points, pos, near)` first drops what the new scan's
-    `column_depths` `near` shows empty; without it `near` is not needed and not read."""
+    With `clear` (a FreeSpace or a NewestInView), `update(points, pos, near)` first drops what the new
+    scan's `column_depths` `near` shows empty, or covers; without it `near` is not needed and not read."""
 
     def __init__(self, steps: int, dt: float, keep_m: float = 0.0, clear: FreeSpace | NewestInView | None = None):
         if steps < 1:

@@ -149,8 +149,7 @@ def sample_poses(rng: np.random.Generator, layout: Layout, sim: SimConfig, n: in
     are the views a navigating robot must get right, and the ones a LiDAR cannot.
     With `close` > 0 (depth.close_views), that share of the views is first drawn from the last
     centimetres instead: the disc 1-20 cm from an obstacle, which lies anywhere in the view. A robot
-    passing or turning beside an obstacle sees these, and its scan memory is built from them
-    (docs/RESULTS.md: the memory's gap is 1.4-2.6 cm too near there with a model trained without them).
+    passing or turning beside an obstacle sees these, and its scan memory is built from them.
     With `close` = 0 the draws are those of a data set made before the option.
     """
     poses = np.zeros((n, 3), np.float32)
