@@ -37,13 +37,19 @@ from common.spec import POS_DIM, ROBOT_RADIUS_M
 CELL_M = 0.02  # sim.memory_keep_m's grid: under half a 32-px column's width at 1 m (4.4 cm), so a gap moves < 1.5 cm
 
 
-def column_depths(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
-    """(H, W) depth along the optical axis -> (W,): per column, the nearest pixel whose point lies between
-    rc.floor_m and rc.top_m above the floor; inf where the column holds none (background, at the far clip)."""
+def obstacle_pixels(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
+    """(H, W) depth along the optical axis -> the same, inf where a pixel's point does not lie between
+    rc.floor_m and rc.top_m above the floor or is background (at the far clip)."""
     slope = ray_slopes(sim, depth.shape[1])  # per row: up (square pixels)
     height = sim.camera_height_m + depth * slope[:, None]
     obstacle = (height > rc.floor_m) & (height < rc.top_m) & (depth < 0.99 * sim.depth_max_m)
-    return np.where(obstacle, depth, np.inf).min(axis=0)
+    return np.where(obstacle, depth, np.inf)
+
+
+def column_depths(depth: np.ndarray, sim: SimConfig, rc: ReactiveConfig) -> np.ndarray:
+    """(H, W) depth along the optical axis -> (W,): per column, the nearest obstacle pixel (`obstacle_pixels`);
+    inf where the column holds none."""
+    return obstacle_pixels(depth, sim, rc).min(axis=0)
 
 
 def focal_px(sim: SimConfig, columns: int) -> float:

@@ -19,7 +19,8 @@ import torch
 from common.config import load_config
 from common.sim.env import NavEnv
 from common.sim.layout import clearance_at
-from common.sim.memory import MemoryRing, NewestInView, ScanMemory, column_depths, ray_slopes, ring, scan_points, sector_of
+from common.sim.memory import (MemoryRing, NewestInView, ScanMemory, column_depths, obstacle_pixels, ring, scan_points,
+                               sector_of)
 from common.spec import POS_DIM, ROBOT_RADIUS_M
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
 from services.actor.deploy import load_policy
@@ -27,13 +28,6 @@ from services.actor.evaluate_checkpoint import local_depth
 from services.actor.evaluator import run_episode
 
 HIT_M = 0.001  # a ray this near a surface has reached it
-def _obstacle_pixels(depth, sim, rc):
-    """column_depths' test: the pixels whose point lies at obstacle height, nearer than the far clip; NaN elsewhere."""
-    height = sim.camera_height_m + depth * ray_slopes(sim, depth.shape[0])[:, None]
-    keep = (height > rc.floor_m) & (height < rc.top_m) & (depth < 0.99 * sim.depth_max_m)
-    return np.where(keep, depth, np.nan)
-
-
 def median3_columns(depth, sim, rc):
     """Each column's depths median-filtered over 3 rows first (a lone noisy pixel no longer sets the column), then
     column_depths' nearest obstacle pixel."""
@@ -44,10 +38,10 @@ def median3_columns(depth, sim, rc):
 def q25_columns(depth, sim, rc):
     """Each column's 25th percentile of its obstacle pixels (a vertical face is at one depth in every row of a
     level camera's column), in place of their minimum; inf where none."""
-    px = _obstacle_pixels(depth, sim, rc)
-    seen = ~np.isnan(px).all(0)
+    px = obstacle_pixels(depth, sim, rc)
+    seen = np.isfinite(px).any(0)
     out = np.full(depth.shape[1], np.inf)
-    out[seen] = np.nanquantile(px[:, seen], 0.25, axis=0)
+    out[seen] = np.nanquantile(np.where(np.isfinite(px), px, np.nan)[:, seen], 0.25, axis=0)
     return out
 
 
