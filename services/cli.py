@@ -27,7 +27,7 @@
     sesa depth export   --format onnx|torchscript --out FILE [--weights FILE] [--preset NAME] [section.key=value ...]
     sesa compare        RUN_DIR [RUN_DIR ...] [--out PATH] [--goal 0.8] [--by-variant] [--reps N]
     sesa study run      STUDY_FILE [--only VARIANT ...] [--seed N ...] [--dry-run]
-    sesa study report   NAME
+    sesa study report   NAME | STUDY_FILE
     sesa config show    [--preset NAME] [section.key=value ...]
     sesa config help
 
@@ -320,8 +320,9 @@ def _cmd_study(args: argparse.Namespace, cfg: Config) -> int:
     from services.study import load_study, report, run_study
 
     try:
-        if args.what == "report":
-            out = report(args.study, reps=args.reps)
+        if args.what == "report":  # a study file: its definition, saved over study.json first
+            study = load_study(args.study) if args.study.endswith((".yaml", ".yml")) else None
+            out = report(study.name if study else args.study, reps=args.reps, study=study)
             print(json.dumps({k: out[k] for k in ("runs_csv", "summary_json", "figures", "runs")}))
             return 0
         out = run_study(load_study(args.study), args.only, args.dry_run, reps=args.reps, seeds=args.seed)
@@ -621,7 +622,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "aggregate over seeds into docs/studies/NAME/")
     p.add_argument("what", choices=("run", "report"), help="run: train the study's runs (then report); "
                    "report: rebuild runs.csv, summary.json and the figures from docs/studies/NAME alone")
-    p.add_argument("study", help="run: the study file (deploy/studies/NAME.yaml); report: the study's NAME")
+    p.add_argument("study", help="run: the study file (deploy/studies/NAME.yaml); report: the study's NAME (its "
+                   "definition as the last `study run` saved it), or its file (that definition, saved first)")
     p.add_argument("--only", action="append", metavar="VARIANT", help="run: only this variant's runs (repeatable)")
     p.add_argument("--seed", action="append", type=int, metavar="SEED", help="run: only this seed's runs "
                    "(repeatable; one study process per seed runs two seeds side by side)")

@@ -508,13 +508,19 @@ def _curves(study: Study, docs: Path, finished: list[dict]) -> tuple[np.ndarray,
     return np.array(grid, dtype=float), {v: np.array(c) for v, c in curves.items()}
 
 
-def report(name: str, docs_root: Path = DOCS_ROOT, reps: int | None = None) -> dict:
+def report(name: str, docs_root: Path = DOCS_ROOT, reps: int | None = None, study: Study | None = None) -> dict:
     """The study's table and rliable aggregate from docs/studies/<name> alone (no run directories):
     runs.csv (one row per planned run), summary.json (IQM/median/mean of final success with 95%
     stratified-bootstrap intervals per variant, probability of improvement for each pair, performance
-    profile, eval curves by variant), and their figures. `reps`: bootstrap replications (default REPS)."""
+    profile, eval curves by variant), and their figures. `reps`: bootstrap replications (default REPS).
+    `study`: its definition from the study file, written to study.json first (a variant added since the
+    last `sesa study run`, whose runs' results were copied in from another checkout); by default study.json's."""
     _check_reps(reps)
     docs = docs_root / name
+    if study is not None:
+        if not docs.is_dir():
+            raise FileNotFoundError(f"{docs}: no results of study {name} to report")
+        _write_json(docs / STUDY_JSON, study.to_dict())
     try:
         study = study_from_dict(json.loads((docs / STUDY_JSON).read_text()), str(docs / STUDY_JSON))
     except FileNotFoundError:

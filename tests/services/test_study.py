@@ -320,6 +320,27 @@ def test_the_report_is_rliables_aggregate_of_the_final_success_rates(tmp_path):
     assert report("mini", docs, reps=reps)["final"] == out["final"]  # seeded: the same again
 
 
+def test_report_from_the_study_file_takes_in_a_variant_added_since_the_last_run(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # DOCS_ROOT is relative: docs/studies/mini under tmp_path
+    docs = tmp_path / "docs" / "studies"
+    _docs_run(docs / "mini", "sesa-s0", "sesa", 0, 0.9, [0.3, 0.6, 0.9])
+    _docs_run(docs / "mini", "sac-s0", "sac", 0, 0.4, [0.1, 0.2, 0.4])  # finished in another checkout, copied in
+    (docs / "mini" / STUDY_JSON).write_text(json.dumps(  # what the last `sesa study run` saved: sesa alone
+        {"name": "mini", "preset": "tiny", "env_steps": 900, "seeds": [0], "overrides": [SPI],
+         "variants": {"sesa": ["learner.variant=sesa"]}}))
+    assert main(["study", "report", "mini", "--reps", "50"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"] == {"sesa": {"planned": 1, "finished": 1}}
+    path = _study_file(tmp_path, seeds=[0])
+    assert main(["study", "report", str(path), "--reps", "50"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"] == {"sesa": {"planned": 1, "finished": 1},
+                                                           "sac": {"planned": 1, "finished": 1}}
+    assert json.loads((docs / "mini" / STUDY_JSON).read_text())["variants"]["sac"] == ["learner.variant=sac"]
+    other = _study_file(tmp_path, name="other")  # a study with no results: said, and nothing written
+    assert main(["study", "report", str(other)]) == 1
+    assert "docs/studies/other: no results of study other" in capsys.readouterr().err
+    assert not (docs / "other").exists()
+
+
 def test_report_without_a_study_says_so(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["study", "report", "nope"]) == 1
