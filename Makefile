@@ -80,10 +80,10 @@ study: setup
 
 # Another seed of the same comparison: all three variants, VARIANT_MINUTES each, run.seed=SEED
 # (the sim scenes, the networks' initial weights, replay sampling, and the expert episodes,
-# collected once into data/expert-default-mem-s<SEED>), into docs/training/cpu-<variant>-s<SEED>/ and
+# collected once into data/expert-default-k05-s<SEED>), into docs/training/cpu-<variant>-s<SEED>/ and
 # docs/training/variants-s<SEED>.png.
 SEED ?= 1
-SEED_ARGS = run.seed=$(SEED) replay.expert_dir=data/expert-default-mem-s$(SEED)
+SEED_ARGS = run.seed=$(SEED) replay.expert_dir=data/expert-default-k05-s$(SEED)
 variants-seed: setup
 	$(call train_variant,cpu-sesa-s$(SEED),learner.variant=sesa $(SEED_ARGS))
 	$(call train_variant,cpu-sac-s$(SEED),learner.variant=sac $(SEED_ARGS))

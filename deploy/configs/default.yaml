@@ -1,9 +1,9 @@
 # Default preset: CPU-sized, learns on one 2-core machine (`sesa train` with no flags). Tuned for a policy that
 # drives as well as the reactive controller (issue 16; docs/RESULTS.md "Toward a policy that beats the
-# controller", the winning study's mem24_prox03_bc4: 97% and 98% on the standard suite at 100k env steps, two
-# seeds): the paper's state plus the scan memory, dense reward shaping and behaviour cloning of the expert items;
-# the average of the policy's weights drives and is exported ("Driving a moving average...": 94% and 97% with it,
-# seeds 2 and 0, where the same seeds' last weights had ended at 87% and 89%).
+# controller"): the paper's state plus the scan memory, kept by distance as well as by maps, dense reward shaping
+# and behaviour cloning of the expert items; the average of the policy's weights drives and is exported. The
+# winning study's mem24k05_avg_prox03_bc4, 98% and 98% on the standard suite at 100k env steps (2% collisions),
+# 94% and 89% on hard, two seeds; deploy/studies/default.yaml is this preset's own study.
 # The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
@@ -11,11 +11,12 @@ sim:
   image_size: 32
   depth_source: model        # the paper's setting: the policy sees the depth model's maps (oracle = ablation)
   memory_bins: 24            # the last 16 scans, moved by odometry, as 24 sectors appended to P_t (side strikes)
+  memory_keep_m: 0.5         # and what it saw until 0.5 m driven since: not forgotten while turning in place
   shaping_progress: 10       # per metre toward the goal, and
   shaping_step: -0.05        # per step: a timeout is no longer free
   shaping_proximity: -0.3    # up to 0.3 a step within 0.2 m of a surface: a slope before the collision's cliff
 expert:
-  out: data/expert-default-mem   # P_t carries the scan memory: not the data sets of the earlier default
+  out: data/expert-default-k05   # P_t carries the memory kept by distance: not the data sets of earlier defaults
 learner:                     # CPU-sized networks (paper sizes: `--preset paper`)
   bc_weight: 4               # clone the replay's expert items, Q-filtered (docs/LEARNER.md)
   policy_average: 0.9995     # evaluations drive and checkpoints export an average of the last ~2,000 updates' policies
@@ -26,7 +27,7 @@ learner:                     # CPU-sized networks (paper sizes: `--preset paper`
   publish_every: 50
   checkpoint_every: 500
 replay:
-  expert_dir: data/expert-default-mem
+  expert_dir: data/expert-default-k05
   min_size: 500
   samples_per_insert: 32     # ~0.5 updates per env step at batch 64: the learner sets the pace
   error_buffer: 2000

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from common.config import load_config
+from common.config import SIM_ADDED_LATER, load_config
 from common.durable import sha256_file
 from common.spec import POS, make_spec
 from services.actor.deploy import SHIPPED, ExportedPolicy, PolicyExportError, card_path
@@ -33,14 +33,25 @@ def test_it_acts_under_the_default_preset_and_a_changed_file_is_refused(tmp_path
     action = policy.act(stack, torch.zeros(3, *spec[POS].shape)).numpy()
     assert action.shape == (3, 2) and np.isfinite(action).all() and (np.abs(action) <= 1).all()
 
-    with pytest.raises(PolicyExportError, match=r"sim.memory_keep_m=0.0 \(this config: 0.5\)"):
-        ExportedPolicy("shipped", load_config("default", ["sim.memory_keep_m=0.5"]))  # P_t as wide, other numbers
+    with pytest.raises(PolicyExportError, match=r"sim.memory_keep_m=0.5 \(this config: 0.0\)"):
+        ExportedPolicy("shipped", load_config("default", ["sim.memory_keep_m=0"]))  # P_t as wide, other numbers
     with pytest.raises(PolicyExportError, match=r"sim.memory_clear=False \(this config: True\)"):
-        ExportedPolicy("shipped", load_config("default", ["sim.memory_clear=true"]))  # a card older than the key: off
-    kept = make_driver(load_config("default", ["sim.memory_keep_m=0.5"]), "shipped", "policy", untrained_memory=True)
-    assert kept.facts["memory_trained"]["memory_keep_m"] == 0.0  # an experiment, and its JSON says so
+        ExportedPolicy("shipped", load_config("default", ["sim.memory_clear=true"]))
+    kept = make_driver(load_config("default", ["sim.memory_keep_m=0"]), "shipped", "policy", untrained_memory=True)
+    assert kept.facts["memory_trained"]["memory_keep_m"] == 0.5  # an experiment, and its JSON says so
     np.testing.assert_array_equal(kept.policy.act(stack, torch.zeros(3, *spec[POS].shape)).numpy(), action)
     assert "memory_trained" not in make_driver(cfg, "shipped", "policy", untrained_memory=True).facts
+
+    older = tmp_path / "older" / SHIPPED.name  # a card from before the memory's later keys: each is off
+    older.parent.mkdir()
+    shutil.copy(SHIPPED, older)
+    card = json.loads(card_path(SHIPPED).read_text())
+    for key in SIM_ADDED_LATER:
+        del card["sim"][key]
+    card_path(older).write_text(json.dumps(card))
+    with pytest.raises(PolicyExportError, match=r"sim.memory_keep_m=0.0 \(this config: 0.5\)"):
+        ExportedPolicy(older, cfg)
+    ExportedPolicy(older, load_config("default", ["sim.memory_keep_m=0"]))
 
     changed = tmp_path / SHIPPED.name
     shutil.copy(card_path(SHIPPED), card_path(changed))
