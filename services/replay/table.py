@@ -19,6 +19,8 @@ When a row is evicted, items whose 4-frame history reached it are disabled.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from common.config import ReplayConfig, SimConfig
@@ -40,6 +42,15 @@ def used_slots(expert_rows: int, capacity: int, expert_filled: int, agent_total:
     return {"expert": slice(0, expert_filled),
             "agent": slice(expert_rows, expert_rows + min(agent_total, capacity))}
 
+
+_POW = np.frompyfunc(math.pow, 2, 1)
+
+
+def power(x: np.ndarray, exponent: float) -> np.ndarray:
+    """x ** exponent, float64, by the C library's pow: the same bits on every CPU. NumPy's own runs an
+    AVX-512 kernel (SVML) where the CPU has one, whose last bit differs from elsewhere, so one seed would
+    draw other batches on another machine (tests/integration/test_pinned_rows.py)."""
+    return _POW(np.asarray(x, np.float64), float(exponent)).astype(np.float64)
 
 class Table:
     def __init__(self, spec: Spec, cfg: ReplayConfig, expert_rows: int = 0):
@@ -95,7 +106,7 @@ class Table:
         if self.cfg.sampler != "prioritized":
             return np.ones(len(ids))  # uniform and mix draw uniformly within a region
         bonus = np.where(ids < self.E, self.cfg.expert_bonus, 0.0)
-        return (priority + self.cfg.priority_eps + bonus) ** self.cfg.alpha
+        return power(priority + self.cfg.priority_eps + bonus, self.cfg.alpha)
 
     def _set_items(self, ids: np.ndarray, priority: np.ndarray | None) -> None:
         """Enable items at `priority` (None: disable). Ids must be live."""
@@ -243,7 +254,7 @@ class Table:
         si, ids, prob, pmin = self._draw(rng, batch)
         beta = self.beta
         # Importance weights (N P(i))^-beta, normalised by the largest possible weight (Schaul et al.).
-        weight = (n_items * prob) ** -beta / (n_items * pmin) ** -beta
+        weight = power(n_items * prob, -beta) / math.pow(n_items * pmin, -beta)
         self.sample_calls += 1
         nxt = self.next_slot[si]
         hist = [si]  # slots of h_0, h_1, ...; a missing parent repeats the row (padding)

@@ -5,6 +5,10 @@ sampling) must leave these bytes as they are: the rollout worker drives two envs
 seeded policy (no network forward, so the bytes do not depend on a CPU's float kernels), its chunks go
 through the real wire encoding into an in-process replay server, and prioritized batches are drawn
 with a fixed generator. If a change is meant to alter what is stored, update the digests and say why.
+
+The batches' digest changed once for that reason (2026-12-22): priorities and importance weights are
+raised to their powers by the C library's pow (services/replay/table.power). NumPy's `**` ran an AVX-512
+kernel where the CPU had one, and the digest made on such a machine was not an AVX2 machine's.
 """
 
 import hashlib
@@ -18,7 +22,7 @@ from services.replay.client import LocalReplayClient, LocalTransitionWriter
 from services.replay.server import build_server
 
 ROWS_SHA256 = "a7756af3ce48e5b9a3a97cd088982f2fc6d926855a8d513f1fc07bd9bb7a5940"
-BATCHES_SHA256 = "a1b9dfc166b0832846547157e0b9dceea95ae71b51f0e6fc93a27a1ff904b54d"
+BATCHES_SHA256 = "4009272c81289c2397839876c613ec45ead17378e6e8409d000bb9bdc732ae39"
 
 
 def _digest(arrays: dict[str, np.ndarray]) -> str:

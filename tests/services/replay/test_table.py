@@ -1,7 +1,10 @@
+import math
+
 import numpy as np
 import pytest
 
 from common.wire import STEP_FIRST, STEP_MID
+from services.replay.table import power
 from tests.services.replay.helpers import episode_rows, expert_episode, make_table, rows
 
 
@@ -110,6 +113,18 @@ def test_importance_weights_match_the_formula():
     for _ in range(20):
         t.sample(np.random.default_rng(0), 1)
     assert t.beta == 1.0  # annealed to beta_end
+
+
+def test_priorities_are_raised_by_libms_pow_bit_for_bit():
+    """The same bits on every CPU: NumPy's `**` takes an AVX-512 kernel where there is one, pow() does not."""
+    x = np.random.default_rng(0).uniform(1e-6, 50.0, 5000)
+    for exponent in (0.6, -0.4, 1.0):
+        assert power(x, exponent).tolist() == [math.pow(v, exponent) for v in x]
+    n = 30
+    t = make_table(capacity=n + 1, sampler="prioritized", alpha=0.6)
+    t.insert(("a", 0), rows(np.arange(n + 1), [STEP_FIRST] + [STEP_MID] * n))
+    t.update_priorities(np.arange(n), x[:n])
+    assert t.tree.get(np.arange(n)).tolist() == [math.pow(v + t.cfg.priority_eps, 0.6) for v in x[:n]]
 
 
 def test_mix_sampler_draws_the_configured_expert_share():
