@@ -122,6 +122,9 @@ def test_load_policy_is_the_learners_policy_without_a_learner(tmp_path, monkeypa
     monkeypatch.setattr(sac, "make_learner_state", lambda *a, **k: pytest.fail("built a learner state"))
     policy, body = load_policy(CFG, ckpt)  # the preset's learner config is sesa's: the checkpoint's shape wins
     stack, pos = (torch.from_numpy(a) for a in _inputs(4))
+    # like with like: the learner runs channels_last on a CPU, the loaded policy contiguous as an actor does,
+    # and oneDNN's kernels for the two layouts sum in another order on some CPUs (AVX2)
+    state.nets.set_memory_format(torch.contiguous_format)
     with torch.no_grad():
         want, got = state.nets.policy.eval()(stack, pos), policy(stack, pos)
     for w, g in zip(want, got):
