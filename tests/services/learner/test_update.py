@@ -10,6 +10,9 @@ from common.spec import dequantize_depth, quantize_depth
 from services.learner import sac
 from tests.services.learner.helpers import SPEC, assert_same, make_batch, make_state, snapshot
 
+# bf16 runs where the CPU computes it natively (AVX512-BF16, AMX); the fp32 twin of each such test runs everywhere
+NEEDS_BF16 = pytest.mark.skipif(not torch.cpu._is_avx512_bf16_supported(), reason="CPU has no native bf16")
+
 
 def grads_of(module):
     return [p.grad for p in module.parameters()]
@@ -179,7 +182,7 @@ def test_runtime_resolution():
             sac.resolve_runtime(LearnerConfig(device="cuda"))
 
 
-@pytest.mark.skipif(not torch.cpu._is_avx512_bf16_supported(), reason="CPU has no native bf16")
+@NEEDS_BF16
 @pytest.mark.parametrize("variant", ["sesa", "sac"])
 def test_bf16_channels_last_update_runs_and_stays_finite(variant):
     state = make_state(variant=variant, precision="bf16", memory_format="channels_last")
@@ -224,7 +227,7 @@ def _bc_distance(state, batch) -> float:
         return float((torch.tanh(mean) - batch["action"]).pow(2).sum(-1).mean())
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=NEEDS_BF16)])
 def test_behaviour_cloning_pulls_the_policy_toward_the_expert_actions(precision):
     """Same seed and batches, bc_weight 0 vs 20 (no Q-filter): only the cloning run closes in on a_E.
     (A fresh critic's |Q| is small, and the weight is in units of it.) Both precisions: bf16 is what
