@@ -1,12 +1,13 @@
-# The default preset as it ships (deploy/configs/default.yaml), 100,000 env steps, 3 seeds: the figures of
+# The default preset as it ships (deploy/configs/default.yaml), 100,000 env steps, 4 seeds: the figures of
 # issue 16's bar for the default-preset policy, and the checkpoint the shipped policy is exported from
 # (services/actor/shipped/). Seeds 0 and 1 are the winning study's mem24k05_avg_prox03_bc4, the same config
-# (`reuse`: copied, not trained again); seed 2 first, trained here.
+# (`reuse`: copied, not trained again); seed 2 trained here. Seed 3, added on a later machine: seed 2's
+# checkpoint did not outlive its machine, so the shipped policy is exported from seed 3's.
 # `sesa study run deploy/studies/default.yaml`; results: docs/studies/default/.
 name: default
 preset: default
 env_steps: 100000
-seeds: [2, 0, 1]
+seeds: [3, 2, 0, 1]
 overrides: []
 variants:
   default: []
