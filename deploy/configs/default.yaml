@@ -2,8 +2,8 @@
 # drives as well as the reactive controller (issue 16; docs/RESULTS.md "Toward a policy that beats the
 # controller"): the paper's state plus the scan memory, kept by distance as well as by maps, dense reward shaping
 # and behaviour cloning of the expert items; the average of the policy's weights drives and is exported. The
-# winning study's mem24k05_avg_prox03_bc4, 98% and 98% on the standard suite at 100k env steps (2% collisions),
-# 94% and 89% on hard, two seeds; deploy/studies/default.yaml is this preset's own study.
+# winning study's mem24k05_avg_prox03_bc4: 98% on the standard suite at 100k env steps with 2% collisions in each
+# of four seeds, 89-94% on hard (deploy/studies/default.yaml, this preset's own study).
 # The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
