@@ -4,7 +4,7 @@
     sesa eval           --checkpoint PATH | --policy FILE|shipped | --driver reactive [--against CKPT|FILE|reactive]
                         [--suite standard|hard] [--episodes N] [--shield] [--out CSV] [--video DIR] [--preset NAME] [k=v ...]
     sesa eval           --paired FIRST.csv SECOND.csv   (two episodes files: `--out`, a run's final_episodes.csv)
-    sesa export-policy  --checkpoint PATH --format onnx|torchscript --out FILE [--preset NAME] [k=v ...]
+    sesa export-policy  --checkpoint PATH | --ensemble FILE FILE ... --format onnx|torchscript --out FILE [k=v ...]
     sesa sensors        [--episodes N] [--checkpoint CKPT ...] [--shield] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
@@ -172,8 +172,13 @@ def _cmd_bench_policy(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def _cmd_export_policy(args: argparse.Namespace, cfg: Config) -> int:
-    from services.actor.deploy import export_policy
+    from services.actor.deploy import PolicyExportError, export_ensemble, export_policy
 
+    if args.ensemble:
+        if args.format != "onnx":
+            raise PolicyExportError(f"--ensemble writes ONNX, not {args.format} (--format onnx)")
+        print(json.dumps(export_ensemble(args.ensemble, args.out)))
+        return 0
     print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out)))
     return 0
 
@@ -447,10 +452,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("export-policy", help="a checkpoint's deterministic policy as an ONNX or TorchScript file "
-                       "(depth stack + P_t -> action and twist) with a JSON card, for a robot")
-    p.add_argument("--checkpoint", required=True, help="a ckpt-*.sesa file written by the learner: the moving "
-                   "average of its policy's weights where it keeps one (learner.policy_average), else its last "
-                   "(the card's `weights` says which)")
+                       "(depth stack + P_t -> action and twist) with a JSON card, for a robot; or an ensemble of "
+                       "exported ONNX policies as one")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--checkpoint", help="a ckpt-*.sesa file written by the learner: the moving "
+                       "average of its policy's weights where it keeps one (learner.policy_average), else its last "
+                       "(the card's `weights` says which)")
+    which.add_argument("--ensemble", nargs="+", metavar="FILE", help="two or more ONNX policy files exported from "
+                       "one config (e.g. its seeds; 'shipped' counts): one ONNX policy whose action is the mean of "
+                       "theirs (--format onnx)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
     p.add_argument("--out", required=True, help="file to write (atomically); the card goes to OUT.json")
     _config_args(p)

@@ -2,12 +2,13 @@
 # issue 16's bar for the default-preset policy, and the checkpoint the shipped policy is exported from
 # (services/actor/shipped/). Seeds 0 and 1 are the winning study's mem24k05_avg_prox03_bc4, the same config
 # (`reuse`: copied, not trained again); seed 2 trained here. Seed 3, added on a later machine: seed 2's
-# checkpoint did not outlive its machine, so the shipped policy is exported from seed 3's.
+# checkpoint did not outlive its machine, so the shipped policy is exported from seed 3's. Seeds 4 and 5, added
+# later: with seed 3, the members of an ensemble (docs/RESULTS.md, "An ensemble of seeds").
 # `sesa study run deploy/studies/default.yaml`; results: docs/studies/default/.
 name: default
 preset: default
 env_steps: 100000
-seeds: [3, 2, 0, 1]
+seeds: [3, 2, 0, 1, 4, 5]
 overrides: []
 variants:
   default: []

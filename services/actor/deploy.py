@@ -134,6 +134,80 @@ def card_path(policy_file: str | Path) -> Path:
     return Path(f"{policy_file}.json")
 
 
+def read_card(path: Path) -> dict:
+    """The card beside a policy file, checked: this format and version, and the file it describes (sha256)."""
+    try:
+        card = json.loads(card_path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise PolicyExportError(f"{card_path(path)}: no readable policy card beside {path.name} ({e})") from None
+    if card.get("format") != CARD_FORMAT or card.get("version") != CARD_VERSION:
+        raise PolicyExportError(f"{card_path(path)}: not a {CARD_FORMAT} v{CARD_VERSION} card")
+    if "sha256" in card and sha256_file(path) != card["sha256"]:  # cards before this field have none
+        raise PolicyExportError(f"{path}: its sha256 is not its card's (a changed or damaged file)")
+    return card
+
+
+# what an ensemble's members must share: one camera, one P_t, one action space
+ENSEMBLE_SHARED = ("file_format", "variant", "weights", "inputs", "outputs", "sim", "twist_limits")
+MEMBER_FACTS = ("sha256", "checkpoint", "checkpoint_sha256", "learner_step", "weights")
+
+
+def export_ensemble(files: list[str | Path], out: str | Path) -> dict:
+    """One ONNX policy from several exported ONNX policies (e.g. the same preset trained on other seeds):
+    every member reads the same (stack, pos), `action` is the mean of their actions and `twist` is
+    scaled from that mean as `DeployedPolicy` scales one. Written atomically, with a card listing the
+    members; a robot runs it as it runs any policy file."""
+    import onnx
+    from onnx import compose, helper, numpy_helper
+
+    files, out = [policy_file(f) for f in files], Path(out)
+    if len(files) < 2:
+        raise PolicyExportError(f"an ensemble of {len(files)} policy file: give two or more")
+    cards = [read_card(f) for f in files]
+    for f, card in zip(files, cards):
+        if "members" in card:
+            raise PolicyExportError(f"{f}: already an ensemble; give its members instead")
+        if card["file_format"] != "onnx":
+            raise PolicyExportError(f"{f}: a {card['file_format']} policy; an ensemble is made of ONNX ones")
+        if differ := [k for k in ENSEMBLE_SHARED if card.get(k) != cards[0].get(k)]:
+            raise PolicyExportError(f"{f} and {files[0]} differ in {', '.join(differ)}: not one policy's seeds")
+    models = [onnx.load(str(f)) for f in files]
+    if len({(m.ir_version, tuple((o.domain, o.version) for o in m.opset_import)) for m in models}) != 1:
+        raise PolicyExportError(f"{', '.join(map(str, files))}: ONNX files of different IR or opset versions")
+    nodes, initializers = [], []
+    for i, m in enumerate(models):
+        g = compose.add_prefix(m, f"m{i}/").graph  # every name of member i, inputs and outputs too, under m<i>/
+        nodes += [helper.make_node("Identity", [name], [f"m{i}/{name}"]) for name in (STACK, POS)]
+        nodes += g.node
+        initializers += g.initializer
+    scale = np.array([0.5 * MAX_LINEAR_MPS, MAX_ANGULAR_RPS], np.float32)  # DeployedPolicy's (a_v + 1) v/2, a_w w
+    initializers += [numpy_helper.from_array(np.array([1.0, 0.0], np.float32), "twist_offset"),
+                     numpy_helper.from_array(scale, "twist_scale")]
+    nodes += [helper.make_node("Mean", [f"m{i}/action" for i in range(len(models))], ["action"]),
+              helper.make_node("Add", ["action", "twist_offset"], ["twist_unscaled"]),
+              helper.make_node("Mul", ["twist_unscaled", "twist_scale"], ["twist"])]
+    graph = helper.make_graph(nodes, "sesa_policy_ensemble", list(models[0].graph.input),
+                              list(models[0].graph.output), initializers)
+    model = helper.make_model(graph, opset_imports=models[0].opset_import, ir_version=models[0].ir_version,
+                              producer_name="sesa export-policy --ensemble")
+    onnx.checker.check_model(model, full_check=True)
+    atomic_write_bytes(out, model.SerializeToString())
+    card = {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": "onnx", "sha256": sha256_file(out),
+            "members": [{"file": str(f), **{k: c[k] for k in MEMBER_FACTS if k in c}} for f, c in zip(files, cards)],
+            "combine": "mean of the members' actions; twist from that mean",
+            **{k: cards[0][k] for k in ENSEMBLE_SHARED if k in cards[0]}}
+    atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
+    return {"out": str(out), "card": str(card_path(out)), "bytes": out.stat().st_size, "members": len(files),
+            "learner_steps": [c.get("learner_step") for c in cards]}
+
+
+def card_steps(card: dict) -> dict:
+    """What a card says of the learner steps behind it: `step` for one policy, `steps` for an ensemble's members."""
+    if "members" in card:
+        return {"steps": [m.get("learner_step") for m in card["members"]]}
+    return {"step": int(card["learner_step"])}
+
+
 # The policy the project trained and ships (docs/RESULTS.md, "The shipped policy"): `--policy shipped`.
 SHIPPED = Path(__file__).resolve().parent / "shipped" / "policy.onnx"
 
@@ -150,14 +224,7 @@ class ExportedPolicy:
         """`untrained_memory`: drive with the config's scan memory settings where the card's differ (an
         experiment: the policy was not trained with them); `memory_trained` then says what it was."""
         path = policy_file(path)
-        try:
-            card = json.loads(card_path(path).read_text())
-        except (OSError, ValueError) as e:
-            raise PolicyExportError(f"{card_path(path)}: no readable policy card beside {path.name} ({e})") from None
-        if card.get("format") != CARD_FORMAT or card.get("version") != CARD_VERSION:
-            raise PolicyExportError(f"{card_path(path)}: not a {CARD_FORMAT} v{CARD_VERSION} card")
-        if "sha256" in card and sha256_file(path) != card["sha256"]:  # cards before this field have none
-            raise PolicyExportError(f"{path}: its sha256 is not its card's (a changed or damaged file)")
+        card = read_card(path)
         spec = make_spec(cfg.sim)
         want = [None, spec.frame_stack, spec.image_size, spec.image_size]
         if card["inputs"][STACK] != want:

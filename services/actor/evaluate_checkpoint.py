@@ -24,7 +24,7 @@ from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import ORACLE_DEPTH, make_spec
 from common.stats import paired_difference
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
-from services.actor.deploy import LAST, ExportedPolicy, card_path, load_policy, policy_file, policy_weights
+from services.actor.deploy import LAST, ExportedPolicy, card_path, card_steps, load_policy, policy_file, policy_weights
 from services.actor.video import video_path
 from services.actor.evaluator import read_episodes, run_episode, summarise, write_episodes
 from services.actor.reactive import ReactiveController, Shield, depth_points
@@ -80,7 +80,7 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
         name, policy, facts = f"reactive:camera-{cfg.sim.depth_source}", ReactivePolicy(cfg.reactive, cfg.sim), {}
     elif kind == "policy":
         policy = ExportedPolicy(spec, cfg, untrained_memory)
-        name, facts = f"policy:{spec}", {"policy": str(spec), "step": int(policy.card["learner_step"])}
+        name, facts = f"policy:{spec}", {"policy": str(spec), **card_steps(policy.card)}
         if policy.memory_trained:
             facts["memory_trained"] = policy.memory_trained
     else:

@@ -173,3 +173,49 @@ def test_a_checkpoint_with_a_policy_average_deploys_the_average_and_at_last_its_
     action, _ = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(
         ["action", "twist"], {STACK: stack.numpy(), POS: pos.numpy()})
     np.testing.assert_allclose(action, acts(state.nets.policy_average), atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def members(exported, tmp_path_factory):
+    """The fixture's ONNX policy and a second one of the same config, another seed's weights."""
+    out = tmp_path_factory.mktemp("members")
+    ckpt = save_checkpoint(out, make_learner_state(SPEC, dataclasses.replace(CFG.learner, variant="sesa"), seed=4))
+    second = out / "second.onnx"
+    assert main(["export-policy", "--checkpoint", str(ckpt), "--format", "onnx", "--out", str(second),
+                 "--preset", "tiny"]) == 0
+    return [exported["onnx"], second]
+
+
+def test_an_ensemble_drives_the_mean_of_its_members_actions(members, tmp_path, capsys):
+    out = tmp_path / "ensemble.onnx"
+    assert main(["export-policy", "--ensemble", *map(str, members), "--format", "onnx", "--out", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["members"] == 2
+    sessions = [ort.InferenceSession(str(f), providers=["CPUExecutionProvider"]) for f in (*members, out)]
+    for n in (1, 5):
+        stack, pos = _inputs(n)
+        *each, (action, twist) = (s.run(["action", "twist"], {STACK: stack, POS: pos}) for s in sessions)
+        assert not np.allclose(each[0][0], each[1][0], atol=1e-3)  # two seeds: two policies
+        want = np.mean([a for a, _ in each], axis=0)
+        np.testing.assert_allclose(action, want, atol=1e-6)
+        np.testing.assert_allclose(twist, np.array([scale_action(a) for a in want], np.float32), atol=1e-6)
+    card = json.loads(out.with_name("ensemble.onnx.json").read_text())
+    firsts = [json.loads(f.with_name(f.name + ".json").read_text()) for f in members]
+    assert [m["sha256"] for m in card["members"]] == [c["sha256"] for c in firsts]
+    assert card["inputs"] == firsts[0]["inputs"] and "learner_step" not in card
+    got = _eval(capsys, "--policy", str(out))  # driven like any policy file
+    assert got["steps"] == [c["learner_step"] for c in firsts] and 0.0 <= got["success_rate"] <= 1.0
+
+
+def test_an_ensemble_of_policies_that_are_not_one_configs_is_refused(members, exported, tmp_path, capsys):
+    other = tmp_path / "other.onnx"
+    other.write_bytes(members[1].read_bytes())
+    card = json.loads(members[1].with_name("second.onnx.json").read_text())
+    other.with_name("other.onnx.json").write_text(json.dumps({**card, "variant": "sac"}))
+    out = tmp_path / "e.onnx"
+    for files, fmt, says in (([members[0]], "onnx", "an ensemble of 1 policy file"),
+                             ([members[0], other], "onnx", "differ in variant"),
+                             ([members[0], exported["torchscript"]], "onnx", "an ensemble is made of ONNX ones"),
+                             (members, "torchscript", "--ensemble writes ONNX")):
+        assert main(["export-policy", "--ensemble", *map(str, files), "--format", fmt, "--out", str(out)]) == 1
+        assert says in capsys.readouterr().err
+        assert not out.exists()
