@@ -160,7 +160,7 @@ def export_ensemble(files: list[str | Path], out: str | Path) -> dict:
     import onnx
     from onnx import compose, helper, numpy_helper
 
-    files, out = [policy_file(f) for f in files], Path(out)
+    names, files, out = [str(f) for f in files], [policy_file(f) for f in files], Path(out)  # names: as given
     if len(files) < 2:
         raise PolicyExportError(f"an ensemble of {len(files)} policy file: give two or more")
     cards = [read_card(f) for f in files]
@@ -193,7 +193,7 @@ def export_ensemble(files: list[str | Path], out: str | Path) -> dict:
     onnx.checker.check_model(model, full_check=True)
     atomic_write_bytes(out, model.SerializeToString())
     card = {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": "onnx", "sha256": sha256_file(out),
-            "members": [{"file": str(f), **{k: c[k] for k in MEMBER_FACTS if k in c}} for f, c in zip(files, cards)],
+            "members": [{"file": n, **{k: c[k] for k in MEMBER_FACTS if k in c}} for n, c in zip(names, cards)],
             "combine": "mean of the members' actions; twist from that mean",
             **{k: cards[0][k] for k in ENSEMBLE_SHARED if k in cards[0]}}
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
