@@ -177,7 +177,7 @@ def _cmd_export_policy(args: argparse.Namespace, cfg: Config) -> int:
     if args.ensemble:
         if args.format != "onnx":
             raise PolicyExportError(f"--ensemble writes ONNX, not {args.format} (--format onnx)")
-        print(json.dumps(export_ensemble(args.ensemble, args.out)))
+        print(json.dumps(export_ensemble(args.ensemble, args.out, args.combine)))
         return 0
     print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out)))
     return 0
@@ -460,7 +460,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "(the card's `weights` says which)")
     which.add_argument("--ensemble", nargs="+", metavar="FILE", help="two or more ONNX policy files exported from "
                        "one config (e.g. its seeds; 'shipped' counts): one ONNX policy whose action is the mean of "
-                       "theirs (--format onnx)")
+                       "theirs, or one member's (--combine; --format onnx)")
+    p.add_argument("--combine", default="mean", help="an ensemble's action: mean: the "
+                   "mean of its members'; medoid: the action of the member nearest the others (3 or more members)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
     p.add_argument("--out", required=True, help="file to write (atomically); the card goes to OUT.json")
     _config_args(p)

@@ -152,17 +152,25 @@ ENSEMBLE_SHARED = ("file_format", "variant", "weights", "inputs", "outputs", "si
 MEMBER_FACTS = ("sha256", "checkpoint", "checkpoint_sha256", "learner_step", "weights")
 
 
-def export_ensemble(files: list[str | Path], out: str | Path) -> dict:
+# how an ensemble makes one action of its members': `sesa export-policy --combine`
+COMBINE = {"mean": "the mean of the members' actions",
+           "medoid": "the action of the member nearest the others (least summed L1 distance to their actions)"}
+
+
+def export_ensemble(files: list[str | Path], out: str | Path, combine: str = "mean") -> dict:
     """One ONNX policy from several exported ONNX policies (e.g. the same preset trained on other seeds):
-    every member reads the same (stack, pos), `action` is the mean of their actions and `twist` is
-    scaled from that mean as `DeployedPolicy` scales one. Written atomically, with a card listing the
-    members; a robot runs it as it runs any policy file."""
+    every member reads the same (stack, pos); `action` is the mean of their actions, or (`medoid`) the
+    action of the member nearest the others, which is one member's decision, never a blend of two; `twist`
+    is scaled from it as `DeployedPolicy` scales one. Written atomically, with a card listing the members;
+    a robot runs it as it runs any policy file."""
     import onnx
     from onnx import compose, helper, numpy_helper
 
     names, files, out = [str(f) for f in files], [policy_file(f) for f in files], Path(out)  # names: as given
-    if len(files) < 2:
-        raise PolicyExportError(f"an ensemble of {len(files)} policy file: give two or more")
+    if combine not in COMBINE:
+        raise PolicyExportError(f"--combine {combine!r}: one of {', '.join(COMBINE)}")
+    if len(files) < (need := 3 if combine == "medoid" else 2):  # of two, either is the medoid: no choice made
+        raise PolicyExportError(f"an ensemble of {len(files)} policy file: give {need} or more for {combine}")
     cards = [read_card(f) for f in files]
     for f, card in zip(files, cards):
         if "members" in card:
@@ -183,8 +191,9 @@ def export_ensemble(files: list[str | Path], out: str | Path) -> dict:
     scale = np.array([0.5 * MAX_LINEAR_MPS, MAX_ANGULAR_RPS], np.float32)  # DeployedPolicy's (a_v + 1) v/2, a_w w
     initializers += [numpy_helper.from_array(np.array([1.0, 0.0], np.float32), "twist_offset"),
                      numpy_helper.from_array(scale, "twist_scale")]
-    nodes += [helper.make_node("Mean", [f"m{i}/action" for i in range(len(models))], ["action"]),
-              helper.make_node("Add", ["action", "twist_offset"], ["twist_unscaled"]),
+    actions = [f"m{i}/action" for i in range(len(models))]
+    nodes += _medoid(actions, initializers) if combine == "medoid" else [helper.make_node("Mean", actions, ["action"])]
+    nodes += [helper.make_node("Add", ["action", "twist_offset"], ["twist_unscaled"]),
               helper.make_node("Mul", ["twist_unscaled", "twist_scale"], ["twist"])]
     graph = helper.make_graph(nodes, "sesa_policy_ensemble", list(models[0].graph.input),
                               list(models[0].graph.output), initializers)
@@ -194,11 +203,32 @@ def export_ensemble(files: list[str | Path], out: str | Path) -> dict:
     atomic_write_bytes(out, model.SerializeToString())
     card = {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": "onnx", "sha256": sha256_file(out),
             "members": [{"file": n, **{k: c[k] for k in MEMBER_FACTS if k in c}} for n, c in zip(names, cards)],
-            "combine": "mean of the members' actions; twist from that mean",
+            "combine": combine, "action": COMBINE[combine] + "; twist scaled from it",
             **{k: cards[0][k] for k in ENSEMBLE_SHARED if k in cards[0]}}
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
     return {"out": str(out), "card": str(card_path(out)), "bytes": out.stat().st_size, "members": len(files),
             "learner_steps": [c.get("learner_step") for c in cards]}
+
+
+def _medoid(actions: list[str], initializers: list) -> list:
+    """ONNX nodes: `action` (N, 2) = the row of the member whose action has the least summed L1 distance to
+    the others' actions (N, 2) each; ties go to the first such member."""
+    from onnx import helper, numpy_helper
+
+    const = {"ax1": [1], "ax2": [2], "ax23": [2, 3], "tile2": [1, 1, 2]}
+    initializers += [numpy_helper.from_array(np.array(v, np.int64), f"medoid_{k}") for k, v in const.items()]
+    n = [helper.make_node("Unsqueeze", [a, "medoid_ax1"], [f"{a}_1"]) for a in actions]  # (N, 1, 2) each
+    return n + [helper.make_node("Concat", [f"{a}_1" for a in actions], ["medoid_all"], axis=1),  # (N, M, 2)
+                helper.make_node("Unsqueeze", ["medoid_all", "medoid_ax2"], ["medoid_rows"]),    # (N, M, 1, 2)
+                helper.make_node("Unsqueeze", ["medoid_all", "medoid_ax1"], ["medoid_cols"]),    # (N, 1, M, 2)
+                helper.make_node("Sub", ["medoid_rows", "medoid_cols"], ["medoid_diff"]),        # (N, M, M, 2)
+                helper.make_node("Abs", ["medoid_diff"], ["medoid_abs"]),
+                helper.make_node("ReduceSum", ["medoid_abs", "medoid_ax23"], ["medoid_cost"], keepdims=0),  # (N, M)
+                helper.make_node("ArgMin", ["medoid_cost"], ["medoid_pick"], axis=1, keepdims=1),  # (N, 1)
+                helper.make_node("Unsqueeze", ["medoid_pick", "medoid_ax2"], ["medoid_pick3"]),   # (N, 1, 1)
+                helper.make_node("Tile", ["medoid_pick3", "medoid_tile2"], ["medoid_index"]),     # (N, 1, 2)
+                helper.make_node("GatherElements", ["medoid_all", "medoid_index"], ["medoid_action"], axis=1),
+                helper.make_node("Squeeze", ["medoid_action", "medoid_ax1"], ["action"])]        # (N, 2)
 
 
 def card_steps(card: dict) -> dict:

@@ -206,6 +206,26 @@ def test_an_ensemble_drives_the_mean_of_its_members_actions(members, tmp_path, c
     assert got["steps"] == [c["learner_step"] for c in firsts] and 0.0 <= got["success_rate"] <= 1.0
 
 
+def test_a_medoid_ensemble_drives_one_members_action_the_one_nearest_the_others(members, tmp_path):
+    ckpt = save_checkpoint(tmp_path, make_learner_state(SPEC, dataclasses.replace(CFG.learner, variant="sesa"), seed=5))
+    third, out = tmp_path / "third.onnx", tmp_path / "medoid.onnx"
+    assert main(["export-policy", "--checkpoint", str(ckpt), "--format", "onnx", "--out", str(third),
+                 "--preset", "tiny"]) == 0
+    files = [*members, third]
+    assert main(["export-policy", "--ensemble", *map(str, files), "--combine", "medoid", "--format", "onnx",
+                 "--out", str(out)]) == 0
+    sessions = [ort.InferenceSession(str(f), providers=["CPUExecutionProvider"]) for f in (*files, out)]
+    stack, pos = _inputs(64)
+    *each, (action, twist) = (s.run(["action", "twist"], {STACK: stack, POS: pos}) for s in sessions)
+    acts = np.stack([a for a, _ in each], 1)                                   # (N, members, 2)
+    cost = np.abs(acts[:, :, None] - acts[:, None]).sum((2, 3))                # summed L1 to the others
+    want = acts[np.arange(len(acts)), cost.argmin(1)]
+    np.testing.assert_array_equal(action, want)  # one member's action, bit for bit, not a blend
+    assert len(set(cost.argmin(1))) > 1          # the choice moves between members across these inputs
+    np.testing.assert_allclose(twist, np.array([scale_action(a) for a in want], np.float32), atol=1e-6)
+    assert json.loads(out.with_name("medoid.onnx.json").read_text())["combine"] == "medoid"
+
+
 def test_an_ensemble_of_policies_that_are_not_one_configs_is_refused(members, exported, tmp_path, capsys):
     other = tmp_path / "other.onnx"
     other.write_bytes(members[1].read_bytes())
@@ -215,7 +235,9 @@ def test_an_ensemble_of_policies_that_are_not_one_configs_is_refused(members, ex
     for files, fmt, says in (([members[0]], "onnx", "an ensemble of 1 policy file"),
                              ([members[0], other], "onnx", "differ in variant"),
                              ([members[0], exported["torchscript"]], "onnx", "an ensemble is made of ONNX ones"),
-                             (members, "torchscript", "--ensemble writes ONNX")):
-        assert main(["export-policy", "--ensemble", *map(str, files), "--format", fmt, "--out", str(out)]) == 1
+                             (members, "torchscript", "--ensemble writes ONNX"),
+                             (members, "onnx --combine medoid", "give 3 or more for medoid"),
+                             (members, "onnx --combine vote", "--combine 'vote': one of mean, medoid")):
+        assert main(["export-policy", "--ensemble", *map(str, files), "--format", *fmt.split(), "--out", str(out)]) == 1
         assert says in capsys.readouterr().err
         assert not out.exists()
