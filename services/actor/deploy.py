@@ -149,12 +149,10 @@ def read_card(path: Path) -> dict:
 
 # what an ensemble's members must share: one camera, one P_t, one action space
 ENSEMBLE_SHARED = ("file_format", "variant", "weights", "inputs", "outputs", "sim", "twist_limits")
-MEMBER_FACTS = ("sha256", "checkpoint", "checkpoint_sha256", "learner_step", "weights")
-
-
-# how an ensemble makes one action of its members': `sesa export-policy --combine`
-COMBINE = {"mean": "the mean of the members' actions",
-           "medoid": "the action of the member nearest the others (least summed L1 distance to their actions)"}
+MEMBER_FACTS = ("sha256", "checkpoint", "checkpoint_sha256", "learner_step")
+# how an ensemble makes one action of its members' (`sesa export-policy --combine`): their mean, or the action of
+# the member nearest the others (least summed L1 distance to their actions)
+COMBINE = ("mean", "medoid")
 
 
 def export_ensemble(files: list[str | Path], out: str | Path, combine: str = "mean") -> dict:
@@ -203,7 +201,7 @@ def export_ensemble(files: list[str | Path], out: str | Path, combine: str = "me
     atomic_write_bytes(out, model.SerializeToString())
     card = {"format": CARD_FORMAT, "version": CARD_VERSION, "file_format": "onnx", "sha256": sha256_file(out),
             "members": [{"file": n, **{k: c[k] for k in MEMBER_FACTS if k in c}} for n, c in zip(names, cards)],
-            "combine": combine, "action": COMBINE[combine] + "; twist scaled from it",
+            "combine": combine,
             **{k: cards[0][k] for k in ENSEMBLE_SHARED if k in cards[0]}}
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
     return {"out": str(out), "card": str(card_path(out)), "bytes": out.stat().st_size, "members": len(files),
