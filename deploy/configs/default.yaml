@@ -3,7 +3,8 @@
 # controller"): the paper's state plus the scan memory, kept by distance as well as by maps, dense reward shaping
 # and behaviour cloning of the expert items; the average of the policy's weights drives and is exported. The
 # winning study's mem24k05_avg_prox03_bc4: 98% on the standard suite at 100k env steps with 2% collisions in each
-# of four seeds, 89-94% on hard (deploy/studies/default.yaml, this preset's own study).
+# of its first four seeds (97% and 96% with 3% in two more), 89-94% on hard (deploy/studies/default.yaml, this
+# preset's own study).
 # The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
