@@ -177,8 +177,10 @@ def _cmd_export_policy(args: argparse.Namespace, cfg: Config) -> int:
     if args.ensemble:
         if args.format != "onnx":
             raise PolicyExportError(f"--ensemble writes ONNX, not {args.format} (--format onnx)")
-        print(json.dumps(export_ensemble(args.ensemble, args.out, args.combine)))
+        print(json.dumps(export_ensemble(args.ensemble, args.out, args.combine or "mean")))
         return 0
+    if args.combine is not None:
+        raise PolicyExportError("--combine is an ensemble's (--ensemble FILE FILE ...), not a checkpoint's")
     print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out)))
     return 0
 
@@ -461,7 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     which.add_argument("--ensemble", nargs="+", metavar="FILE", help="two or more ONNX policy files exported from "
                        "one config (e.g. its seeds; 'shipped' counts): one ONNX policy whose action is the mean of "
                        "theirs, or one member's (--combine; --format onnx)")
-    p.add_argument("--combine", default="mean", help="an ensemble's action: mean: the "
+    p.add_argument("--combine", help="an ensemble's action (with --ensemble only): mean (default): the "
                    "mean of its members'; medoid: the action of the member nearest the others (3 or more members)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
     p.add_argument("--out", required=True, help="file to write (atomically); the card goes to OUT.json")

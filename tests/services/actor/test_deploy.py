@@ -226,7 +226,7 @@ def test_a_medoid_ensemble_drives_one_members_action_the_one_nearest_the_others(
     assert json.loads(out.with_name("medoid.onnx.json").read_text())["combine"] == "medoid"
 
 
-def test_an_ensemble_of_policies_that_are_not_one_configs_is_refused(members, exported, tmp_path, capsys):
+def test_an_ensemble_of_policies_that_are_not_one_configs_is_refused(members, exported, checkpoint, tmp_path, capsys):
     other = tmp_path / "other.onnx"
     other.write_bytes(members[1].read_bytes())
     card = json.loads(members[1].with_name("second.onnx.json").read_text())
@@ -241,3 +241,6 @@ def test_an_ensemble_of_policies_that_are_not_one_configs_is_refused(members, ex
         assert main(["export-policy", "--ensemble", *map(str, files), "--format", *fmt.split(), "--out", str(out)]) == 1
         assert says in capsys.readouterr().err
         assert not out.exists()
+    assert main(["export-policy", "--checkpoint", str(checkpoint), "--combine", "medoid", "--format",
+                 "onnx", "--out", str(out), "--preset", "tiny"]) == 1
+    assert "--combine is an ensemble's" in capsys.readouterr().err and not out.exists()
