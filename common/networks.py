@@ -227,8 +227,9 @@ class Critic(nn.Module):
         return self.heads(self.encoder(stack), pos, action)
 
 
-# the shares of `Networks.state_dict()` (a learner checkpoint's `nets`) that drive: the last policy, its average
-POLICY_PREFIX, AVERAGE_PREFIX = "policy.", "policy_average."
+# the shares of `Networks.state_dict()` (a learner checkpoint's `nets`) that drive: the last policy, its average;
+# and the critic (with its encoder, the policy's own in `sesa`), which can choose among the policy's actions
+POLICY_PREFIX, AVERAGE_PREFIX, CRITIC_PREFIX = "policy.", "policy_average.", "critic."
 
 
 class Networks(nn.Module):

@@ -1,10 +1,12 @@
 """`sesa`: the one command-line entry point.
 
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
-    sesa eval           --checkpoint PATH | --policy FILE|shipped | --driver reactive [--against CKPT|FILE|reactive]
+    sesa eval           --checkpoint PATH [--critic-choice K] | --policy FILE|shipped | --driver reactive
+                        [--against CKPT|FILE|reactive]
                         [--suite standard|hard] [--episodes N] [--shield] [--out CSV] [--video DIR] [--preset NAME] [k=v ...]
     sesa eval           --paired FIRST.csv SECOND.csv   (two episodes files: `--out`, a run's final_episodes.csv)
-    sesa export-policy  --checkpoint PATH | --ensemble FILE FILE ... --format onnx|torchscript --out FILE [k=v ...]
+    sesa export-policy  --checkpoint PATH [--critic-choice K] | --ensemble FILE FILE ... [--combine mean|medoid]
+                        --format onnx|torchscript --out FILE
     sesa sensors        [--episodes N] [--checkpoint CKPT ...] [--shield] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa collect-expert [--episodes N] [--out DIR] [--preset NAME] [section.key=value ...]
     sesa bench env      [--steps N] [--repeats R] [--preset NAME] [section.key=value ...]
@@ -158,7 +160,7 @@ def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
         return 0
     kind, spec = next((k, v) for k, v in (("checkpoint", args.checkpoint), ("policy", args.policy),
                                           ("reactive", args.driver)) if v)
-    drivers = [make_driver(cfg, spec, kind, args.shield, args.untrained_memory)] + \
+    drivers = [make_driver(cfg, spec, kind, args.shield, args.untrained_memory, args.critic_choice)] + \
         ([make_driver(cfg, args.against, untrained_memory=args.untrained_memory)] if args.against else [])
     print(json.dumps(evaluate_suite(cfg, drivers, args.suite, args.episodes, args.out, args.video)))
     return 0
@@ -177,11 +179,13 @@ def _cmd_export_policy(args: argparse.Namespace, cfg: Config) -> int:
     if args.ensemble:
         if args.format != "onnx":
             raise PolicyExportError(f"--ensemble writes ONNX, not {args.format} (--format onnx)")
+        if args.critic_choice:
+            raise PolicyExportError("--critic-choice needs a checkpoint's critic (--checkpoint), not an ensemble's")
         print(json.dumps(export_ensemble(args.ensemble, args.out, args.combine or "mean")))
         return 0
     if args.combine is not None:
         raise PolicyExportError("--combine is an ensemble's (--ensemble FILE FILE ...), not a checkpoint's")
-    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out)))
+    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out, args.critic_choice)))
     return 0
 
 
@@ -444,6 +448,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="the suite's first N reported episodes")
     p.add_argument("--shield", action="store_true", help="every action of the first driver passes the reactive "
                    "controller's safety layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
+    p.add_argument("--critic-choice", type=int, default=0, metavar="K", help="--checkpoint's driver drives the "
+                   "action its critic rates highest among the policy's mean and K samples around it (fixed noise: "
+                   "deterministic; 0 = the mean alone)")
     p.add_argument("--untrained-memory", action="store_true", help="drive a policy file with this config's scan "
                    "memory (sim.memory_keep_m, ...) where its card says it was trained with another: an experiment; "
                    "the JSON's memory_trained says what it was trained with")
@@ -465,6 +472,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "theirs, or one member's (--combine; --format onnx)")
     p.add_argument("--combine", help="an ensemble's action (with --ensemble only): mean (default): the "
                    "mean of its members'; medoid: the action of the member nearest the others (3 or more members)")
+    p.add_argument("--critic-choice", type=int, default=0, metavar="K", help="the checkpoint's critic goes into "
+                   "the file and chooses the action it rates highest among the policy's mean and K samples around "
+                   "it (as `sesa eval --critic-choice K`; 0 = the mean alone)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
     p.add_argument("--out", required=True, help="file to write (atomically); the card goes to OUT.json")
     _config_args(p)

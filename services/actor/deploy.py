@@ -33,11 +33,11 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from common.config import SIM_ADDED_LATER, Config, ConfigError
+from common.config import SIM_ADDED_LATER, Config, ConfigError, LearnerConfig
 from common.durable import atomic_write_bytes, sha256_file
 from common.export import export_network, onnx_session
-from common.networks import AVERAGE_PREFIX, POLICY_PREFIX, Policy, make_policy
-from common.spec import ACTION, EXPORT_FORMATS, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, STACK, Spec, make_spec
+from common.networks import AVERAGE_PREFIX, CRITIC_PREFIX, POLICY_PREFIX, Critic, Policy, make_networks, make_policy
+from common.spec import ACTION, ACTION_DIM, EXPORT_FORMATS, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, POS, STACK, Spec, make_spec
 
 CARD_FORMAT, CARD_VERSION = "sesa-policy", 1
 
@@ -46,19 +46,55 @@ class PolicyExportError(ValueError):
     """An exported policy file or its card is missing, corrupt, or does not fit the configured sim."""
 
 
-class DeployedPolicy(nn.Module):
-    """The deterministic policy with the env's action scaling: (stack, pos) -> (action, twist)."""
+CRITIC_NOISE_SEED = 0  # the fixed noise of `CriticChoice`'s samples: on the card, so a file's choice can be remade
 
-    def __init__(self, policy: Policy):
+
+class CriticChoice(nn.Module):
+    """The action the checkpoint's critic rates highest (the lesser of its twin Qs) among the policy's
+    mean action and `samples` more around it, tanh(mean + std * noise) for a fixed noise drawn once from
+    `seed`: no random state, so a decision is a function of (stack, pos) and the file's constants."""
+
+    def __init__(self, critic: Critic, samples: int, seed: int = CRITIC_NOISE_SEED):
         super().__init__()
-        self.policy = policy
+        if samples < 1:
+            raise PolicyExportError(f"--critic-choice {samples}: the critic chooses among 1 or more samples")
+        self.critic = critic
+        noise = torch.randn(samples, ACTION_DIM, generator=torch.Generator().manual_seed(seed))
+        self.register_buffer("noise", torch.cat([torch.zeros(1, ACTION_DIM), noise]))  # row 0: the mean itself
+
+    def forward(self, stack: torch.Tensor, pos: torch.Tensor, mean: torch.Tensor,
+                log_std: torch.Tensor) -> torch.Tensor:
+        n, k = mean.shape[0], self.noise.shape[0]
+        actions = torch.tanh(mean[:, None] + log_std.exp()[:, None] * self.noise)  # (N, 1 + samples, 2)
+        feat = self.critic.encoder(stack)
+        q1, q2 = self.critic.heads(feat[:, None].expand(n, k, feat.shape[-1]), pos[:, None].expand(n, k, pos.shape[-1]),
+                                   actions)
+        best = torch.min(q1, q2).argmax(dim=1)  # the clipped double-Q the actor loss maximises
+        return actions[torch.arange(n), best]
+
+
+class DeployedPolicy(nn.Module):
+    """The deterministic policy with the env's action scaling: (stack, pos) -> (action, twist); with `choice`,
+    the action is its critic's choice among the policy's mean and samples around it (`CriticChoice`)."""
+
+    def __init__(self, policy: Policy, choice: CriticChoice | None = None):
+        super().__init__()
+        self.policy, self.choice = policy, choice
         self.register_buffer("half_v", torch.tensor(0.5 * MAX_LINEAR_MPS))
         self.register_buffer("max_w", torch.tensor(MAX_ANGULAR_RPS))
 
     def forward(self, stack: torch.Tensor, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        action = torch.tanh(self.policy(stack, pos)[0])
+        mean, log_std = self.policy(stack, pos)
+        action = torch.tanh(mean) if self.choice is None else self.choice(stack, pos, mean, log_std)
         twist = torch.stack([(action[:, 0] + 1.0) * self.half_v, action[:, 1] * self.max_w], dim=1)
         return action, twist
+
+    @torch.no_grad()
+    def act(self, stack: torch.Tensor, pos: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
+        """The evaluator's driver interface (`Policy.act`): this module's action, always the deterministic one."""
+        if not deterministic:
+            raise ValueError("a deployed policy is deterministic")
+        return self(stack, pos)[0].float()
 
 
 # on the card with sim.memory_bins > 0
@@ -77,7 +113,7 @@ def load_policy(cfg: Config, path: str | Path, last: bool = False) -> tuple[Poli
     """The deterministic policy of a learner checkpoint, on CPU, with the checkpoint's network shape: its
     policy's weights alone (the moving average's where it keeps one, unless `last`; `policy_weights` says
     which), no learner state (critics, targets, optimizers) built to get at them."""
-    from services.learner.checkpoint import SHAPE_FIELDS, read_checkpoint, saved_field
+    from services.learner.checkpoint import read_checkpoint
 
     body = read_checkpoint(path)
     prefix = AVERAGE_PREFIX if policy_weights(body, last) == AVERAGE else POLICY_PREFIX
@@ -86,10 +122,8 @@ def load_policy(cfg: Config, path: str | Path, last: bool = False) -> tuple[Poli
         raise ConfigError(f"{path} reads {first.shape[1]} stacked depth maps, sim.frame_stack={cfg.sim.frame_stack}: "
                           f"evaluate it with its run's config (--preset <run dir>/config.yaml) or "
                           f"sim.frame_stack={first.shape[1]}")
-    learner_cfg = dataclasses.replace(cfg.learner, **{k: saved_field(body["config"], k) for k in SHAPE_FIELDS},
-                                      device="cpu")
     spec = make_spec(cfg.sim)
-    policy = make_policy(spec, learner_cfg)
+    policy = make_policy(spec, _saved_learner(cfg, body))
     try:
         policy.load_state_dict({k[len(prefix):]: v for k, v in body["nets"].items() if k.startswith(prefix)})
     except RuntimeError:  # a size mismatch: P_t's width is the sim's (sim.memory_bins), not the learner's
@@ -97,6 +131,26 @@ def load_policy(cfg: Config, path: str | Path, last: bool = False) -> tuple[Poli
                           f"(sim.memory_bins={cfg.sim.memory_bins}): evaluate it with its run's config "
                           "(--preset <run dir>/config.yaml)") from None
     return policy.eval(), body
+
+
+def _saved_learner(cfg: Config, body: dict) -> LearnerConfig:
+    from services.learner.checkpoint import SHAPE_FIELDS, saved_field
+
+    return dataclasses.replace(cfg.learner, **{k: saved_field(body["config"], k) for k in SHAPE_FIELDS}, device="cpu")
+
+
+def load_deployed(cfg: Config, path: str | Path, last: bool = False,
+                  critic_samples: int = 0) -> tuple[DeployedPolicy, dict]:
+    """`load_policy`'s policy as `DeployedPolicy`; with `critic_samples`, the checkpoint's critic chooses its
+    action among the mean and that many samples (`CriticChoice`)."""
+    policy, body = load_policy(cfg, path, last)
+    choice = None
+    if critic_samples:
+        critic = make_networks(make_spec(cfg.sim), _saved_learner(cfg, body)).critic
+        critic.load_state_dict({k[len(CRITIC_PREFIX):]: v for k, v in body["nets"].items()
+                                if k.startswith(CRITIC_PREFIX)})
+        choice = CriticChoice(critic, critic_samples)
+    return DeployedPolicy(policy, choice).eval(), body
 
 
 def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: Path) -> dict:
@@ -114,17 +168,20 @@ def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: 
             "twist_limits": {"v_mps": [0.0, MAX_LINEAR_MPS], "w_rps": [-MAX_ANGULAR_RPS, MAX_ANGULAR_RPS]}}
 
 
-def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path) -> dict:
-    """Write the checkpoint's deterministic policy to `out` (atomically) and its card to `out`.json."""
+def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path, critic_samples: int = 0) -> dict:
+    """Write the checkpoint's deterministic policy to `out` (atomically) and its card to `out`.json; with
+    `critic_samples`, its critic inside, choosing the action (`CriticChoice`; the card's `critic_choice`)."""
     if fmt not in EXPORT_FORMATS:
         raise PolicyExportError(f"policy format {fmt!r}: one of {EXPORT_FORMATS}")
     checkpoint, out = Path(checkpoint), Path(out)
-    policy, body = load_policy(cfg, checkpoint)
-    spec, net = make_spec(cfg.sim), DeployedPolicy(policy).eval()
+    net, body = load_deployed(cfg, checkpoint, critic_samples=critic_samples)
+    spec = make_spec(cfg.sim)
     example = (torch.rand(2, spec.frame_stack, spec.image_size, spec.image_size) * cfg.sim.depth_max_m,
                torch.rand(2, *spec[POS].shape))
     export_network(net, example, fmt, out, [STACK, POS], ["action", "twist"])
     card = _card(cfg, spec, fmt, checkpoint, body, out)
+    if critic_samples:  # the critic's weights are the checkpoint's last: it keeps no average of them
+        card["critic_choice"] = {"samples": critic_samples, "noise_seed": CRITIC_NOISE_SEED}
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
     return {"out": str(out), "card": str(card_path(out)), "bytes": out.stat().st_size, **{
         k: card[k] for k in ("file_format", "variant", "learner_step")}}

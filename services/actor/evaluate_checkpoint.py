@@ -24,7 +24,8 @@ from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import ORACLE_DEPTH, make_spec
 from common.stats import paired_difference
 from common.suites import episode_seed, get_suite, report_episodes, suite_sim
-from services.actor.deploy import LAST, ExportedPolicy, card_path, card_steps, load_policy, policy_file, policy_weights
+from services.actor.deploy import (LAST, ExportedPolicy, card_path, card_steps, load_deployed, policy_file,
+                                   policy_weights)
 from services.actor.video import video_path
 from services.actor.evaluator import read_episodes, run_episode, summarise, write_episodes
 from services.actor.reactive import ReactiveController, Shield, depth_points
@@ -69,11 +70,15 @@ class Driver:
 
 
 def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = False,
-                untrained_memory: bool = False) -> Driver:
+                untrained_memory: bool = False, critic_samples: int = 0) -> Driver:
     """kind 'checkpoint' (a ckpt-*.sesa: its deployed policy, `deploy.policy_weights`; CKPT@last: its last
     weights where it keeps an average), 'policy' (an exported file with its card), 'reactive';
     None: 'reactive' by that name, a policy file when its card lies beside it, else a checkpoint.
-    `untrained_memory`: a policy file driven with the config's scan memory where its card's differs."""
+    `untrained_memory`: a policy file driven with the config's scan memory where its card's differs.
+    `critic_samples`: a checkpoint's critic chooses its action among the mean and that many samples."""
+    if critic_samples and kind != "checkpoint":
+        raise ConfigError("--critic-choice needs a checkpoint's critic (--checkpoint); an exported file has it "
+                          "built in where it was exported with --critic-choice")
     if kind is None:
         kind = REACTIVE if spec == REACTIVE else "policy" if card_path(policy_file(spec)).exists() else "checkpoint"
     if kind == REACTIVE:
@@ -85,9 +90,11 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
             facts["memory_trained"] = policy.memory_trained
     else:
         path, last = (spec[:-len(LAST_SUFFIX)], True) if spec.endswith(LAST_SUFFIX) else (spec, False)
-        policy, body = load_policy(cfg, path, last)  # the network is the checkpoint's, whatever the preset says
+        policy, body = load_deployed(cfg, path, last, critic_samples)  # the checkpoint's network, whatever the preset
         name, facts = f"checkpoint:{spec}", {"checkpoint": path, "step": int(body["step"]),
                                              "weights": policy_weights(body, last)}
+        if critic_samples:
+            name, facts["critic_choice"] = f"{name}+critic{critic_samples}", critic_samples
     return Driver(name + ("+shield" if shield else ""), policy, facts,
                   Shield(cfg.reactive, cfg.sim) if shield else None)
 

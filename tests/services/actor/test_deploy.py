@@ -11,7 +11,8 @@ import torch
 
 from common.config import ConfigError, load_config
 from common.spec import POS, STACK, make_spec, scale_action
-from services.actor.deploy import load_policy
+from common.networks import make_networks
+from services.actor.deploy import card_path, load_deployed, load_policy
 from services.cli import main
 from services.learner.checkpoint import save_checkpoint
 from services.learner.sac import make_learner_state
@@ -244,3 +245,62 @@ def test_an_ensemble_of_policies_that_are_not_one_configs_is_refused(members, ex
     assert main(["export-policy", "--checkpoint", str(checkpoint), "--combine", "medoid", "--format",
                  "onnx", "--out", str(out), "--preset", "tiny"]) == 1
     assert "--combine is an ensemble's" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.fixture(scope="module")
+def critic_checkpoint(tmp_path_factory):
+    """A checkpoint whose critic's Q bends with the action (its heads' weights x10; at init it is near linear
+    in it, and the same extreme sample wins everywhere), so the choice moves between the mean and samples."""
+    state = make_learner_state(SPEC, dataclasses.replace(CFG.learner, variant="sesa"), seed=3)
+    with torch.no_grad():
+        for head in (state.nets.critic.q1, state.nets.critic.q2):
+            for layer in head.net:
+                if isinstance(layer, torch.nn.Linear):
+                    layer.weight.mul_(10.0)
+    return save_checkpoint(tmp_path_factory.mktemp("critic"), state)
+
+
+def test_the_critic_chooses_the_action_it_rates_highest_among_the_mean_and_samples(critic_checkpoint, exported,
+                                                                                   tmp_path, capsys):
+    checkpoint = critic_checkpoint
+    net, body = load_deployed(CFG, checkpoint, critic_samples=6)
+    policy, _ = load_policy(CFG, checkpoint)
+    nets = make_networks(SPEC, dataclasses.replace(CFG.learner, variant="sesa"))
+    nets.load_state_dict(body["nets"])
+    noise = torch.randn(6, 2, generator=torch.Generator().manual_seed(0))
+    stack, pos = map(torch.from_numpy, _inputs(64))
+    want, chosen = [], []
+    with torch.no_grad():
+        for s, p in zip(stack[:, None], pos[:, None]):  # one input and one candidate at a time: no batching shared
+            mean, log_std = policy(s, p)
+            cands = [torch.tanh(mean)] + [torch.tanh(mean + log_std.exp() * e) for e in noise]
+            q = [float(torch.min(*nets.critic(s, p, a))) for a in cands]
+            chosen.append(int(np.argmax(q)))
+            want.append(cands[chosen[-1]][0].numpy())
+        action, twist = net(stack, pos)
+    assert len(set(chosen)) > 2 and 0 < chosen.count(0) < 64  # the mean wins on some inputs, samples on others
+    np.testing.assert_allclose(action.numpy(), np.array(want), atol=1e-6)
+    np.testing.assert_allclose(twist.numpy(), np.array([scale_action(a) for a in want], np.float32), atol=1e-6)
+    # exported, the critic rides in the file: the same choices, and `sesa eval` drives the file and the checkpoint
+    out = tmp_path / "critic.onnx"
+    assert main(["export-policy", "--checkpoint", str(checkpoint), "--critic-choice", "6", "--format", "onnx",
+                 "--out", str(out), "--preset", "tiny"]) == 0
+    assert json.loads(capsys.readouterr().out)["bytes"] > exported["onnx"].stat().st_size  # the policy alone
+    assert json.loads(card_path(out).read_text())["critic_choice"] == {"samples": 6, "noise_seed": 0}
+    onnx = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    np.testing.assert_allclose(onnx.run(["action"], {STACK: stack.numpy(), POS: pos.numpy()})[0], want, atol=1e-5)
+    ref = _eval(capsys, "--checkpoint", str(checkpoint), "--critic-choice", "6")
+    assert ref["critic_choice"] == 6 and ref["driver"].endswith("+critic6")
+    assert _eval(capsys, "--policy", str(out))["step"] == ref["step"]
+
+
+def test_a_critic_choice_without_a_checkpoints_critic_is_refused(checkpoint, members, exported, tmp_path, capsys):
+    out = tmp_path / "x.onnx"
+    for args, says in ((["eval", "--policy", str(exported["onnx"]), "--critic-choice", "4"], "needs a checkpoint's"),
+                       (["export-policy", "--ensemble", *map(str, members), "--critic-choice", "4", "--format",
+                         "onnx", "--out", str(out)], "not an ensemble's"),
+                       (["export-policy", "--checkpoint", str(checkpoint), "--critic-choice", "-1", "--format",
+                         "onnx", "--out", str(out)], "1 or more samples")):
+        assert main([*args, "--preset", "tiny"]) == 1
+        assert says in capsys.readouterr().err
+        assert not out.exists()
