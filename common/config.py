@@ -311,6 +311,11 @@ class ActorConfig:
     final_eval_episodes: int = opt(100, "episodes of the final evaluation at the end of every run, on the "
                                    "`standard` suite (final_eval.json in the run directory)",
                                    lo=1, hi=50_000)  # hi: a half of a suite (suites.ROTATION_START)
+    critic_choice: int = opt(0, "the deployed policy's action: with K > 0, the checkpoint's critic chooses the one "
+                             "it rates highest among the policy's mean and K samples around it (fixed noise; "
+                             "services/actor/deploy.py CriticChoice): the final evaluation, `sesa eval --checkpoint` "
+                             "and `sesa export-policy` drive it, the periodic evaluations the mean (the actors hold "
+                             "no critic); 0 = the mean", lo=0, hi=1024)
     collision_margin_m: float = opt(0.0, "training rollouts end an episode as a collision once the footprint is "
                                     "nearer than this to a surface (m): an inflated footprint, as a costmap "
                                     "inflates obstacles, so the policy keeps a margin for the depth model's errors; "

@@ -179,13 +179,14 @@ def _cmd_export_policy(args: argparse.Namespace, cfg: Config) -> int:
     if args.ensemble:
         if args.format != "onnx":
             raise PolicyExportError(f"--ensemble writes ONNX, not {args.format} (--format onnx)")
-        if args.critic_choice:
+        if args.critic_choice:  # the config's is a checkpoint's default: an ensemble of files has no critic
             raise PolicyExportError("--critic-choice needs a checkpoint's critic (--checkpoint), not an ensemble's")
         print(json.dumps(export_ensemble(args.ensemble, args.out, args.combine or "mean")))
         return 0
     if args.combine is not None:
         raise PolicyExportError("--combine is an ensemble's (--ensemble FILE FILE ...), not a checkpoint's")
-    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out, args.critic_choice)))
+    samples = cfg.actor.critic_choice if args.critic_choice is None else args.critic_choice
+    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out, samples)))
     return 0
 
 
@@ -448,9 +449,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=100, help="the suite's first N reported episodes")
     p.add_argument("--shield", action="store_true", help="every action of the first driver passes the reactive "
                    "controller's safety layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
-    p.add_argument("--critic-choice", type=int, default=0, metavar="K", help="--checkpoint's driver drives the "
-                   "action its critic rates highest among the policy's mean and K samples around it (fixed noise: "
-                   "deterministic; 0 = the mean alone)")
+    p.add_argument("--critic-choice", type=int, metavar="K", help="--checkpoint's driver drives the action its "
+                   "critic rates highest among the policy's mean and K samples around it (fixed noise: "
+                   "deterministic; 0 = the mean alone; default: actor.critic_choice, for --against's too)")
     p.add_argument("--untrained-memory", action="store_true", help="drive a policy file with this config's scan "
                    "memory (sim.memory_keep_m, ...) where its card says it was trained with another: an experiment; "
                    "the JSON's memory_trained says what it was trained with")
@@ -472,9 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "theirs, or one member's (--combine; --format onnx)")
     p.add_argument("--combine", help="an ensemble's action (with --ensemble only): mean (default): the "
                    "mean of its members'; medoid: the action of the member nearest the others (3 or more members)")
-    p.add_argument("--critic-choice", type=int, default=0, metavar="K", help="the checkpoint's critic goes into "
-                   "the file and chooses the action it rates highest among the policy's mean and K samples around "
-                   "it (as `sesa eval --critic-choice K`; 0 = the mean alone)")
+    p.add_argument("--critic-choice", type=int, metavar="K", help="the checkpoint's critic goes into the file "
+                   "and chooses the action it rates highest among the policy's mean and K samples around it (as "
+                   "`sesa eval --critic-choice K`; 0 = the mean alone; default: actor.critic_choice)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
     p.add_argument("--out", required=True, help="file to write (atomically); the card goes to OUT.json")
     _config_args(p)

@@ -1,14 +1,15 @@
 """The trained policy as a file a robot runs: `sesa export-policy`, and `sesa eval --policy` of it.
 
 A checkpoint holds the learner's whole state (critics, targets, optimizers) and needs this code
-base to read. The exported policy is the deterministic actor alone, in ONNX (for ONNX Runtime,
-TensorRT, ...) or TorchScript, with a JSON card beside it (`<file>.json`) that says what goes
-in and what comes out:
+base to read. The exported policy is the deterministic actor alone (with `--critic-choice K`, the
+actor and the critic that picks among its mean and K samples, `CriticChoice`), in ONNX (for ONNX
+Runtime, TensorRT, ...) or TorchScript, with a JSON card beside it (`<file>.json`) that says what
+goes in and what comes out:
 
     inputs   stack (N, K, H, W) float32  the K most recent depth maps in metres, oldest first
              pos   (N, 4 + B) float32    P_t = (goal distance m, goal angle rad, last v m/s, last w rad/s),
                                          then B = sim.memory_bins gaps of the scan memory (the card's sim)
-    outputs  action (N, 2) float32       tanh(mean) in [-1, 1]^2, the evaluation action
+    outputs  action (N, 2) float32       tanh(mean) in [-1, 1]^2, the evaluation action (or the critic's choice)
              twist  (N, 2) float32       (v m/s in [0, 0.22], w rad/s in [-2.84, 2.84]): `spec.scale_action`
 
 A robot keeps the stack as training did, in `common.framestack.FrameStack(1, K, (H, W))`

@@ -70,17 +70,20 @@ class Driver:
 
 
 def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = False,
-                untrained_memory: bool = False, critic_samples: int = 0) -> Driver:
+                untrained_memory: bool = False, critic_samples: int | None = None) -> Driver:
     """kind 'checkpoint' (a ckpt-*.sesa: its deployed policy, `deploy.policy_weights`; CKPT@last: its last
     weights where it keeps an average), 'policy' (an exported file with its card), 'reactive';
     None: 'reactive' by that name, a policy file when its card lies beside it, else a checkpoint.
     `untrained_memory`: a policy file driven with the config's scan memory where its card's differs.
-    `critic_samples`: a checkpoint's critic chooses its action among the mean and that many samples."""
-    if critic_samples and kind != "checkpoint":
-        raise ConfigError("--critic-choice needs a checkpoint's critic (--checkpoint); an exported file has it "
-                          "built in where it was exported with --critic-choice")
+    `critic_samples`: a checkpoint's critic chooses its action among the mean and that many samples (None:
+    actor.critic_choice's; only a checkpoint has a critic, an exported file has its choice built in or not)."""
     if kind is None:
         kind = REACTIVE if spec == REACTIVE else "policy" if card_path(policy_file(spec)).exists() else "checkpoint"
+    if kind != "checkpoint" and critic_samples:
+        raise ConfigError("--critic-choice needs a checkpoint's critic (--checkpoint); an exported file has it "
+                          "built in where it was exported with --critic-choice")
+    if critic_samples is None:
+        critic_samples = cfg.actor.critic_choice if kind == "checkpoint" else 0
     if kind == REACTIVE:
         name, policy, facts = f"reactive:camera-{cfg.sim.depth_source}", ReactivePolicy(cfg.reactive, cfg.sim), {}
     elif kind == "policy":

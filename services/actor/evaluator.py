@@ -224,21 +224,27 @@ class Evaluator:
         return list(report_episodes(n))
 
     def evaluate(self, env_steps: int, updates: int = -1, suite: str | None = None,
-                 episodes: int | None = None, episodes_csv: str | Path | None = None) -> dict:
+                 episodes: int | None = None, episodes_csv: str | Path | None = None,
+                 policy: tuple[object, int] | None = None) -> dict:
         """suite=None: the periodic evaluation (the standard suite's rotation). A suite's name: its
         first `episodes` (default actor.eval_episodes) reported episodes. The learning curve (the
-        CSV row and the /metrics gauges) is the standard suite's; another suite's row is returned only."""
-        if self.weights is not None:
-            self.version, _ = self.weights.apply_newer(self.policy, self.version)
+        CSV row and the /metrics gauges) is the standard suite's; another suite's row is returned only.
+        `policy`: (a driver, its weights' version) instead of the broadcast weights."""
+        if policy is not None:
+            driver, version = policy
+        else:
+            if self.weights is not None:
+                self.version, _ = self.weights.apply_newer(self.policy, self.version)
+            driver, version = self.policy, self.version
         s = get_suite(suite or STANDARD)
         if s.name not in self.envs:
             self.envs[s.name] = NavEnv(suite_sim(self.sim, s))
         indices = self.episodes(env_steps, suite, episodes)
-        eps = [run_episode(self.envs[s.name], self.depth, self.policy, self.spec.frame_stack, episode_seed(s, i),
+        eps = [run_episode(self.envs[s.name], self.depth, driver, self.spec.frame_stack, episode_seed(s, i),
                            self.shield, self.memory) for i in indices]
         if episodes_csv is not None:  # a run's final evaluation: its episodes, to pair with another run's
-            write_episodes(episodes_csv, s.name, indices, [f"weights:{self.version}"], [eps])
-        row = {"env_steps": env_steps, "updates": updates, "weight_version": self.version, "suite": s.name,
+            write_episodes(episodes_csv, s.name, indices, [f"weights:{version}"], [eps])
+        row = {"env_steps": env_steps, "updates": updates, "weight_version": version, "suite": s.name,
                "first_episode": indices[0], **summarise(eps), "wall_s": round(time.monotonic() - self.t0, 1)}
         if s.name == STANDARD:
             self._record(row)

@@ -15,7 +15,7 @@ from common.build import build
 from common.config import Config
 from common.health import declare_stats
 from common.transport import close_session, open_session, weights_key
-from services.actor.deploy import AVERAGE, LAST
+from services.actor.deploy import AVERAGE, LAST, load_deployed, policy_weights
 from services.actor.depth_source import make_depth_source
 from services.actor.evaluator import evaluator_from
 from services.actor.rollout import worker_from
@@ -90,9 +90,16 @@ class EvaluatorProcess:
             "latest_version": self.evaluator.weights.latest_version})
 
     def evaluate(self, env_steps: int, updates: int, min_version: int = -1, wait_s: float = 60.0,
-                 **kwargs) -> dict:
+                 checkpoint: str | None = None, **kwargs) -> dict:
         """An evaluation with the newest weights, after waiting up to `wait_s` for version `min_version`
-        (the learner's last, which it publishes when it stops) to arrive."""
+        (the learner's last, which it publishes when it stops) to arrive; or with a `checkpoint`'s deployed
+        policy, its critic choosing where actor.critic_choice says so (`deploy.load_deployed`)."""
+        if checkpoint is not None:
+            policy, body = load_deployed(self.cfg, checkpoint, critic_samples=self.cfg.actor.critic_choice)
+            row = self.evaluator.evaluate(env_steps, updates, policy=(policy, int(body["step"])), **kwargs)
+            self.evaluations += 1
+            return {**row, "weights": policy_weights(body), "checkpoint": checkpoint,
+                    "critic_choice": self.cfg.actor.critic_choice}
         deadline = time.monotonic() + wait_s
         while self.evaluator.weights.latest_version < min_version and time.monotonic() < deadline:
             time.sleep(0.05)

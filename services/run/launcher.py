@@ -391,15 +391,20 @@ def _unless_stopped(ref: ray.ObjectRef, stop: Stop) -> dict | None:
 
 def final_evaluation(run: Run, stats: dict, stop: Stop, pending: ray.ObjectRef | None = None) -> dict | None:
     """The periodic evaluation still running when the run stopped, then `actor.final_eval_episodes`
-    episodes of the final policy (the learner's last weights) on the `standard` suite, written to
-    `final_eval.json`; None when a second Ctrl-C skips them."""
+    episodes of the final policy (the learner's last weights; with actor.critic_choice, its last checkpoint,
+    the critic choosing) on the `standard` suite, written to `final_eval.json`; None when a second Ctrl-C
+    skips them."""
+    from services.learner.checkpoint import list_checkpoints
+
     if pending is not None and (row := _unless_stopped(pending, stop)) is not None:
         run.evals.append(row)
     episodes = run.cfg.actor.final_eval_episodes
     if stop.count < 2:
         tqdm.write(f"final evaluation: {episodes} episodes of update {stats['updates']} (Ctrl-C skips it)")
+        # the critic is in the checkpoint, not in the broadcast weights: the halt's, at update stats["updates"]
+        ckpt = str(list_checkpoints(run.paths.checkpoints)[0]) if run.cfg.actor.critic_choice else None
         ref = run.evaluate(stats["env_steps"], stats["updates"], min_version=stats["updates"], suite="standard",
-                           episodes=episodes, episodes_csv=str(run.paths.final_episodes))
+                           episodes=episodes, episodes_csv=str(run.paths.final_episodes), checkpoint=ckpt)
         if (row := _unless_stopped(ref, stop)) is not None:
             row = {**row, "episodes": episodes, "learner_runtime": stats.get("learner_runtime"),
                    "depth_model": run.depth_model}  # what the evaluated episodes saw: bf16 depth differs from fp32

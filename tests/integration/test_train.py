@@ -6,8 +6,13 @@ import json
 import pytest
 
 from common.config import ConfigError, load_config
-from services.actor.evaluate_checkpoint import evaluate_checkpoint
+from services.actor.evaluate_checkpoint import evaluate_checkpoint, evaluate_suite, make_driver
 from services.run.launcher import prepare, train
+
+
+def _steps(episodes_csv):
+    with open(episodes_csv) as f:
+        return [(r["episode"], r["steps"], r["path_length_m"]) for r in csv.DictReader(f)]
 
 
 def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
@@ -32,7 +37,8 @@ def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
     assert list((run / "learner").glob("ckpt-*.sesa")) and list((run / "replay").glob("snapshot-*.json"))
 
     # Resumed with signed weights (transport.weights_key_file): the actors take the learner's signed ones;
-    # and with a policy average, begun at the checkpoint's policy: the evaluator drives it.
+    # with a policy average, begun at the checkpoint's policy: the evaluator drives it; and with the critic's
+    # choice, which the final evaluation drives from the last checkpoint, as `sesa eval --checkpoint` does.
     key = tmp_path / "weights.key"
     key.write_text("3a9c0e51b7d24f68a1c3e5f7092b4d6f\n")
     with pytest.raises(ConfigError, match="weights_key_file"):  # refused before anything starts
@@ -40,10 +46,17 @@ def test_tiny_run_loses_nothing_learns_and_evaluates(tmp_path):
     # as long as the first run: time for the resumed learner to publish (the env step count goes on from it)
     target = out["env_steps"] + 3000
     resumed = train(prepare("tiny", [f"train.total_env_steps={target}", f"transport.weights_key_file={key}",
-                                     "learner.policy_average=0.9"], resume=str(run)))
+                                     "learner.policy_average=0.9", "actor.critic_choice=4"], resume=str(run)))
     assert resumed["env_steps"] >= target and resumed["updates"] > out["updates"]  # the learner went on
     final = json.loads((run / "final_eval.json").read_text())
     assert final["weights"] == "average" and final["weight_version"] == resumed["updates"], final
+    assert final["critic_choice"] == 4 and final["checkpoint"] == str(max((run / "learner").glob("ckpt-*.sesa")))
+    cfg = load_config(run / "config.yaml")
+    again = evaluate_suite(cfg, [make_driver(cfg, final["checkpoint"])], "standard", 2, tmp_path / "again.csv")
+    assert again["critic_choice"] == 4 and again["success_rate"] == final["success_rate"]
+    assert _steps(tmp_path / "again.csv") == _steps(run / "final_episodes.csv")
+    evaluate_suite(cfg, [make_driver(cfg, final["checkpoint"], critic_samples=0)], "standard", 2, tmp_path / "mean.csv")
+    assert _steps(tmp_path / "mean.csv") != _steps(run / "final_episodes.csv")  # the critic chose other actions
     assert resumed["rows_stored"] == resumed["rows_sent"] + out["rows_sent"]  # replay restored its snapshot
     assert resumed["last_eval"]["weight_version"] > out["last_eval"]["weight_version"]
 

@@ -283,8 +283,8 @@ def test_the_critic_chooses_the_action_it_rates_highest_among_the_mean_and_sampl
     np.testing.assert_allclose(twist.numpy(), np.array([scale_action(a) for a in want], np.float32), atol=1e-6)
     # exported, the critic rides in the file: the same choices, and `sesa eval` drives the file and the checkpoint
     out = tmp_path / "critic.onnx"
-    assert main(["export-policy", "--checkpoint", str(checkpoint), "--critic-choice", "6", "--format", "onnx",
-                 "--out", str(out), "--preset", "tiny"]) == 0
+    assert main(["export-policy", "--checkpoint", str(checkpoint), "--format", "onnx", "--out", str(out),
+                 "--preset", "tiny", "actor.critic_choice=6"]) == 0  # the config's choice; --critic-choice 6 alike
     assert json.loads(capsys.readouterr().out)["bytes"] > exported["onnx"].stat().st_size  # the policy alone
     assert json.loads(card_path(out).read_text())["critic_choice"] == {"samples": 6, "noise_seed": 0}
     onnx = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
