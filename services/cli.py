@@ -185,8 +185,7 @@ def _cmd_export_policy(args: argparse.Namespace, cfg: Config) -> int:
         return 0
     if args.combine is not None:
         raise PolicyExportError("--combine is an ensemble's (--ensemble FILE FILE ...), not a checkpoint's")
-    samples = cfg.actor.critic_choice if args.critic_choice is None else args.critic_choice
-    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out, samples)))
+    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out, args.critic_choice)))
     return 0
 
 

@@ -63,6 +63,10 @@ class CriticChoice(nn.Module):
         noise = torch.randn(samples, ACTION_DIM, generator=torch.Generator().manual_seed(seed))
         self.register_buffer("noise", torch.cat([torch.zeros(1, ACTION_DIM), noise]))  # row 0: the mean itself
 
+    @property
+    def samples(self) -> int:
+        return self.noise.shape[0] - 1
+
     def forward(self, stack: torch.Tensor, pos: torch.Tensor, mean: torch.Tensor,
                 log_std: torch.Tensor) -> torch.Tensor:
         n, k = mean.shape[0], self.noise.shape[0]
@@ -89,6 +93,11 @@ class DeployedPolicy(nn.Module):
         action = torch.tanh(mean) if self.choice is None else self.choice(stack, pos, mean, log_std)
         twist = torch.stack([(action[:, 0] + 1.0) * self.half_v, action[:, 1] * self.max_w], dim=1)
         return action, twist
+
+    @property
+    def critic_samples(self) -> int:
+        """K of the critic's choice; 0: the mean action drives."""
+        return 0 if self.choice is None else self.choice.samples
 
     @torch.no_grad()
     def act(self, stack: torch.Tensor, pos: torch.Tensor, deterministic: bool = True) -> torch.Tensor:
@@ -141,11 +150,13 @@ def _saved_learner(cfg: Config, body: dict) -> LearnerConfig:
 
 
 def load_deployed(cfg: Config, path: str | Path, last: bool = False,
-                  critic_samples: int = 0) -> tuple[DeployedPolicy, dict]:
-    """`load_policy`'s policy as `DeployedPolicy`; with `critic_samples`, the checkpoint's critic chooses its
-    action among the mean and that many samples (`CriticChoice`)."""
+                  critic_samples: int | None = None) -> tuple[DeployedPolicy, dict]:
+    """`load_policy`'s policy as `DeployedPolicy`; with `critic_samples` (None: actor.critic_choice's), the
+    checkpoint's critic chooses its action among the mean and that many samples (`CriticChoice`)."""
     policy, body = load_policy(cfg, path, last)
     choice = None
+    if critic_samples is None:
+        critic_samples = cfg.actor.critic_choice
     if critic_samples:
         critic = make_networks(make_spec(cfg.sim), _saved_learner(cfg, body)).critic
         critic.load_state_dict({k[len(CRITIC_PREFIX):]: v for k, v in body["nets"].items()
@@ -169,9 +180,11 @@ def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: 
             "twist_limits": {"v_mps": [0.0, MAX_LINEAR_MPS], "w_rps": [-MAX_ANGULAR_RPS, MAX_ANGULAR_RPS]}}
 
 
-def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path, critic_samples: int = 0) -> dict:
+def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path,
+                  critic_samples: int | None = None) -> dict:
     """Write the checkpoint's deterministic policy to `out` (atomically) and its card to `out`.json; with
-    `critic_samples`, its critic inside, choosing the action (`CriticChoice`; the card's `critic_choice`)."""
+    `critic_samples` (None: actor.critic_choice's), its critic inside, choosing the action (`CriticChoice`;
+    the card's `critic_choice`)."""
     if fmt not in EXPORT_FORMATS:
         raise PolicyExportError(f"policy format {fmt!r}: one of {EXPORT_FORMATS}")
     checkpoint, out = Path(checkpoint), Path(out)
@@ -181,8 +194,8 @@ def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path
                torch.rand(2, *spec[POS].shape))
     export_network(net, example, fmt, out, [STACK, POS], ["action", "twist"])
     card = _card(cfg, spec, fmt, checkpoint, body, out)
-    if critic_samples:  # the critic's weights are the checkpoint's last: it keeps no average of them
-        card["critic_choice"] = {"samples": critic_samples, "noise_seed": CRITIC_NOISE_SEED}
+    if net.critic_samples:  # the critic's weights are the checkpoint's last: it keeps no average of them
+        card["critic_choice"] = {"samples": net.critic_samples, "noise_seed": CRITIC_NOISE_SEED}
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
     return {"out": str(out), "card": str(card_path(out)), "bytes": out.stat().st_size, **{
         k: card[k] for k in ("file_format", "variant", "learner_step")}}

@@ -76,14 +76,13 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
     None: 'reactive' by that name, a policy file when its card lies beside it, else a checkpoint.
     `untrained_memory`: a policy file driven with the config's scan memory where its card's differs.
     `critic_samples`: a checkpoint's critic chooses its action among the mean and that many samples (None:
-    actor.critic_choice's; only a checkpoint has a critic, an exported file has its choice built in or not)."""
+    actor.critic_choice's, `deploy.load_deployed`; only a checkpoint has a critic, an exported file has its
+    choice built in or not)."""
     if kind is None:
         kind = REACTIVE if spec == REACTIVE else "policy" if card_path(policy_file(spec)).exists() else "checkpoint"
     if kind != "checkpoint" and critic_samples:
         raise ConfigError("--critic-choice needs a checkpoint's critic (--checkpoint); an exported file has it "
                           "built in where it was exported with --critic-choice")
-    if critic_samples is None:
-        critic_samples = cfg.actor.critic_choice if kind == "checkpoint" else 0
     if kind == REACTIVE:
         name, policy, facts = f"reactive:camera-{cfg.sim.depth_source}", ReactivePolicy(cfg.reactive, cfg.sim), {}
     elif kind == "policy":
@@ -96,8 +95,8 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
         policy, body = load_deployed(cfg, path, last, critic_samples)  # the checkpoint's network, whatever the preset
         name, facts = f"checkpoint:{spec}", {"checkpoint": path, "step": int(body["step"]),
                                              "weights": policy_weights(body, last)}
-        if critic_samples:
-            name, facts["critic_choice"] = f"{name}+critic{critic_samples}", critic_samples
+        if policy.critic_samples:
+            name, facts["critic_choice"] = f"{name}+critic{policy.critic_samples}", policy.critic_samples
     return Driver(name + ("+shield" if shield else ""), policy, facts,
                   Shield(cfg.reactive, cfg.sim) if shield else None)
 

@@ -95,11 +95,11 @@ class EvaluatorProcess:
         (the learner's last, which it publishes when it stops) to arrive; or with a `checkpoint`'s deployed
         policy, its critic choosing where actor.critic_choice says so (`deploy.load_deployed`)."""
         if checkpoint is not None:
-            policy, body = load_deployed(self.cfg, checkpoint, critic_samples=self.cfg.actor.critic_choice)
+            policy, body = load_deployed(self.cfg, checkpoint)
             row = self.evaluator.evaluate(env_steps, updates, policy=(policy, int(body["step"])), **kwargs)
             self.evaluations += 1
             return {**row, "weights": policy_weights(body), "checkpoint": checkpoint,
-                    "critic_choice": self.cfg.actor.critic_choice}
+                    "critic_choice": policy.critic_samples}
         deadline = time.monotonic() + wait_s
         while self.evaluator.weights.latest_version < min_version and time.monotonic() < deadline:
             time.sleep(0.05)
