@@ -14,7 +14,10 @@ seeds, never from a suite seed.
 Each suite has SUITE_EPISODES episodes in two halves: episodes [0, ROTATION_START) are the
 reported ones (`sesa eval`, a run's final evaluation); the periodic evaluations during training
 rotate through [ROTATION_START, SUITE_EPISODES), a new window each time, so a reported figure
-is on episodes that nothing during training, not even its learning curve, has seen.
+is on episodes that nothing during training, not even its learning curve, has seen. `sesa eval
+--half rotation` drives the rotation half's first episodes instead: where an option that changes
+no training (e.g. `--critic-choice K`) is chosen, so that the report is on episodes it was not
+chosen on.
 
     standard  the training distribution: the run's sim unchanged
     hard      10-16 obstacles (4-8), 35% black and 25% mirror-like (25%, 15%), start and goal
@@ -73,11 +76,21 @@ def episode_seed(suite: Suite, episode: int) -> int:
     return (suite.code + 1) * SEED_BLOCK + episode
 
 
-def report_episodes(episodes: int) -> range:
-    """The episodes a report uses: the first `episodes` of the reported half."""
-    if not 1 <= episodes <= ROTATION_START:
-        raise ConfigError(f"episodes={episodes}: a suite reports 1 to {ROTATION_START} episodes")
-    return range(episodes)
+REPORTED, ROTATION = "reported", "rotation"
+HALVES = {REPORTED: f"the reported half (episodes 0 to {ROTATION_START - 1}): what a report and a run's final "
+                    "evaluation drive",
+          ROTATION: f"the rotation half (episodes {ROTATION_START} on), which the periodic evaluations draw from and "
+                    "no report uses: to choose an option such as --critic-choice K on"}
+
+
+def report_episodes(episodes: int, half: str = REPORTED) -> range:
+    """The first `episodes` of a half: the reported one (what a report uses) or the rotation."""
+    if half not in HALVES:
+        raise ConfigError(f"half {half!r} is not one of {', '.join(HALVES)}")
+    start, end = (0, ROTATION_START) if half == REPORTED else (ROTATION_START, SUITE_EPISODES)
+    if not 1 <= episodes <= end - start:
+        raise ConfigError(f"episodes={episodes}: a suite's {half} half holds 1 to {end - start} episodes")
+    return range(start, start + episodes)
 
 
 def rotation_episodes(window: int, episodes: int) -> list[int]:

@@ -3,7 +3,7 @@
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
     sesa eval           --checkpoint PATH [--critic-choice K] | --policy FILE|shipped | --driver reactive
                         [--against CKPT|FILE|reactive]
-                        [--suite standard|hard] [--episodes N] [--shield] [--out CSV] [--video DIR] [--preset NAME] [k=v ...]
+                        [--suite standard|hard] [--episodes N] [--half reported|rotation] [--shield] [--out CSV] [--video DIR] [--preset NAME] [k=v ...]
     sesa eval           --paired FIRST.csv SECOND.csv   (two episodes files: `--out`, a run's final_episodes.csv)
     sesa export-policy  --checkpoint PATH [--critic-choice K] | --ensemble FILE FILE ... [--combine mean|medoid]
                         --format onnx|torchscript --out FILE
@@ -48,7 +48,7 @@ from common.config import Config, ConfigError, describe, dump_yaml, load_config
 from common.durable import CorruptFileError
 from common.episodes import EpisodeFormatError
 from common.spec import EXPORT_FORMATS
-from common.suites import SUITES
+from common.suites import HALVES, REPORTED, SUITES
 from services.depth.errors import DepthDataError, DepthModelError
 
 
@@ -162,7 +162,7 @@ def _cmd_eval(args: argparse.Namespace, cfg: Config) -> int:
                                           ("reactive", args.driver)) if v)
     drivers = [make_driver(cfg, spec, kind, args.shield, args.untrained_memory, args.critic_choice)] + \
         ([make_driver(cfg, args.against, untrained_memory=args.untrained_memory)] if args.against else [])
-    print(json.dumps(evaluate_suite(cfg, drivers, args.suite, args.episodes, args.out, args.video)))
+    print(json.dumps(evaluate_suite(cfg, drivers, args.suite, args.episodes, args.out, args.video, args.half)))
     return 0
 
 
@@ -445,7 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "its interval")
     p.add_argument("--suite", default="standard", choices=tuple(SUITES), help="held-out episodes: " +
                    "; ".join(f"{s.name}: {s.help}" for s in SUITES.values()))
-    p.add_argument("--episodes", type=int, default=100, help="the suite's first N reported episodes")
+    p.add_argument("--episodes", type=int, default=100, help="the first N episodes of the suite's --half")
+    p.add_argument("--half", default=REPORTED, choices=tuple(HALVES), help="whose first N episodes: " +
+                   "; ".join(f"{k}: {v}" for k, v in HALVES.items()))
     p.add_argument("--shield", action="store_true", help="every action of the first driver passes the reactive "
                    "controller's safety layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
     p.add_argument("--critic-choice", type=int, metavar="K", help="--checkpoint's driver drives the action its "

@@ -23,7 +23,7 @@ from common.sim.memory import MemoryRing
 from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import ORACLE_DEPTH, make_spec
 from common.stats import paired_difference
-from common.suites import episode_seed, get_suite, report_episodes, suite_sim
+from common.suites import REPORTED, episode_seed, get_suite, report_episodes, suite_sim
 from services.actor.deploy import (LAST, ExportedPolicy, card_path, card_steps, load_deployed, policy_file,
                                    policy_weights)
 from services.actor.video import video_path
@@ -102,9 +102,9 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
 
 
 def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", episodes: int = 100,
-                   out: str | Path | None = None, video: str | Path | None = None) -> dict:
-    """Each driver on the suite's first `episodes` reported episodes. The first driver's figures
-    at the top level (`summarise`: rates with Wilson bounds, SPL, ...); a second one's under
+                   out: str | Path | None = None, video: str | Path | None = None, half: str = REPORTED) -> dict:
+    """Each driver on the first `episodes` episodes of the suite's `half` (`common.suites.HALVES`).
+    The first driver's figures at the top level (`summarise`: rates with Wilson bounds, SPL, ...); a second one's under
     `against`, with `paired`: first minus second success rate and its interval. `out`: one CSV
     row per driver and episode. `video`: a folder for an MP4 of each (`video.video_path`)."""
     from tqdm import tqdm
@@ -112,7 +112,7 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
     if not 1 <= len(drivers) <= 2:
         raise ValueError(f"{len(drivers)} drivers: evaluate one, or pair two")
     s = get_suite(suite)
-    sim, indices = suite_sim(cfg.sim, s), report_episodes(episodes)
+    sim, indices = suite_sim(cfg.sim, s), report_episodes(episodes, half)
     torch.set_num_threads(1)  # batch-1 forwards, as the evaluator runs them
     depth, server = local_depth(cfg, cfg.sim.depth_source)
     env, memory = NavEnv(sim), MemoryRing(cfg.sim, cfg.reactive)
@@ -133,7 +133,7 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
             server.close()
     if out is not None:
         write_episodes(out, s.name, indices, [d.name for d in drivers], runs)
-    head = {"suite": s.name, "first_episode": indices[0], "depth_source": cfg.sim.depth_source,
+    head = {"suite": s.name, "half": half, "first_episode": indices[0], "depth_source": cfg.sim.depth_source,
             "depth_model": ORACLE_DEPTH if server is None else server.model}  # bf16 (AMX) and fp32 episodes differ
     result = {**head, "driver": drivers[0].name, **drivers[0].facts, **summarise(runs[0]),
               **({"videos": str(video)} if video is not None else {})}
