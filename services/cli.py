@@ -3,7 +3,8 @@
     sesa train          [--resume RUN_DIR] [--preset NAME] [section.key=value ...]
     sesa eval           --checkpoint PATH [--critic-choice K] | --policy FILE|shipped | --driver reactive
                         [--against CKPT|FILE|reactive]
-                        [--suite standard|hard] [--episodes N] [--half reported|rotation] [--shield] [--out CSV] [--video DIR] [--preset NAME] [k=v ...]
+                        [--suite standard|hard] [--episodes N] [--half reported|rotation] [--shield]
+                        [--out CSV] [--video DIR] [--preset NAME] [k=v ...]
     sesa eval           --paired FIRST.csv SECOND.csv   (two episodes files: `--out`, a run's final_episodes.csv)
     sesa export-policy  --checkpoint PATH [--critic-choice K] | --ensemble FILE FILE ... [--combine mean|medoid]
                         --format onnx|torchscript --out FILE

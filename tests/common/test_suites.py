@@ -12,8 +12,8 @@ import pytest
 from common.config import ActorConfig, ConfigError, DepthConfig, SimConfig, load_config
 from common.sim.env import NavEnv
 from common.sim.layout import NO_ECHO
-from common.suites import (REPORTED, ROTATION, ROTATION_START, SEED_BLOCK, SUITE_EPISODES, SUITES, episode_seed, get_suite,
-                           report_episodes, rotation_episodes, suite_sim)
+from common.suites import (REPORTED, ROTATION, ROTATION_START, SEED_BLOCK, SUITE_EPISODES, SUITES, episode_seed,
+                           get_suite, report_episodes, rotation_episodes, suite_sim)
 from services.actor.expert import expert_seeds
 from services.actor.rollout import env_seeds
 from services.depth.data import SPLITS, split_seeds
@@ -58,7 +58,8 @@ def test_episode_indices_and_windows():
     assert all(ROTATION_START <= i < SUITE_EPISODES for i in rotation_episodes(12_345, 7))
     for bad in (lambda: episode_seed(s, SUITE_EPISODES), lambda: episode_seed(s, -1), lambda: report_episodes(0),
                 lambda: report_episodes(ROTATION_START + 1), lambda: report_episodes(1, "train"),
-                lambda: report_episodes(SUITE_EPISODES - ROTATION_START + 1, ROTATION), lambda: rotation_episodes(0, 0), lambda: get_suite("x")):
+                lambda: report_episodes(SUITE_EPISODES - ROTATION_START + 1, ROTATION),
+                lambda: rotation_episodes(0, 0), lambda: get_suite("x")):
         with pytest.raises(ConfigError):
             bad()
 
