@@ -3,8 +3,8 @@
 Each row pairs an episodes file of the critic's choice with one of the mean action on the same `standard`
 episodes (`sesa eval --paired`); `chosen_on` says how K was picked: `fixed` (8, the first value tried,
 2026-12-22, on every checkpoint alike) or `rotation` (by choose.sh on the rotation half, before the
-reported episodes were driven). The mean of the per-checkpoint differences gets rliable's bootstrap interval over checkpoints
-(`services.plots.final_estimates`). Run from the repository root:
+reported episodes were driven). The mean of the per-checkpoint differences gets rliable's bootstrap
+interval over checkpoints (`services.plots.final_estimates`). Run from the repository root:
     .venv/bin/python docs/studies/critic-choice/summary.py    (writes docs/studies/critic-choice/summary.json)
 """
 
