@@ -104,9 +104,9 @@ def make_driver(cfg: Config, spec: str, kind: str | None = None, shield: bool = 
 def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", episodes: int = 100,
                    out: str | Path | None = None, video: str | Path | None = None, half: str = REPORTED) -> dict:
     """Each driver on the first `episodes` episodes of the suite's `half` (`common.suites.HALVES`).
-    The first driver's figures at the top level (`summarise`: rates with Wilson bounds, SPL, ...); a second one's under
-    `against`, with `paired`: first minus second success rate and its interval. `out`: one CSV
-    row per driver and episode. `video`: a folder for an MP4 of each (`video.video_path`)."""
+    The first driver's figures at the top level (`summarise`: rates with Wilson bounds, SPL, ...);
+    a second one's under `against`, with `paired`: first minus second success rate and its interval.
+    `out`: one CSV row per driver and episode. `video`: a folder for an MP4 of each (`video.video_path`)."""
     from tqdm import tqdm
 
     if not 1 <= len(drivers) <= 2:
