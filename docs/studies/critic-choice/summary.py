@@ -19,8 +19,8 @@ from services.actor.evaluate_checkpoint import paired_runs  # noqa: E402
 from services.plots import final_estimates  # noqa: E402
 
 OLD, NEW, ABL = "docs/studies/default/critic-choice", "docs/studies/critic-choice", "docs/studies/ablation"
-# (checkpoint, K, how K was chosen, the critic's choice's episodes, the mean action's episodes)
 MEMBERS = "docs/studies/default/ensemble"
+# (checkpoint, K, how K was chosen, the critic's choice's episodes, the mean action's episodes)
 ROWS = [
     ("default-s4", 8, "fixed", f"{OLD}/s4-c8-standard400.csv", f"{MEMBERS}/member-s4-standard400.csv"),
     ("default-s5", 8, "fixed", f"{OLD}/s5-c8-standard400.csv", f"{MEMBERS}/member-s5-standard400.csv"),
