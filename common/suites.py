@@ -83,11 +83,14 @@ HALVES = {REPORTED: f"the reported half (episodes 0 to {ROTATION_START - 1}): wh
                     "no report uses: to choose an option such as --critic-choice K on"}
 
 
-def report_episodes(episodes: int, half: str = REPORTED) -> range:
+HALF_RANGES = {REPORTED: (0, ROTATION_START), ROTATION: (ROTATION_START, SUITE_EPISODES)}  # [start, end) of each
+
+
+def half_episodes(episodes: int, half: str = REPORTED) -> range:
     """The first `episodes` of a half: the reported one (what a report uses) or the rotation."""
     if half not in HALVES:
         raise ConfigError(f"half {half!r} is not one of {', '.join(HALVES)}")
-    start, end = (0, ROTATION_START) if half == REPORTED else (ROTATION_START, SUITE_EPISODES)
+    start, end = HALF_RANGES[half]
     if not 1 <= episodes <= end - start:
         raise ConfigError(f"episodes={episodes}: a suite's {half} half holds 1 to {end - start} episodes")
     return range(start, start + episodes)
@@ -95,7 +98,8 @@ def report_episodes(episodes: int, half: str = REPORTED) -> range:
 
 def rotation_episodes(window: int, episodes: int) -> list[int]:
     """Window `window` of `episodes` consecutive episodes in the rotation half (wrapping round it)."""
-    size = SUITE_EPISODES - ROTATION_START
+    start, end = HALF_RANGES[ROTATION]
+    size = end - start
     if not 1 <= episodes <= size:
         raise ConfigError(f"actor.eval_episodes={episodes}: a rotating evaluation takes 1 to {size} episodes")
-    return [ROTATION_START + (window * episodes + k) % size for k in range(episodes)]
+    return [start + (window * episodes + k) % size for k in range(episodes)]

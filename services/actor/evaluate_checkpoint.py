@@ -23,7 +23,7 @@ from common.sim.memory import MemoryRing
 from common.sim.wrappers import DepthSource, OracleDepth
 from common.spec import ORACLE_DEPTH, make_spec
 from common.stats import paired_difference
-from common.suites import REPORTED, episode_seed, get_suite, report_episodes, suite_sim
+from common.suites import REPORTED, episode_seed, get_suite, half_episodes, suite_sim
 from services.actor.deploy import (LAST, ExportedPolicy, card_path, card_steps, load_deployed, policy_file,
                                    policy_weights)
 from services.actor.video import video_path
@@ -112,7 +112,7 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
     if not 1 <= len(drivers) <= 2:
         raise ValueError(f"{len(drivers)} drivers: evaluate one, or pair two")
     s = get_suite(suite)
-    sim, indices = suite_sim(cfg.sim, s), report_episodes(episodes, half)
+    sim, indices = suite_sim(cfg.sim, s), half_episodes(episodes, half)
     torch.set_num_threads(1)  # batch-1 forwards, as the evaluator runs them
     depth, server = local_depth(cfg, cfg.sim.depth_source)
     env, memory = NavEnv(sim), MemoryRing(cfg.sim, cfg.reactive)

@@ -31,7 +31,7 @@ from common.sim.memory import MemoryRing, depth_points, sector_of
 from common.sim.wrappers import DepthSource
 from common.spec import DEPTH, POS, POS_DIM, RGB, Spec
 from common.stats import wilson
-from common.suites import STANDARD, episode_seed, get_suite, report_episodes, rotation_episodes, suite_sim
+from common.suites import STANDARD, episode_seed, get_suite, half_episodes, rotation_episodes, suite_sim
 
 if TYPE_CHECKING:
     from services.actor.deploy import ExportedPolicy
@@ -221,7 +221,7 @@ class Evaluator:
         n = episodes or self.actor.eval_episodes
         if suite is None:
             return rotation_episodes(env_steps // self.actor.eval_every_steps, n)
-        return list(report_episodes(n))
+        return list(half_episodes(n))
 
     def evaluate(self, env_steps: int, updates: int = -1, suite: str | None = None,
                  episodes: int | None = None, episodes_csv: str | Path | None = None,

@@ -24,7 +24,7 @@ import zenoh
 from common.config import Config
 from common.sim.env import NavEnv
 from common.spec import POS, RGB
-from common.suites import episode_seed, get_suite, report_episodes, suite_sim
+from common.suites import episode_seed, get_suite, half_episodes, suite_sim
 from services.actor.evaluator import episode_row, summarise, write_episodes
 from services.robot import ros
 
@@ -122,7 +122,7 @@ class SimRobot:
     def run(self, suite: str, episodes: int, out: str | Path | None = None, wait_s: float = 120.0,
             stop: threading.Event | None = None) -> dict:
         s = get_suite(suite)
-        indices = list(report_episodes(episodes))
+        indices = list(half_episodes(episodes))
         env = NavEnv(suite_sim(self.cfg.sim, s))
         eps = []
         try:

@@ -13,7 +13,7 @@ from common.config import ActorConfig, ConfigError, DepthConfig, SimConfig, load
 from common.sim.env import NavEnv
 from common.sim.layout import NO_ECHO
 from common.suites import (REPORTED, ROTATION, ROTATION_START, SEED_BLOCK, SUITE_EPISODES, SUITES, episode_seed,
-                           get_suite, report_episodes, rotation_episodes, suite_sim)
+                           get_suite, half_episodes, rotation_episodes, suite_sim)
 from services.actor.expert import expert_seeds
 from services.actor.rollout import env_seeds
 from services.depth.data import SPLITS, split_seeds
@@ -47,18 +47,18 @@ def test_suite_seeds_are_disjoint_from_every_training_expert_and_depth_seed():
 def test_episode_indices_and_windows():
     s = get_suite("standard")
     assert episode_seed(s, 0) == SEED_BLOCK and episode_seed(get_suite("hard"), 3) == 2 * SEED_BLOCK + 3
-    assert list(report_episodes(3)) == [0, 1, 2] == list(report_episodes(3, REPORTED))
-    assert list(report_episodes(3, ROTATION)) == rotation_episodes(0, 3) == [ROTATION_START + k for k in range(3)]
-    assert report_episodes(SUITE_EPISODES - ROTATION_START, ROTATION)[-1] == SUITE_EPISODES - 1
+    assert list(half_episodes(3)) == [0, 1, 2] == list(half_episodes(3, REPORTED))
+    assert list(half_episodes(3, ROTATION)) == rotation_episodes(0, 3) == [ROTATION_START + k for k in range(3)]
+    assert half_episodes(SUITE_EPISODES - ROTATION_START, ROTATION)[-1] == SUITE_EPISODES - 1
     w = [rotation_episodes(j, 10) for j in range(5)]
     assert w[0] == list(range(ROTATION_START, ROTATION_START + 10)) and w[1][0] == ROTATION_START + 10
     assert len({i for window in w for i in window}) == 50  # five windows, fifty different episodes
     last = (SUITE_EPISODES - ROTATION_START) // 10
     assert rotation_episodes(last, 10) == w[0]  # round the rotation half, then again from its start
     assert all(ROTATION_START <= i < SUITE_EPISODES for i in rotation_episodes(12_345, 7))
-    for bad in (lambda: episode_seed(s, SUITE_EPISODES), lambda: episode_seed(s, -1), lambda: report_episodes(0),
-                lambda: report_episodes(ROTATION_START + 1), lambda: report_episodes(1, "train"),
-                lambda: report_episodes(SUITE_EPISODES - ROTATION_START + 1, ROTATION),
+    for bad in (lambda: episode_seed(s, SUITE_EPISODES), lambda: episode_seed(s, -1), lambda: half_episodes(0),
+                lambda: half_episodes(ROTATION_START + 1), lambda: half_episodes(1, "train"),
+                lambda: half_episodes(SUITE_EPISODES - ROTATION_START + 1, ROTATION),
                 lambda: rotation_episodes(0, 0), lambda: get_suite("x")):
         with pytest.raises(ConfigError):
             bad()

@@ -22,7 +22,7 @@ from common.sim.layout import clearance_at
 from common.sim.memory import (MemoryRing, NewestInView, ScanMemory, column_depths, obstacle_pixels, ring, scan_points,
                                sector_of)
 from common.spec import POS_DIM, ROBOT_RADIUS_M
-from common.suites import episode_seed, get_suite, report_episodes, suite_sim
+from common.suites import episode_seed, get_suite, half_episodes, suite_sim
 from services.actor.deploy import load_policy
 from services.actor.evaluate_checkpoint import local_depth
 from services.actor.evaluator import run_episode
@@ -124,7 +124,7 @@ def main() -> None:
     policy, _ = load_policy(cfg, ckpt)
     try:
         rows = [run_episode(env, depth, policy, cfg.sim.frame_stack, episode_seed(suite, i), None, memory)
-                for i in report_episodes(episodes)]
+                for i in half_episodes(episodes)]
     finally:
         env.close()
         if server is not None:

@@ -16,7 +16,7 @@ from common.config import load_config
 from common.sim.env import NavEnv
 from common.sim.layout import clearance_at
 from common.sim.memory import FreeSpace, MemoryRing
-from common.suites import episode_seed, get_suite, report_episodes, suite_sim
+from common.suites import episode_seed, get_suite, half_episodes, suite_sim
 from services.actor.deploy import ExportedPolicy
 from services.actor.evaluate_checkpoint import local_depth
 from services.actor.evaluator import run_episode
@@ -48,7 +48,7 @@ def cleared_points(source: str, episodes: int) -> tuple[np.ndarray, list[bool]]:
     policy = ExportedPolicy("shipped", cfg, untrained_memory=True)
     try:
         wins = [run_episode(env, depth, policy, cfg.sim.frame_stack, episode_seed(suite, i), None, memory)["success"]
-                for i in report_episodes(episodes)]
+                for i in half_episodes(episodes)]
     finally:
         env.close()
         if server is not None:
