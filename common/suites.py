@@ -76,30 +76,40 @@ def episode_seed(suite: Suite, episode: int) -> int:
     return (suite.code + 1) * SEED_BLOCK + episode
 
 
+@dataclass(frozen=True)
+class Half:
+    name: str
+    start: int    # [start, end): its episodes
+    end: int
+    help: str
+
+    @property
+    def size(self) -> int:
+        return self.end - self.start
+
+
 REPORTED, ROTATION = "reported", "rotation"
-HALVES = {REPORTED: f"the reported half (episodes 0 to {ROTATION_START - 1}): what a report and a run's final "
-                    "evaluation drive",
-          ROTATION: f"the rotation half (episodes {ROTATION_START} on), which the periodic evaluations draw from and "
-                    "no report uses: to choose an option such as --critic-choice K on"}
-
-
-HALF_RANGES = {REPORTED: (0, ROTATION_START), ROTATION: (ROTATION_START, SUITE_EPISODES)}  # [start, end) of each
+HALVES = {h.name: h for h in (
+    Half(REPORTED, 0, ROTATION_START, f"the reported half (episodes 0 to {ROTATION_START - 1}): what a report and "
+         "a run's final evaluation drive"),
+    Half(ROTATION, ROTATION_START, SUITE_EPISODES, f"the rotation half (episodes {ROTATION_START} on), which the "
+         "periodic evaluations draw from and no report uses: to choose an option such as --critic-choice K on"),
+)}
 
 
 def half_episodes(episodes: int, half: str = REPORTED) -> range:
     """The first `episodes` of a half: the reported one (what a report uses) or the rotation."""
     if half not in HALVES:
         raise ConfigError(f"half {half!r} is not one of {', '.join(HALVES)}")
-    start, end = HALF_RANGES[half]
-    if not 1 <= episodes <= end - start:
-        raise ConfigError(f"episodes={episodes}: a suite's {half} half holds 1 to {end - start} episodes")
-    return range(start, start + episodes)
+    h = HALVES[half]
+    if not 1 <= episodes <= h.size:
+        raise ConfigError(f"episodes={episodes}: a suite's {half} half holds 1 to {h.size} episodes")
+    return range(h.start, h.start + episodes)
 
 
 def rotation_episodes(window: int, episodes: int) -> list[int]:
     """Window `window` of `episodes` consecutive episodes in the rotation half (wrapping round it)."""
-    start, end = HALF_RANGES[ROTATION]
-    size = end - start
-    if not 1 <= episodes <= size:
-        raise ConfigError(f"actor.eval_episodes={episodes}: a rotating evaluation takes 1 to {size} episodes")
-    return [start + (window * episodes + k) % size for k in range(episodes)]
+    h = HALVES[ROTATION]
+    if not 1 <= episodes <= h.size:
+        raise ConfigError(f"actor.eval_episodes={episodes}: a rotating evaluation takes 1 to {h.size} episodes")
+    return [h.start + (window * episodes + k) % h.size for k in range(episodes)]

@@ -448,7 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "; ".join(f"{s.name}: {s.help}" for s in SUITES.values()))
     p.add_argument("--episodes", type=int, default=100, help="the first N episodes of the suite's --half")
     p.add_argument("--half", default=REPORTED, choices=tuple(HALVES), help="whose first N episodes: " +
-                   "; ".join(f"{k}: {v}" for k, v in HALVES.items()))
+                   "; ".join(f"{k}: {h.help}" for k, h in HALVES.items()))
     p.add_argument("--shield", action="store_true", help="every action of the first driver passes the reactive "
                    "controller's safety layer, which replaces one whose arc would hit the camera's scan (reactive.*)")
     p.add_argument("--critic-choice", type=int, metavar="K", help="--checkpoint's driver drives the action its "
