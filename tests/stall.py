@@ -1,8 +1,12 @@
-"""A receiver that stalls behind a router: what Zenoh's link timeout (`wait_before_close`) does to it."""
+"""A receiver that stalls behind a router: what Zenoh's link timeout (`wait_before_close`) does to it.
+
+These measure what Zenoh does in seconds, which a machine that stops running the test for seconds changes:
+`unstalled` repeats a measurement the machine stalled during."""
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import signal
 import subprocess
@@ -11,8 +15,72 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from common.config import TransportConfig
 from common.transport import close_session, free_port, in_order, open_session, reliable_publisher, request
+
+log = logging.getLogger(__name__)
+
+
+def _pressure_full_s() -> float:
+    """Seconds since boot in which every task waited on memory or on the disk (Linux PSI; 0 where absent)."""
+    total = 0.0
+    for kind in ("memory", "io"):
+        try:
+            line = Path(f"/proc/pressure/{kind}").read_text().splitlines()[1]
+        except (OSError, IndexError):
+            continue
+        total += int(line.rsplit("total=", 1)[1]) / 1e6
+    return total
+
+
+class MachineWatch:
+    """How long the machine stopped running this process while the block ran: the longest gap between a
+    thread's 50 ms ticks (a paused VM or a starved process: on resume the clock has jumped and every Zenoh
+    lease that ran out closes its link, losing what was queued, reproduced by SIGSTOP/SIGCONT on the test
+    process), plus the seconds every task waited on memory or disk (/proc/pressure: code paged back in)."""
+
+    def __init__(self, tick_s: float = 0.05):
+        self.tick_s, self.longest_gap_s, self.pressure_s = tick_s, 0.0, 0.0
+        self._stop = threading.Event()
+
+    def _watch(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self.tick_s):
+            now = time.monotonic()
+            self.longest_gap_s = max(self.longest_gap_s, now - last - self.tick_s)
+            last = now
+
+    def __enter__(self) -> "MachineWatch":
+        self._pressure0 = _pressure_full_s()
+        self._thread = threading.Thread(target=self._watch, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.pressure_s = _pressure_full_s() - self._pressure0
+
+    @property
+    def stall_s(self) -> float:
+        return self.longest_gap_s + self.pressure_s
+
+
+def unstalled(measure, *args, tries: int = 3, max_stall_s: float = 1.0, **kwargs):
+    """`measure(*args, **kwargs)`, repeated where the machine stalled `max_stall_s` or more during it (a
+    stall is not what these measure); fails, saying so, where it stalled in every one of `tries`."""
+    stalls = []
+    for _ in range(tries):
+        with MachineWatch() as watch:
+            result = measure(*args, **kwargs)
+        if watch.stall_s < max_stall_s:
+            return result
+        stalls.append(f"{watch.longest_gap_s:.1f} s unscheduled + {watch.pressure_s:.1f} s on memory/disk "
+                      f"(result {result!r})")
+        log.warning("%s: the machine stalled, %s; measuring again", measure.__name__, stalls[-1])
+    pytest.fail(f"the machine stalled in each of {tries} tries of {measure.__name__}: " + "; ".join(stalls))
 
 
 @contextlib.contextmanager
