@@ -159,7 +159,9 @@ def close_session(session: zenoh.Session) -> bool:
     """Close `session`; False, with a warning, where Zenoh gives up. A close flushes each link's queue and
     Zenoh allows it 10 s, which a peer that stopped reading (or a loaded machine) can outlast; it then raises,
     and a service closing on its way out would skip what comes after (the replay's final snapshot). The
-    sockets go with the process."""
+    sockets go with the process. Until then what did not close lives on, its tasks blocked on Zenoh's
+    process-wide runtime, and sessions opened after it in the same process starve (tests/test_stall.py):
+    close on the way out, never to open new sessions in that process."""
     try:
         session.close()
     except zenoh.ZError as e:

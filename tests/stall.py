@@ -1,11 +1,13 @@
 """A receiver that stalls behind a router: what Zenoh's link timeout (`wait_before_close`) does to it.
 
-These measure what Zenoh does in seconds, which a machine that stops running the test for seconds changes:
-`unstalled` repeats a measurement the machine stalled during."""
+These measure what Zenoh does in seconds, so two things besides Zenoh can change them, and the tests guard
+against both: `isolated` runs each measurement in a process of its own (a session whose close gave up in one
+measurement starves the next), and `unstalled` measures again where the machine stopped running the test."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import signal
@@ -18,31 +20,42 @@ from pathlib import Path
 import pytest
 
 from common.config import TransportConfig
-from common.transport import close_session, free_port, in_order, open_session, reliable_publisher, request
+from common.transport import (close_session, free_port, in_order, latest_value_publisher, open_session,
+                              reliable_publisher, request)
 
 log = logging.getLogger(__name__)
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def _pressure_full_s() -> float:
-    """Seconds since boot in which every task waited on memory or on the disk (Linux PSI; 0 where absent)."""
-    total = 0.0
-    for kind in ("memory", "io"):
-        try:
-            line = Path(f"/proc/pressure/{kind}").read_text().splitlines()[1]
-        except (OSError, IndexError):
-            continue
-        total += int(line.rsplit("total=", 1)[1]) / 1e6
-    return total
+def isolated(measure: str, **kwargs):
+    """`measure(**kwargs)`, a function of this module named as a string, run in a fresh Python process: its
+    result (through JSON, so a tuple comes back a list). A Zenoh session whose close gave up (10 s of flushing
+    to a peer that stopped reading) lives on in its process with its tasks blocked on Zenoh's process-wide
+    runtime, and every session opened after it in that process starves: after one such close the stall
+    measurement got 179 of 300 in 132 s, the hung-subscriber one 4 queries unanswered, the CI failure of
+    2026-12-23 to the figure. Its own process keeps one measurement's leftovers out of the next."""
+    # os._exit: a session that did not close would hold a normal exit of the interpreter
+    code = ("import json, os, sys, traceback\nfrom tests import stall\ntry:\n"
+            "    print(json.dumps(getattr(stall, sys.argv[1])(**json.loads(sys.argv[2]))), flush=True)\n"
+            "except BaseException:\n    traceback.print_exc()\n    sys.stderr.flush()\n    os._exit(1)\n"
+            "sys.stderr.flush()\nos._exit(0)")
+    done = subprocess.run([sys.executable, "-c", code, measure, json.dumps(kwargs)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=400)
+    if done.stderr.strip():
+        log.warning("%s(%s) said: %s", measure, kwargs, done.stderr.strip()[-2000:])
+    if done.returncode:
+        raise AssertionError(f"{measure}({kwargs}) exited {done.returncode}: {done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 class MachineWatch:
     """How long the machine stopped running this process while the block ran: the longest gap between a
-    thread's 50 ms ticks (a paused VM or a starved process: on resume the clock has jumped and every Zenoh
-    lease that ran out closes its link, losing what was queued, reproduced by SIGSTOP/SIGCONT on the test
-    process), plus the seconds every task waited on memory or disk (/proc/pressure: code paged back in)."""
+    thread's 50 ms ticks. A paused VM or process finds its clock jumped when it runs again, and every Zenoh
+    lease that ran out meanwhile closes its link, losing what was queued (SIGSTOP for 12 s, then SIGCONT, on
+    the stall measurement: 261 of 300)."""
 
     def __init__(self, tick_s: float = 0.05):
-        self.tick_s, self.longest_gap_s, self.pressure_s = tick_s, 0.0, 0.0
+        self.tick_s, self.longest_gap_s = tick_s, 0.0
         self._stop = threading.Event()
 
     def _watch(self) -> None:
@@ -53,7 +66,6 @@ class MachineWatch:
             last = now
 
     def __enter__(self) -> "MachineWatch":
-        self._pressure0 = _pressure_full_s()
         self._thread = threading.Thread(target=self._watch, daemon=True)
         self._thread.start()
         return self
@@ -61,24 +73,18 @@ class MachineWatch:
     def __exit__(self, *exc) -> None:
         self._stop.set()
         self._thread.join()
-        self.pressure_s = _pressure_full_s() - self._pressure0
-
-    @property
-    def stall_s(self) -> float:
-        return self.longest_gap_s + self.pressure_s
 
 
-def unstalled(measure, *args, tries: int = 3, max_stall_s: float = 1.0, **kwargs):
-    """`measure(*args, **kwargs)`, repeated where the machine stalled `max_stall_s` or more during it (a
-    stall is not what these measure); fails, saying so, where it stalled in every one of `tries`."""
+def unstalled(measure, *args, tries: int = 3, max_gap_s: float = 1.0, **kwargs):
+    """`measure(*args, **kwargs)`, repeated where the machine stopped running this process `max_gap_s` or more
+    during it (a stall is not what these measure); fails, saying so, where it did in every one of `tries`."""
     stalls = []
     for _ in range(tries):
         with MachineWatch() as watch:
             result = measure(*args, **kwargs)
-        if watch.stall_s < max_stall_s:
+        if watch.longest_gap_s < max_gap_s:
             return result
-        stalls.append(f"{watch.longest_gap_s:.1f} s unscheduled + {watch.pressure_s:.1f} s on memory/disk "
-                      f"(result {result!r})")
+        stalls.append(f"{watch.longest_gap_s:.1f} s unscheduled (result {result!r})")
         log.warning("%s: the machine stalled, %s; measuring again", measure.__name__, stalls[-1])
     pytest.fail(f"the machine stalled in each of {tries} tries of {measure.__name__}: " + "; ".join(stalls))
 
@@ -145,21 +151,25 @@ while True:  # reads everything while it runs; SIGSTOP makes it a hung process
 """
 
 
-def flows_while_a_subscriber_hangs(weights_publisher, hang_s: float = 12.0) -> tuple[int, float]:
-    """A subscriber process of a weights-like stream (1 MB puts, 20 a second, from `weights_publisher`)
-    and of a trickle of acks (reliable blocking) is stopped with SIGSTOP for `hang_s`; meanwhile two
-    other sessions on the same router query each other. Returns (queries unanswered within 3 s, the
-    slowest answer in seconds)."""
+WEIGHTS_PUBLISHERS = {"reliable": reliable_publisher, "latest_value": latest_value_publisher}
+
+
+def flows_while_a_subscriber_hangs(weights_publisher: str, hang_s: float = 12.0) -> tuple[int, float]:
+    """A subscriber process of a weights-like stream (1 MB puts, 20 a second, from WEIGHTS_PUBLISHERS'
+    `weights_publisher`) and of a trickle of acks (reliable blocking) is stopped with SIGSTOP for `hang_s`;
+    meanwhile two other sessions on the same router query each other. Returns (queries unanswered within 3 s,
+    the slowest answer in seconds)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     t = TransportConfig(mode="client", connect=[ep])
     stop = threading.Event()
     with session(TransportConfig(mode="router", listen=[ep])) as _router, session(t) as learner, \
             session(t) as replay, session(t) as server, session(t) as asker:
         hung = subprocess.Popen([sys.executable, "-c", HUNG_SUBSCRIBER, ep], stdout=subprocess.PIPE, text=True,
-                                cwd=Path(__file__).resolve().parents[1])
+                                cwd=ROOT)
         try:
             assert hung.stdout.readline().strip() == "ready"
-            weights, acks = weights_publisher(learner, "t/weights"), reliable_publisher(replay, "t/acks")
+            weights = WEIGHTS_PUBLISHERS[weights_publisher](learner, "t/weights")
+            acks = reliable_publisher(replay, "t/acks")
             queryable = server.declare_queryable("t/svc", lambda q: q.reply("t/svc", bytes(300_000)))
 
             def flood(pub, payload: bytes, every_s: float) -> None:

@@ -7,9 +7,9 @@ import pytest
 import zenoh
 
 from common.config import ConfigError, TransportConfig
-from common.transport import (Keys, close_session, free_port, latest_value_publisher, make_zenoh_config, open_session,
-                              reliable_publisher, request)
-from tests.stall import flows_while_a_subscriber_hangs, stalled_subscriber_receives, unstalled
+from common.transport import (Keys, close_session, free_port, make_zenoh_config, open_session, reliable_publisher,
+                              request)
+from tests.stall import isolated, unstalled
 
 
 def test_safe_defaults():
@@ -87,16 +87,16 @@ def test_a_hung_weights_subscriber_holds_up_no_other_flow():
     # Blocking weights to a stopped process fill the router's queue to it and hold the router's
     # forwarding (every flow through it) for transport.block_close_s: queries between two other
     # sessions go unanswered. The learner's latest-value publisher drops what the stopped one cannot take.
-    unanswered, _ = flows_while_a_subscriber_hangs(reliable_publisher, hang_s=8.0)
+    unanswered, _ = isolated("flows_while_a_subscriber_hangs", weights_publisher="reliable", hang_s=8.0)
     assert unanswered > 0
-    unanswered, slowest = unstalled(flows_while_a_subscriber_hangs, latest_value_publisher)
+    unanswered, slowest = unstalled(isolated, "flows_while_a_subscriber_hangs", weights_publisher="latest_value")
     assert unanswered == 0 and slowest < 2.0, (unanswered, slowest)
 
 
 def test_a_stalled_receiver_loses_nothing_to_a_closed_link():
     # Zenoh closes a link whose blocking send waited block_close_s: shown with 1 s against a 2.5 s stall
-    assert stalled_subscriber_receives(block_close_s=1.0) < 300
-    assert unstalled(stalled_subscriber_receives, block_close_s=TransportConfig().block_close_s) == 300
+    assert isolated("stalled_subscriber_receives", block_close_s=1.0) < 300
+    assert unstalled(isolated, "stalled_subscriber_receives", block_close_s=TransportConfig().block_close_s) == 300
 
 
 def test_a_close_zenoh_gives_up_on_is_logged_not_raised(caplog):

@@ -29,7 +29,7 @@ from common.transport import free_port, make_zenoh_config
 from services.actor.__main__ import build_parser as actor_parser
 from services.cli import build_parser
 from tests.deploy.helpers import ROOT, compose, get_text
-from tests.stall import stalled_subscriber_receives, unstalled
+from tests.stall import isolated, unstalled
 
 METRICS_SERVICES = ("replay", "depth", "learner", "actor-0", "actor-1", "evaluator")  # long-running, our image
 # The Compose Specification's JSON schema, as published (github.com/compose-spec/compose-spec,
@@ -156,9 +156,9 @@ def test_the_compose_router_loses_nothing_to_a_receiver_stalled_past_zenohs_5_s(
     # zenohd's default wait_before_close (5 s) closed a stalled receiver's link and lost what was queued;
     # the compose router's settings keep the link through a 6.5 s stall (the clients are ours in both).
     with compose_router(tmp_path) as ep:
-        assert unstalled(stalled_subscriber_receives, block_close_s=120.0, stall_s=6.5, router_ep=ep) == 300
+        assert unstalled(isolated, "stalled_subscriber_receives", block_close_s=120.0, stall_s=6.5, router_ep=ep) == 300
     with compose_router(tmp_path, "transport.block_close_s=5") as ep:  # the old router's setting
-        assert stalled_subscriber_receives(block_close_s=120.0, stall_s=6.5, router_ep=ep) < 300
+        assert isolated("stalled_subscriber_receives", block_close_s=120.0, stall_s=6.5, router_ep=ep) < 300
 
 
 def test_prometheus_config_names_every_service_on_its_metrics_port():
