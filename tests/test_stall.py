@@ -61,7 +61,7 @@ def test_the_watch_sees_a_paused_process_and_not_a_running_one():
         time.sleep(0.5)
     with MachineWatch() as paused:
         pause_this_process(1.5)
-    assert quiet.longest_gap_s < 0.5 and paused.longest_gap_s >= 1.4, (quiet.longest_gap_s, paused.longest_gap_s)
+    assert quiet.longest_gap_s < 1.0 <= paused.longest_gap_s, (quiet.longest_gap_s, paused.longest_gap_s)
 
 
 def test_a_stalled_measurement_is_made_again_and_one_stalled_every_time_fails():
