@@ -32,8 +32,8 @@ def isolated(measure: str, **kwargs):
     result (through JSON, so a tuple comes back a list). A Zenoh session whose close gave up (10 s of flushing
     to a peer that stopped reading) lives on in its process with its tasks blocked on Zenoh's process-wide
     runtime, and every session opened after it in that process starves: after one such close the stall
-    measurement got 179 of 300 in 132 s, the hung-subscriber one 4 queries unanswered, the CI failure of
-    2026-12-23 to the figure. Its own process keeps one measurement's leftovers out of the next."""
+    measurement got 179 of 300 in 132 s, after two the hung-subscriber one left 4 queries unanswered, the CI
+    failure of 2026-12-23 to the figure. Its own process keeps one measurement's leftovers out of the next."""
     # os._exit: a session that did not close would hold a normal exit of the interpreter
     code = ("import json, os, sys, traceback\nfrom tests import stall\ntry:\n"
             "    print(json.dumps(getattr(stall, sys.argv[1])(**json.loads(sys.argv[2]))), flush=True)\n"
