@@ -34,13 +34,8 @@ def isolated(measure: str, **kwargs):
     runtime, and every session opened after it in that process starves: after one such close the stall
     measurement got 179 of 300 in 132 s, after two the hung-subscriber one left 4 queries unanswered, the CI
     failure of 2026-12-23 to the figure. Its own process keeps one measurement's leftovers out of the next."""
-    # os._exit: a session that did not close would hold a normal exit of the interpreter
-    code = ("import json, os, sys, traceback\nfrom tests import stall\ntry:\n"
-            "    print(json.dumps(getattr(stall, sys.argv[1])(**json.loads(sys.argv[2]))), flush=True)\n"
-            "except BaseException:\n    traceback.print_exc()\n    sys.stderr.flush()\n    os._exit(1)\n"
-            "sys.stderr.flush()\nos._exit(0)")
-    done = subprocess.run([sys.executable, "-c", code, measure, json.dumps(kwargs)], cwd=ROOT, capture_output=True,
-                          text=True, timeout=400)
+    done = subprocess.run([sys.executable, "-m", "tests.stall", measure, json.dumps(kwargs)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=400)
     if done.stderr.strip():
         log.warning("%s(%s) said: %s", measure, kwargs, done.stderr.strip()[-2000:])
     if done.returncode:
@@ -151,6 +146,19 @@ while True:  # reads everything while it runs; SIGSTOP makes it a hung process
 """
 
 
+@contextlib.contextmanager
+def hung_subscriber(ep: str):
+    """HUNG_SUBSCRIBER's process on router `ep`, reading until the caller stops it (SIGSTOP); killed on exit
+    (SIGKILL ends a stopped process too)."""
+    hung = subprocess.Popen([sys.executable, "-c", HUNG_SUBSCRIBER, ep], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        assert hung.stdout.readline().strip() == "ready"
+        yield hung
+    finally:
+        hung.kill()
+        hung.wait()
+
+
 WEIGHTS_PUBLISHERS = {"reliable": reliable_publisher, "latest_value": latest_value_publisher}
 
 
@@ -164,34 +172,67 @@ def flows_while_a_subscriber_hangs(weights_publisher: str, hang_s: float = 12.0)
     stop = threading.Event()
     with session(TransportConfig(mode="router", listen=[ep])) as _router, session(t) as learner, \
             session(t) as replay, session(t) as server, session(t) as asker:
-        hung = subprocess.Popen([sys.executable, "-c", HUNG_SUBSCRIBER, ep], stdout=subprocess.PIPE, text=True,
-                                cwd=ROOT)
         try:
-            assert hung.stdout.readline().strip() == "ready"
-            weights = WEIGHTS_PUBLISHERS[weights_publisher](learner, "t/weights")
-            acks = reliable_publisher(replay, "t/acks")
-            queryable = server.declare_queryable("t/svc", lambda q: q.reply("t/svc", bytes(300_000)))
+            with hung_subscriber(ep) as hung:
+                weights = WEIGHTS_PUBLISHERS[weights_publisher](learner, "t/weights")
+                acks = reliable_publisher(replay, "t/acks")
+                queryable = server.declare_queryable("t/svc", lambda q: q.reply("t/svc", bytes(300_000)))
 
-            def flood(pub, payload: bytes, every_s: float) -> None:
-                while not stop.is_set():
-                    pub.put(payload)
-                    stop.wait(every_s)
+                def flood(pub, payload: bytes, every_s: float) -> None:
+                    while not stop.is_set():
+                        pub.put(payload)
+                        stop.wait(every_s)
 
-            threads = [threading.Thread(target=flood, args=(weights, bytes(1_000_000), 0.05), daemon=True),
-                       threading.Thread(target=flood, args=(acks, bytes(40), 0.01), daemon=True)]
-            for th in threads:
-                th.start()
-            time.sleep(1.0)
-            os.kill(hung.pid, signal.SIGSTOP)
-            unanswered, slowest, deadline = 0, 0.0, time.monotonic() + hang_s
-            while time.monotonic() < deadline:
-                t0 = time.monotonic()
-                unanswered += request(asker, "t/svc", None, 3.0) is None
-                slowest = max(slowest, time.monotonic() - t0)
-                time.sleep(0.02)
-            queryable.undeclare()
+                threads = [threading.Thread(target=flood, args=(weights, bytes(1_000_000), 0.05), daemon=True),
+                           threading.Thread(target=flood, args=(acks, bytes(40), 0.01), daemon=True)]
+                for th in threads:
+                    th.start()
+                time.sleep(1.0)
+                os.kill(hung.pid, signal.SIGSTOP)
+                unanswered, slowest, deadline = 0, 0.0, time.monotonic() + hang_s
+                while time.monotonic() < deadline:
+                    t0 = time.monotonic()
+                    unanswered += request(asker, "t/svc", None, 3.0) is None
+                    slowest = max(slowest, time.monotonic() - t0)
+                    time.sleep(0.02)
+                queryable.undeclare()
         finally:
-            hung.kill()  # SIGKILL ends a stopped process too
-            hung.wait()
-            stop.set()
+            stop.set()  # after the kill, which frees the puts it blocked
     return unanswered, slowest
+
+
+def stalled_after_a_close_that_gave_up() -> int:
+    """`stalled_subscriber_receives` (120 s links) `isolated`, from a process holding a session whose close gave
+    up: its reliable puts queued to a stopped subscriber (tests/test_stall.py). Made in this process instead,
+    after such a close, it got 179 of 300 in 132 s."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    _router = open_session(TransportConfig(mode="router", listen=[ep]))  # left open: the process ends by os._exit
+    with hung_subscriber(ep) as hung:
+        time.sleep(1.0)  # its subscription reaches the router (stopped before that, it would get nothing to block on)
+        os.kill(hung.pid, signal.SIGSTOP)
+
+        def flood(pub):
+            with contextlib.suppress(Exception):  # the close ends the puts it left blocked
+                for _ in range(200):
+                    pub.put(bytes(1_000_000))
+
+        for _ in range(3):  # the close gives up nearly always, not always (timing)
+            sender = open_session(TransportConfig(mode="client", connect=[ep]))
+            threading.Thread(target=flood, args=(reliable_publisher(sender, "t/weights"),), daemon=True).start()
+            time.sleep(3)
+            if not close_session(sender):
+                break
+        else:
+            raise AssertionError("no close gave up in 3 attempts")
+    return isolated("stalled_subscriber_receives", block_close_s=120.0)
+
+
+if __name__ == "__main__":  # `isolated`'s process: one measurement, its result as JSON on stdout
+    try:
+        print(json.dumps(globals()[sys.argv[1]](**json.loads(sys.argv[2]))), flush=True)
+    except BaseException:
+        log.exception("%s failed", sys.argv[1])
+        sys.stderr.flush()
+        os._exit(1)
+    sys.stderr.flush()
+    os._exit(0)  # not a normal exit, which a session that did not close would hold
