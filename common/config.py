@@ -212,6 +212,15 @@ class LearnerConfig:
                            lo=0.0, hi=1e4)
     bc_q_filter: bool = opt(True, "clone an expert action only where both critics rate it above the policy's "
                             "(Nair et al. 2018's Q-filter), so the policy may outgrow the expert")
+    barrier_weight: float = opt(0.0, "the shield's rule in the actor loss, in units of the batch's mean |Q|: the "
+                                "policy's mean action is pulled off arcs that would bring the robot within "
+                                "learner.barrier_margin_m of a point of P_t's scan memory in the next "
+                                "learner.barrier_horizon_s (0 = off; needs sim.memory_bins > 0; docs/LEARNER.md)",
+                                lo=0.0, hi=1e4)
+    barrier_margin_m: float = opt(0.05, "the barrier's clearance beyond the robot's disc (reactive.margin_m's "
+                                  "default)", lo=0.001, hi=1.0)
+    barrier_horizon_s: float = opt(0.5, "seconds of the commanded arc the barrier checks (reactive.shield_horizon_s's "
+                                   "default)", lo=0.05, hi=5.0)
     policy_average: float = opt(0.0, "decay of an exponential moving average of the policy's weights over updates, "
                                 "the policy that evaluations, checkpoints' exported policies and `sesa eval` drive "
                                 "(0 = off: the last weights; 0.999 averages about the last 1,000 updates). The "
@@ -514,6 +523,16 @@ class Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
 
     def check(self) -> None:
+        from common.spec import MAX_LINEAR_MPS  # common.spec imports this module
+
+        if self.learner.barrier_weight > 0:
+            if not self.sim.memory_bins:
+                raise ConfigError("learner.barrier_weight > 0 reads P_t's scan memory: it needs sim.memory_bins > 0")
+            reach = self.learner.barrier_margin_m + MAX_LINEAR_MPS * self.learner.barrier_horizon_s
+            if reach >= self.sim.memory_range_m:  # a sector with nothing remembered reads the range: no barrier
+                raise ConfigError(f"learner.barrier_margin_m + the arc's reach in learner.barrier_horizon_s ({reach:.3g} m) "
+                                  f"must stay below sim.memory_range_m={self.sim.memory_range_m}, the gap an empty "
+                                  "sector reads")
         # A sample needs batch_size items of slack; less than that and the limiter blocks both sides.
         if self.replay.samples_per_insert > 0 and 2 * self.replay.error_buffer < self.learner.batch_size:
             raise ConfigError(f"replay.error_buffer={self.replay.error_buffer} must be >= learner.batch_size / 2 = "

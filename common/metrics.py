@@ -95,7 +95,7 @@ LEARNER_BATCH_WAIT = MetricDef("sesa_learner_batch_wait_seconds", "histogram",
                                "time the update loop waited for a batch", buckets=LATENCY_BUCKETS)
 # The learning diagnostics: set once per logging interval (learner.log_every updates) to the interval's
 # mean over its applied updates (max: the largest), the numbers of that interval's row of learner.csv.
-LEARNER_LOSS = MetricDef("sesa_learner_loss", "gauge", "loss, by loss (critic, actor, alpha, bc)", ("loss",))
+LEARNER_LOSS = MetricDef("sesa_learner_loss", "gauge", "loss, by loss (critic, actor, alpha, bc, barrier)", ("loss",))
 LEARNER_ALPHA = MetricDef("sesa_learner_alpha", "gauge", "entropy temperature alpha")
 LEARNER_ENTROPY = MetricDef("sesa_learner_policy_entropy", "gauge", "policy entropy estimate -E[log pi] of the batches")
 LEARNER_Q = MetricDef("sesa_learner_q_value", "gauge",
@@ -108,6 +108,9 @@ LEARNER_GRAD_NORM = MetricDef("sesa_learner_grad_norm", "gauge",
 LEARNER_BC_SHARE = MetricDef("sesa_learner_batch_bc_share", "gauge",
                              "share of batch items the behaviour-cloning term cloned (expert and, with the "
                              "Q-filter, rated above the policy)")
+LEARNER_BARRIER_SHARE = MetricDef("sesa_learner_batch_barrier_share", "gauge",
+                                  "share of batch items whose mean action's arc the barrier term held inside its "
+                                  "margin (learner.barrier_weight > 0)")
 LEARNER_EXPERT_RATIO = MetricDef("sesa_learner_batch_expert_ratio", "gauge", "share of expert items in the batches")
 LEARNER_WEIGHT_VERSION = MetricDef("sesa_learner_weight_version", "gauge", "version of the last weights broadcast")
 LEARNER_STAGE_SECONDS = MetricDef("sesa_learner_stage_seconds_total", "counter",
@@ -146,8 +149,8 @@ ALL = (PROCESS_START, ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR
        REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_OUT_OF_ORDER,
        REPLAY_PRIORITY_UPDATES, REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS,
        LEARNER_UPDATES, LEARNER_SKIPPED, LEARNER_BATCH_WAIT, LEARNER_LOSS, LEARNER_ALPHA, LEARNER_ENTROPY,
-       LEARNER_Q, LEARNER_TD_ERROR, LEARNER_GRAD_NORM, LEARNER_EXPERT_RATIO, LEARNER_BC_SHARE, LEARNER_WEIGHT_VERSION,
-       LEARNER_STAGE_SECONDS,
+       LEARNER_Q, LEARNER_TD_ERROR, LEARNER_GRAD_NORM, LEARNER_EXPERT_RATIO, LEARNER_BC_SHARE, LEARNER_BARRIER_SHARE,
+       LEARNER_WEIGHT_VERSION, LEARNER_STAGE_SECONDS,
        DEPTH_FRAMES, DEPTH_REQUESTS, DEPTH_BATCH_FRAMES, DEPTH_QUEUE_WAIT, DEPTH_FORWARD_SECONDS,
        DEPTH_REQUEST_SECONDS, DEPTH_QUEUE,
        ROBOT_DECISIONS, ROBOT_LATENCY, ROBOT_CAMERA_AGE, ROBOT_STOPS, ROBOT_DROPPED)

@@ -4,7 +4,11 @@ temperature loss and the Polyak update. No module state, no optimizer: `sac.upda
 
 from __future__ import annotations
 
+import math
+
 import torch
+
+from common.spec import MAX_ANGULAR_RPS, MAX_LINEAR_MPS, ROBOT_RADIUS_M
 
 
 def soft_q_target(reward: torch.Tensor, done: torch.Tensor, next_q1: torch.Tensor, next_q2: torch.Tensor,
@@ -49,6 +53,39 @@ def bc_loss(mean_action: torch.Tensor, expert_action: torch.Tensor, is_expert: t
     keep = is_expert if q_expert is None else is_expert * (q_expert > q_pi).to(is_expert.dtype)
     keep = keep.detach()
     return (keep * (mean_action - expert_action).pow(2).sum(-1)).mean(), keep.mean()
+
+
+def arc_poses(action: torch.Tensor, horizon_s: float, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, 2) actions in [-1, 1] (`spec.scale_action`'s scaling) -> (B, steps) x, y of the robot frame's
+    poses after horizon_s * j / steps, j = 1..steps, of driving that twist: `sim.robot.integrate`'s arc from
+    the origin, written with sinc so that it is smooth through w = 0."""
+    v = (action[:, 0:1] + 1.0) * (0.5 * MAX_LINEAR_MPS)
+    w = action[:, 1:2] * MAX_ANGULAR_RPS
+    t = horizon_s * torch.arange(1, steps + 1, device=action.device, dtype=action.dtype) / steps
+    u, s = w * t, v * t  # turned (rad) and driven (m) by each pose
+    # x = v/w sin(u), y = v/w (1 - cos u); torch.sinc(z) is sin(pi z) / (pi z)
+    return s * torch.sinc(u / math.pi), s * (u / 2) * torch.sinc(u / (2 * math.pi)) ** 2
+
+
+def barrier_loss(action: torch.Tensor, gaps: torch.Tensor, margin_m: float, horizon_s: float,
+                 steps: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+    """The shield's rule as a loss: E[sum_k (max_j relu(margin - gap_jk) / margin)^2] over the batch.
+
+    `gaps` (B, bins) are P_t's scan memory (`common.sim.memory.ring`: per sector of bearing 2 pi k / bins, the
+    gap from the footprint's disc to the nearest remembered point, the range cap where none); each becomes a
+    point at its sector's centre, and gap_jk is the disc's gap to point k from pose j of the arc `action`
+    commands (`arc_poses`). Zero while the arc keeps `margin_m` from every point; where the robot is nearer
+    than that already, it pulls the action toward arcs that open the gap (away, or stopping). Only
+    `action` gets a gradient. Returns (loss, share of the batch with a point inside the margin)."""
+    bins = gaps.shape[-1]
+    bearing = 2 * math.pi * torch.arange(bins, device=gaps.device, dtype=gaps.dtype) / bins
+    r = gaps.detach() + ROBOT_RADIUS_M
+    px, py = (r * torch.cos(bearing))[:, None, :], (r * torch.sin(bearing))[:, None, :]  # (B, 1, bins)
+    x, y = arc_poses(action, horizon_s, steps)
+    # + 1e-12: the square root's gradient stays finite where a pose lands on a point
+    gap = torch.sqrt((px - x[..., None]) ** 2 + (py - y[..., None]) ** 2 + 1e-12) - ROBOT_RADIUS_M
+    inside = torch.relu(margin_m - gap).amax(dim=1) / margin_m  # (B, bins): each point's worst pose
+    return inside.pow(2).sum(-1).mean(), (inside > 0).any(-1).to(action.dtype).mean().detach()
 
 
 def temperature_loss(log_alpha: torch.Tensor, logp: torch.Tensor, target_entropy: float) -> torch.Tensor:

@@ -152,6 +152,8 @@ class Losses(NamedTuple):
     target: torch.Tensor  # (B,) y of Eq. 2 (detached by soft_q_target)
     bc: torch.Tensor      # the behaviour-cloning term before its weight (0 with bc_weight 0)
     bc_share: torch.Tensor  # share of the batch it cloned
+    barrier: torch.Tensor   # the barrier term before its weight (0 with barrier_weight 0)
+    barrier_share: torch.Tensor  # share of the batch inside the barrier's margin
 
 
 def compute_losses(state: LearnerState, b: Batch) -> Losses:
@@ -180,21 +182,28 @@ def compute_losses(state: LearnerState, b: Batch) -> Losses:
         a_pi, logp = tanh_gaussian(mean, log_std, noise)
         q1_pi, q2_pi = nets.critic.heads(feat.detach(), b["pos"], a_pi)
         loss_pi = L.actor_loss(q1_pi.float(), q2_pi.float(), logp, alpha)
+        q_pi = torch.min(q1_pi, q2_pi).float().detach()
+        # both terms below are in units of the batch's mean |Q| (TD3+BC's normalisation): a weight means the
+        # same at any reward scale
         loss_bc, bc_share = zero, zero
         if cfg.bc_weight > 0 and "expert" in b:
-            q_pi = torch.min(q1_pi, q2_pi).float().detach()
             # on the stored action of expert items, i.e. the expert's; Q(s, a_E) from the critic pass above
             q_e = torch.min(q1, q2).float().detach() if cfg.bc_q_filter else None
             loss_bc, bc_share = L.bc_loss(torch.tanh(mean.float()), b["action"], b["expert"], q_e, q_pi)
-            # in units of the batch's mean |Q| (TD3+BC's normalisation): the weight means the same at any reward scale
             loss_pi = loss_pi + cfg.bc_weight * q_pi.abs().mean() * loss_bc
+        loss_bar, bar_share = zero, zero
+        if cfg.barrier_weight > 0:
+            # on the mean action, the one evaluations drive; the gaps are P_t's scan memory, after its first POS_DIM
+            loss_bar, bar_share = L.barrier_loss(torch.tanh(mean.float()), b["pos"][:, S.POS_DIM:].float(),
+                                                 cfg.barrier_margin_m, cfg.barrier_horizon_s)
+            loss_pi = loss_pi + cfg.barrier_weight * q_pi.abs().mean() * loss_bar
 
     if state.alpha_opt is not None:
         loss_alpha = L.temperature_loss(state.log_alpha, logp.detach(), state.target_entropy)
     else:
         loss_alpha = zero
     return Losses(loss_q, loss_pi, loss_alpha, td_abs, logp.detach(), q1.detach().float(), target,
-                  loss_bc.detach(), bc_share)
+                  loss_bc.detach(), bc_share, loss_bar.detach(), bar_share)
 
 
 def _grads(loss: torch.Tensor, params: list[torch.Tensor]) -> tuple[list[torch.Tensor], torch.Tensor]:
@@ -252,8 +261,8 @@ def _refuse(state: LearnerState, out: Losses, why: str) -> tuple[LearnerState, d
 
 GRAD_NETWORKS = ("critic", "actor", "alpha")  # the optimizer groups of `update`, in order
 TD_QUANTILES = {"p50": 0.5, "p90": 0.9, "p99": 0.99}  # of |TD| over a batch: the tail shows outliers
-METRIC_NAMES = ("loss_critic", "loss_actor", "loss_alpha", "loss_bc", "bc_share", "alpha", "entropy", "q_mean",
-                "q_max", "target_q_mean",
+METRIC_NAMES = ("loss_critic", "loss_actor", "loss_alpha", "loss_bc", "bc_share", "loss_barrier", "barrier_share",
+                "alpha", "entropy", "q_mean", "q_max", "target_q_mean",
                 "td_abs_mean", *(f"td_abs_{q}" for q in TD_QUANTILES), *(f"grad_norm_{n}" for n in GRAD_NETWORKS))
 
 
@@ -270,6 +279,7 @@ def _metrics(state: LearnerState, out: Losses, norms: torch.Tensor, refused: boo
     """
     norms = torch.cat([norms, norms.new_full((len(GRAD_NETWORKS) - len(norms),), float("nan"))])
     head = torch.stack([out.critic.detach(), out.actor.detach(), out.alpha.detach(), out.bc, out.bc_share,
+                        out.barrier, out.barrier_share,
                         state.log_alpha.detach().exp(),
                         -out.logp.mean(), out.q.mean(), out.q.max(), out.target.float().mean(),
                         out.td_abs.mean()]).float()

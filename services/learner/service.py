@@ -102,8 +102,9 @@ class WeightPublisher:
 
 # column -> (TensorBoard tag, Prometheus gauge or None, its labels): the one map of the three sinks
 DIAGNOSTICS: dict[str, tuple[str, M.MetricDef | None, dict[str, str]]] = {
-    **{f"loss_{n}": (f"loss/{n}", M.LEARNER_LOSS, {"loss": n}) for n in ("critic", "actor", "alpha", "bc")},
+    **{f"loss_{n}": (f"loss/{n}", M.LEARNER_LOSS, {"loss": n}) for n in ("critic", "actor", "alpha", "bc", "barrier")},
     "bc_share": ("batch/bc_share", M.LEARNER_BC_SHARE, {}),
+    "barrier_share": ("batch/barrier_share", M.LEARNER_BARRIER_SHARE, {}),
     "alpha": ("policy/alpha", M.LEARNER_ALPHA, {}),
     "entropy": ("policy/entropy", M.LEARNER_ENTROPY, {}),
     "q_mean": ("q/mean", M.LEARNER_Q, {"stat": "mean"}),

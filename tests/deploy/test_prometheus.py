@@ -143,5 +143,5 @@ def test_the_learning_row_shows_every_learner_diagnostic():
     end = next((i for i in rows if i > start), len(dash["panels"]))
     exprs = " ".join(t["expr"] for p in dash["panels"][start + 1:end] for t in p.get("targets", []))
     for d in (M.LEARNER_LOSS, M.LEARNER_ALPHA, M.LEARNER_ENTROPY, M.LEARNER_Q, M.LEARNER_TD_ERROR,
-              M.LEARNER_GRAD_NORM, M.LEARNER_EXPERT_RATIO, M.LEARNER_BC_SHARE, M.EPISODES):
+              M.LEARNER_GRAD_NORM, M.LEARNER_EXPERT_RATIO, M.LEARNER_BC_SHARE, M.LEARNER_BARRIER_SHARE, M.EPISODES):
         assert re.search(rf"\b{d.name}\b", exprs), d.name

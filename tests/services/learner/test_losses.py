@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 
@@ -96,3 +97,54 @@ def test_the_policy_average_weight_is_one_minus_decay_after_a_warm_up():
     assert L.average_weight(0.9, 89) == pytest.approx(0.1) and L.average_weight(0.9, 70) > 0.1
     weights = [L.average_weight(0.999, k) for k in range(20_000)]
     assert all(a >= b for a, b in zip(weights, weights[1:]))  # the decay only ever rises
+
+
+@pytest.mark.parametrize("w", [0.0, 1e-7, 0.8, -2.84, 2.84])
+def test_arc_poses_are_the_simulators_arc(w):
+    from common.sim.robot import integrate
+    from common.spec import MAX_ANGULAR_RPS, unscale_action
+
+    action = torch.from_numpy(unscale_action(0.17, w)).double()[None]
+    x, y = L.arc_poses(action, 0.5, 4)
+    w = float(action[0, 1]) * MAX_ANGULAR_RPS  # unscale_action clips to the range
+    for j in range(4):
+        ex, ey, _ = integrate(0.0, 0.0, 0.0, 0.17, w, 0.5 * (j + 1) / 4)
+        assert (float(x[0, j]), float(y[0, j])) == pytest.approx((ex, ey), abs=1e-9)
+
+
+def test_the_barrier_is_zero_exactly_where_the_shield_would_let_the_arc_pass():
+    """The shield's test (reactive.arc_clear, a disc of radius + margin) on the ring's points at their sectors'
+    centres, with the same 4 poses over 0.5 s: the barrier is positive on the arcs it refuses, 0 on the rest."""
+    from common.spec import ROBOT_RADIUS_M, scale_action
+    from services.actor.reactive import arc_clear
+
+    r, bins, margin = np.random.default_rng(3), 24, 0.05
+    gaps = np.where(r.uniform(size=(400, bins)) < 0.1, r.uniform(0, 0.3, (400, bins)), 1.0)
+    actions = r.uniform(-1, 1, (400, 2))
+    bearing = 2 * np.pi * np.arange(bins) / bins
+    refused = []
+    for g, a in zip(gaps, actions):
+        near = g < 1.0
+        points = np.stack([np.cos(bearing), np.sin(bearing)], 1)[near] * (g[near, None] + ROBOT_RADIUS_M)
+        refused.append(not arc_clear(points, *scale_action(a), 0.5, ROBOT_RADIUS_M + margin))
+    for i, (g, a) in enumerate(zip(gaps, actions)):
+        loss, share = L.barrier_loss(torch.tensor(a[None]), torch.tensor(g[None]), margin, 0.5, steps=4)
+        assert (loss.item() > 0) == refused[i] == (share.item() == 1.0), i
+    assert 50 < sum(refused) < 350  # both kinds are there
+
+
+def test_the_barrier_pulls_the_action_off_a_remembered_point():
+    """A point 4 cm ahead: driving on costs, so the gradient slows the robot; one 4 cm off at the left (60 degrees)
+    while driving straight: it turns the robot right. Nothing remembered (every sector at the range): no cost."""
+    bins = 24
+    for sector, component, sign in ((0, 0, +1), (4, 1, +1)):
+        gaps = torch.ones(1, bins)
+        gaps[0, sector] = 0.04
+        action = torch.tensor([[0.5, 0.0]], requires_grad=True)
+        loss, share = L.barrier_loss(action, gaps, 0.05, 0.5)
+        loss.backward()
+        assert loss.item() > 0 and share.item() == 1.0
+        assert sign * action.grad[0, component] > 0, (sector, action.grad)
+    action = torch.tensor([[1.0, 1.0], [0.0, -1.0]], requires_grad=True)
+    loss, share = L.barrier_loss(action, torch.ones(2, bins), 0.05, 0.5)
+    assert loss.item() == 0 and share.item() == 0

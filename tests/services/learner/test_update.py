@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from common import wire
-from common.config import LearnerConfig
-from common.spec import dequantize_depth, quantize_depth
+from common.config import LearnerConfig, SimConfig
+from common.spec import dequantize_depth, make_spec, quantize_depth
 from services.learner import sac
 from tests.services.learner.helpers import SPEC, assert_same, make_batch, make_state, snapshot
 
@@ -287,3 +287,27 @@ def test_a_refused_update_leaves_the_policy_average_alone():
     state, metrics, _ = sac.update(state, batch)
     assert metrics["refused"] == 1
     assert all(torch.equal(a, b) for a, b in zip(state.nets.policy_average.parameters(), before))
+
+
+@pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=NEEDS_BF16)])
+def test_the_barrier_slows_the_policy_toward_a_point_it_remembers_ahead(precision):
+    """Same seed and batches, barrier_weight 0 vs 20, with a scan memory that holds a point 3 cm ahead of every
+    item: only the barrier's run learns to slow down there (its mean action's v falls), and it reports the term."""
+    spec = make_spec(SimConfig(image_size=24, frame_stack=4, memory_bins=8))
+    batch = make_batch(0, spec=spec)
+    ring = torch.ones(16, 8)
+    ring[:, 0] = 0.03
+    batch["pos"] = torch.cat([batch["pos"][:, :4], ring], 1)
+    batch["next_pos"] = batch["pos"].clone()
+    runs = {}
+    for w in (0.0, 20.0):
+        state = make_state(seed=5, spec=spec, barrier_weight=w, lr=3e-3, precision=precision)
+        for _ in range(30):
+            state, metrics, _ = sac.update(state, batch)
+        with torch.no_grad():
+            mean, _ = state.nets.policy.head(state.nets.policy.encoder(batch["stack"]), batch["pos"])
+        runs[w] = (float(torch.tanh(mean[:, 0]).mean()), metrics)
+    (v0, m0), (v1, m1) = runs[0.0], runs[20.0]
+    assert v1 < v0 - 0.3 and v1 < -0.5  # -1 is standing still
+    assert m0["loss_barrier"] == 0 and m0["barrier_share"] == 0
+    assert m1["loss_barrier"] > 0 and m1["barrier_share"] > 0
