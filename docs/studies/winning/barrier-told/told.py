@@ -1,0 +1,68 @@
+"""Was the policy told before it struck? A policy file drives episodes of a suite with the default preset's scan
+memory, and at every step its own action goes through the barrier term (services/learner/losses.py
+`barrier_loss`, the learner's defaults: 5 cm, 0.5 s) on the P_t it acted on: positive where the shield would
+have refused the action. One CSV row per episode: its outcome, steps, the steps the barrier was positive on, and
+its values over the last 10 steps.
+
+    .venv/bin/python docs/studies/winning/barrier-told/told.py POLICY EPISODES_CSV OUT_CSV [FIRST_N]
+
+Drives every episode EPISODES_CSV (a `sesa eval --out` file of the same policy) has as a failure, and the first
+FIRST_N (40) of its episodes.
+"""
+
+import csv
+import sys
+
+import numpy as np
+import torch
+
+from common.config import load_config
+from common.sim.env import NavEnv
+from common.sim.memory import MemoryRing
+from common.spec import POS_DIM
+from common.suites import episode_seed, get_suite, suite_sim
+from services.actor.evaluate_checkpoint import local_depth, make_driver
+from services.actor.evaluator import read_episodes, run_episode
+from services.learner.losses import barrier_loss
+
+
+class Told:
+    """The driver's policy, its every action's barrier value noted."""
+
+    def __init__(self, policy, cfg):
+        self.policy, self.values, self.lcfg = policy, [], cfg.learner
+
+    def act(self, stack, pos, deterministic=True):
+        a = self.policy.act(stack, pos, deterministic=deterministic)
+        loss, _ = barrier_loss(torch.as_tensor(a, dtype=torch.float32), pos[:, POS_DIM:].float(),
+                               self.lcfg.barrier_margin_m, self.lcfg.barrier_horizon_s)
+        self.values.append(float(loss))
+        return a
+
+
+def main(policy: str, episodes_csv: str, out: str, first_n: int = 40) -> None:
+    cfg = load_config("default", [])
+    rows = read_episodes(episodes_csv)
+    suite = get_suite(next(iter(rows))[0])
+    failed = [i for (_, i), r in sorted(rows.items()) if r["success"] != "True"]
+    told = Told(make_driver(cfg, policy).policy, cfg)
+    env, memory = NavEnv(suite_sim(cfg.sim, suite)), MemoryRing(cfg.sim, cfg.reactive)
+    depth, server = local_depth(cfg, cfg.sim.depth_source)
+    torch.set_num_threads(1)
+    with open(out, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "outcome", "steps", "barrier_positive_steps", "last10"])
+        for i in failed + [i for i in range(first_n) if i not in failed]:
+            told.values.clear()
+            e = run_episode(env, depth, told, cfg.sim.frame_stack, episode_seed(suite, i), None, memory)
+            v = np.array(told.values)
+            outcome = "success" if e["success"] else "collision" if e["collision"] else "timeout"
+            w.writerow([i, outcome, e["steps"], int((v > 0).sum()), " ".join(f"{x:.2f}" for x in v[-10:])])
+            f.flush()
+    env.close()
+    if server is not None:
+        server.close()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2], sys.argv[3], *map(int, sys.argv[4:5]))
