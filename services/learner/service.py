@@ -201,6 +201,25 @@ class ExpertCounter:
         return None if self.rows is None else int(np.count_nonzero(np.asarray(keys) < self.rows))
 
 
+def _upgrade_header(path: Path) -> None:
+    """A learner.csv a resumed run appends to, written by a version with other columns (a diagnostic added
+    since): rewritten once under LOG_FIELDS, its old rows' missing cells empty, so new rows do not land under
+    another column's name. A column LOG_FIELDS no longer has is kept, last."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+        f.seek(0)
+        header = next(csv.reader(f), [])
+    if tuple(header) == LOG_FIELDS:
+        return
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, [*LOG_FIELDS, *(h for h in header if h not in LOG_FIELDS)], restval="")
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)  # whole or not at all: a crash here leaves the old file
+    log.info("%s: columns brought up to this version's (%d rows kept)", path, len(rows))
+
+
 class DiagnosticsLog:
     """Interval rows to the run's learner.csv, TensorBoard event files and the Prometheus gauges.
 
@@ -214,6 +233,8 @@ class DiagnosticsLog:
         try:
             self.csv_path.parent.mkdir(parents=True, exist_ok=True)
             new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
+            if not new:
+                _upgrade_header(self.csv_path)
             self._csv_file = open(self.csv_path, "a", newline="")  # appended across restarts, like the actors'
             self._csv = csv.DictWriter(self._csv_file, LOG_FIELDS)
             if new:

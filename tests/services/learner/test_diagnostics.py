@@ -241,6 +241,29 @@ def test_a_resumed_learner_appends_rows_and_logs_its_last_partial_interval(tmp_p
     assert not (tmp_path / "t" / "tb").exists()
 
 
+def test_a_resumed_learner_brings_an_older_csv_up_to_its_columns(tmp_path):
+    """A learner.csv from a version without some diagnostic (here the barrier's two): resumed, the file gets
+    this version's header once, its old rows kept with those cells empty, the new rows under the right names."""
+    old_fields = [f for f in LOG_FIELDS if "barrier" not in f] + ["retired_column"]
+    (tmp_path / "t").mkdir()
+    with open(tmp_path / "t" / "learner.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, old_fields)
+        w.writeheader()
+        w.writerow({**dict.fromkeys(old_fields, "0.5"), "step": "3", "retired_column": "7"})
+    cfg = config(tmp_path, "learner.log_every=2", "learner.max_updates=2", "learner.tensorboard=false")
+    source = BatchSource(LocalReplayClient(filled_server(cfg)), cfg.learner.batch_size, depth=1)
+    learner_from(cfg, source, lambda st: st.step).run(threading.Event())
+    source.close()
+    with open(tmp_path / "t" / "learner.csv", newline="") as f:
+        header, rows = next(csv.reader(f)), None
+        f.seek(0)
+        rows = list(csv.DictReader(f))
+    assert header == [*LOG_FIELDS, "retired_column"]
+    assert [r["step"] for r in rows] == ["3", "2"]
+    assert rows[0]["loss_barrier"] == "" and rows[0]["loss_critic"] == "0.5" and rows[0]["retired_column"] == "7"
+    assert float(rows[1]["loss_barrier"]) == 0.0 and float(rows[1]["loss_critic"]) > 0 and not rows[1]["retired_column"]
+
+
 def test_an_unwritable_run_directory_costs_a_warning_not_the_learner(tmp_path, caplog):
     (tmp_path / "blocker").write_text("a file where the run directory would be")
     cfg = config(tmp_path / "blocker", "learner.log_every=1", "learner.max_updates=3",
