@@ -206,9 +206,8 @@ def _upgrade_header(path: Path) -> None:
     since): rewritten once under LOG_FIELDS, its old rows' missing cells empty, so new rows do not land under
     another column's name. A column LOG_FIELDS no longer has is kept, last."""
     with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-        f.seek(0)
-        header = next(csv.reader(f), [])
+        reader = csv.DictReader(f)
+        rows, header = list(reader), reader.fieldnames or []
     if tuple(header) == LOG_FIELDS:
         return
     tmp = path.with_suffix(".csv.tmp")

@@ -255,10 +255,9 @@ def test_a_resumed_learner_brings_an_older_csv_up_to_its_columns(tmp_path):
     learner_from(cfg, source, lambda st: st.step).run(threading.Event())
     source.close()
     with open(tmp_path / "t" / "learner.csv", newline="") as f:
-        header, rows = next(csv.reader(f)), None
-        f.seek(0)
-        rows = list(csv.DictReader(f))
-    assert header == [*LOG_FIELDS, "retired_column"]
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    assert reader.fieldnames == [*LOG_FIELDS, "retired_column"]
     assert [r["step"] for r in rows] == ["3", "2"]
     assert rows[0]["loss_barrier"] == "" and rows[0]["loss_critic"] == "0.5" and rows[0]["retired_column"] == "7"
     assert float(rows[1]["loss_barrier"]) == 0.0 and float(rows[1]["loss_critic"]) > 0 and not rows[1]["retired_column"]
