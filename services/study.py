@@ -462,7 +462,8 @@ FINAL_COLUMNS = {"suite": "final_suite", "episodes": "final_episodes",
                  "collision_hi": "final_collision_hi", "timeout_rate": "final_timeout", "timeout_lo": "final_timeout_lo",
                  "timeout_hi": "final_timeout_hi", "spl": "final_spl", "mean_return": "final_return",
                  "mean_path_length_m": "final_path_length_m",
-                 "depth_model": "final_depth_model"}  # blank: not recorded (before 2026-12-21)
+                 "depth_model": "final_depth_model",  # blank: not recorded (before 2026-12-21)
+                 "cpu": "final_cpu"}  # blank: not recorded (before 2026-12-24)
 
 
 def _run_row(study: Study, variant: str, seed: int, d: Path) -> dict:

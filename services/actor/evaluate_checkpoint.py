@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from common.config import Config, ConfigError, ReactiveConfig, SimConfig
+from common.runtime import cpu_isa
 from common.sim.env import NavEnv
 from common.sim.memory import MemoryRing
 from common.sim.wrappers import DepthSource, OracleDepth
@@ -134,7 +135,8 @@ def evaluate_suite(cfg: Config, drivers: list[Driver], suite: str = "standard", 
     if out is not None:
         write_episodes(out, s.name, indices, [d.name for d in drivers], runs)
     head = {"suite": s.name, "half": half, "first_episode": indices[0], "depth_source": cfg.sim.depth_source,
-            "depth_model": ORACLE_DEPTH if server is None else server.model}  # bf16 (AMX) and fp32 episodes differ
+            "depth_model": ORACLE_DEPTH if server is None else server.model,  # bf16 (AMX) and fp32 episodes differ
+            "cpu": cpu_isa()}  # and a policy's fp32 ones between AVX512 and AVX2
     result = {**head, "driver": drivers[0].name, **drivers[0].facts, **summarise(runs[0]),
               **({"videos": str(video)} if video is not None else {})}
     if len(drivers) == 2:

@@ -26,6 +26,7 @@ from common.build import Built, build
 from common.config import ActorConfig, Config, ConfigError, ReactiveConfig, SimConfig
 from common.framestack import FrameStack
 from common.networks import Policy, make_policy
+from common.runtime import cpu_isa
 from common.sim.env import NavEnv
 from common.sim.memory import MemoryRing, depth_points, sector_of
 from common.sim.wrappers import DepthSource
@@ -245,7 +246,8 @@ class Evaluator:
         if episodes_csv is not None:  # a run's final evaluation: its episodes, to pair with another run's
             write_episodes(episodes_csv, s.name, indices, [f"weights:{version}"], [eps])
         row = {"env_steps": env_steps, "updates": updates, "weight_version": version, "suite": s.name,
-               "first_episode": indices[0], **summarise(eps), "wall_s": round(time.monotonic() - self.t0, 1)}
+               "first_episode": indices[0], "cpu": cpu_isa(), **summarise(eps),
+               "wall_s": round(time.monotonic() - self.t0, 1)}
         if s.name == STANDARD:
             self._record(row)
         return row

@@ -19,7 +19,7 @@ import yaml
 from rliable import metrics
 
 from common.config import ConfigError, dump_yaml, load_config
-from common.runtime import resolve_runtime
+from common.runtime import cpu_isa, resolve_runtime
 from services.actor.evaluator import read_episodes
 from services.cli import main
 from services.run.launcher import resolve_paths
@@ -445,7 +445,8 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
         [("sesa-s0", "evaluate", "finished"), ("sac-s0", "skip", "finished")]
     assert json.loads((trained / "progress.json").read_text()) == progress  # no training
     ours = json.loads((trained / "final_eval.json").read_text())
-    kept = ("suite", "episodes", "first_episode", "env_steps", "updates", "learner_runtime", "depth_model", "weights")
+    kept = ("suite", "episodes", "first_episode", "env_steps", "updates", "learner_runtime", "depth_model", "cpu",
+            "weights")
     assert {k: ours[k] for k in kept} == {k: launchers[k] for k in kept}
     assert launchers["depth_model"]  # what the evaluated episodes saw: the depth model and its runtime, or the renderer
     assert set(launchers) - set(ours) <= {"weight_version", "wall_s"}  # the evaluator process's own facts
@@ -468,6 +469,7 @@ def test_a_study_stopped_and_resumed_ends_with_the_rows_of_one_run_straight_thro
         assert int(r["env_steps"]) >= 300 and int(r["updates"]) > 0 and 0.0 <= float(r["final_success"]) <= 1.0
         assert r["learner_runtimes"] == f"{TINY_RUNTIME} from 0"  # what trained it: bf16 only where AMX is
         assert r["final_depth_model"] == launchers["depth_model"]  # and what the final evaluation's episodes saw
+        assert r["final_cpu"] == cpu_isa()  # and the instruction set the policy ran on
     for root in (straight, stopped):
         docs = root / DOCS_ROOT / "tiny-pair"
         assert {p.name for p in (docs / "sesa-s0").iterdir()} >= {"config.yaml", "eval.csv", "progress.json",

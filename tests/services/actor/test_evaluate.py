@@ -97,6 +97,7 @@ def test_sesa_eval_pairs_two_drivers_on_the_same_episodes(checkpoint, tmp_path, 
     assert res["driver"] == "reactive:camera-oracle" and res["against"]["driver"] == f"checkpoint:{checkpoint}"
     assert (res["suite"], res["episodes"], res["first_episode"]) == ("standard", 4, 0)
     assert res["depth_model"] == ORACLE_DEPTH  # what the episodes saw; the depth model's name and runtime otherwise
+    assert res["cpu"] == torch.backends.cpu.get_cpu_capability()  # and what the policy's sums ran on
     rows = list(csv.DictReader(open(out)))
     assert all((r["hit_bearing_deg"] != "") == (r["collision"] == "True") for r in rows)  # where it touched
     assert all((r["hit_seen_ago"] == "") == (r["hit_seen_path_m"] == "") for r in rows)  # when it last saw the spot
