@@ -18,13 +18,14 @@
 # drives (learner.policy_average: the last weights' dips out of the final figure); then that with only the newest scan
 # kept in view (sim.memory_replace_in_view: the nearest of 16 scans' noisy points of a surface lies 1.4-2.6 cm too
 # near, and a "touching" reading means a true 2-8 cm); then the shield's rule as a term of the actor loss (learner.barrier_weight,
-# docs/LEARNER.md: the collisions left are on spots the memory reported touching, driven into all the same), and at 0.3 (at 1 the timeouts rose from 1 to 5 of 400); seed 1 for
+# docs/LEARNER.md: the collisions left are on spots the memory reported touching, driven into all the same), and at 0.3 (at 1 the timeouts rose from 1 to 5 of
+# 400), and at 1 with a step cost four times the default's (the timeouts left are stalls beside an obstacle: at -0.05 a step a 500-step stall costs 25, a strike 100); seeds 1 and 2 for
 # the variants that earn it (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
 preset: default
 env_steps: 100000
-seeds: [0, 1]
+seeds: [0, 1, 2]
 # the shaping candidate on the default preset as it was before this study tuned it (its result is now the default)
 overrides: [sim.memory_keep_m=0, sim.shaping_progress=10, sim.shaping_step=-0.05, sim.memory_bins=0, sim.shaping_proximity=0, learner.bc_weight=0, learner.policy_average=0]
 variants:
@@ -46,3 +47,4 @@ variants:
   mem24k05r_avg_prox03_bc4: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, sim.memory_replace_in_view=true, learner.policy_average=0.9995]
   mem24k05_avg_prox03_bc4_bar1: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995, learner.barrier_weight=1]
   mem24k05_avg_prox03_bc4_bar03: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995, learner.barrier_weight=0.3]
+  mem24k05_avg_prox03_bc4_bar1_step02: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995, learner.barrier_weight=1, sim.shaping_step=-0.2]
