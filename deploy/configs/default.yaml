@@ -4,7 +4,9 @@
 # and behaviour cloning of the expert items; the average of the policy's weights drives and is exported. The
 # winning study's mem24k05_avg_prox03_bc4: 98% on the standard suite at 100k env steps with 2% collisions in each
 # of its first four seeds (97% and 96% with 3% in two more), 89-94% on hard (deploy/studies/default.yaml, this
-# preset's own study).
+# preset's own study). Then the barrier (learner.barrier_weight, 2026-12-24): the winning study's
+# mem24k05_avg_prox03_bc4_bar1, 98.25-98.75% on 400 standard episodes with 0.5% collisions (the preset before it:
+# 1.25-2.75%) and 95-96% on hard with none, its failures now stalls (docs/RESULTS.md, "The barrier, a second seed").
 # The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
@@ -20,6 +22,7 @@ expert:
   out: data/expert-default-k05   # P_t carries the memory kept by distance: not the data sets of earlier defaults
 learner:                     # CPU-sized networks (paper sizes: `--preset paper`)
   bc_weight: 4               # clone the replay's expert items, Q-filtered (docs/LEARNER.md)
+  barrier_weight: 1          # the shield's rule in the actor loss: no arc into what the scan memory holds
   policy_average: 0.9995     # evaluations drive and checkpoints export an average of the last ~2,000 updates' policies
   conv_channels: 16
   hidden_1: 256

@@ -1,4 +1,5 @@
-# The default preset as it ships (deploy/configs/default.yaml), 100,000 env steps, 4 seeds: the figures of
+# The default preset as it shipped until 2026-12-24, before the barrier (learner.barrier_weight=0: the preset now
+# has it on; its runs are the winning study's mem24k05_avg_prox03_bc4_bar1), 100,000 env steps: the figures of
 # issue 16's bar for the default-preset policy, and the checkpoint the shipped policy is exported from
 # (services/actor/shipped/). Seeds 0 and 1 are the winning study's mem24k05_avg_prox03_bc4, the same config
 # (`reuse`: copied, not trained again); seed 2 trained here. Seed 3, added on a later machine: seed 2's
@@ -9,7 +10,7 @@ name: default
 preset: default
 env_steps: 100000
 seeds: [3, 2, 0, 1, 4, 5]
-overrides: []
+overrides: [learner.barrier_weight=0]
 variants:
   default: []
 reuse:

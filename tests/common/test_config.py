@@ -76,9 +76,11 @@ def test_preset_extends_another_key_by_key(tmp_path):
 
 
 def test_the_barrier_needs_the_scan_memory_and_an_arc_short_of_its_range():
-    assert load_config("default", ["learner.barrier_weight=1"]).learner.barrier_weight == 1.0
+    assert load_config("default").learner.barrier_weight == 1.0  # the default preset's
+    assert load_config(None).learner.barrier_weight == 0.0  # the paper's: off
     with pytest.raises(ConfigError, match="sim.memory_bins > 0"):
         load_config("default", ["learner.barrier_weight=1", "sim.memory_bins=0"])
     with pytest.raises(ConfigError, match="sim.memory_range_m"):  # 0.05 + 0.22 m/s * 5 s reaches past 1 m
         load_config("default", ["learner.barrier_weight=1", "learner.barrier_horizon_s=5"])
-    assert load_config("default", ["learner.barrier_horizon_s=5"]).learner.barrier_weight == 0  # off: no check
+    off = load_config("default", ["learner.barrier_weight=0", "learner.barrier_horizon_s=5"])
+    assert off.learner.barrier_weight == 0  # off: no check

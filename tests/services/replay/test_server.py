@@ -153,7 +153,8 @@ def test_slow_learner_slows_inserts_and_nothing_is_dropped(replay):
 
 def test_service_snapshots_on_sigterm_and_restores(zenoh_router, tmp_path):
     ep = zenoh_router.connect[0]
-    args = [sys.executable, "-m", "services.replay", "sim.image_size=16", "sim.memory_bins=0", "run.name=t",
+    args = [sys.executable, "-m", "services.replay", "sim.image_size=16", "sim.memory_bins=0",
+            "learner.barrier_weight=0", "run.name=t",
             "replay.expert_dir=''",  # the helpers' rows: the paper's P_t of 4, which the default preset extends
             f"replay.snapshot_dir={tmp_path}", "transport.mode=client", f"transport.connect=[{ep}]",
             "replay.min_size=1"]
@@ -217,7 +218,8 @@ def test_the_last_snapshot_is_written_though_a_zenoh_session_does_not_close_in_t
 
 def test_service_killed_with_sigkill_restarts_with_every_acked_chunk(zenoh_router, tmp_path):
     ep = zenoh_router.connect[0]
-    args = [sys.executable, "-m", "services.replay", "sim.image_size=16", "sim.memory_bins=0", "run.name=t",
+    args = [sys.executable, "-m", "services.replay", "sim.image_size=16", "sim.memory_bins=0",
+            "learner.barrier_weight=0", "run.name=t",
             "replay.expert_dir=''",  # the helpers' rows: the paper's P_t of 4, which the default preset extends
             f"replay.snapshot_dir={tmp_path}", "replay.snapshot_every_s=1", "transport.mode=client",
             f"transport.connect=[{ep}]", "replay.min_size=1", "replay.samples_per_insert=0"]  # no learner here
