@@ -6,7 +6,7 @@
 # of its first four seeds (97% and 96% with 3% in two more), 89-94% on hard (deploy/studies/default.yaml, this
 # preset's own study). Then the barrier (learner.barrier_weight, 2026-12-24): the winning study's
 # mem24k05_avg_prox03_bc4_bar1, 98.25-98.75% on 400 standard episodes with 0.5% collisions (the preset before it:
-# 1.25-2.75%) and 95-96% on hard with none, its failures now stalls (docs/RESULTS.md, "The barrier, a second seed").
+# 1.25-2.75%) and 95-96% on hard with 0-1%, its failures now stalls (docs/RESULTS.md, "The barrier, a second seed").
 # The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
