@@ -53,15 +53,18 @@ class MachineWatch:
         self.tick_s, self.longest_gap_s = tick_s, 0.0
         self._stop = threading.Event()
 
-    def _watch(self) -> None:
-        last = time.monotonic()
-        while not self._stop.wait(self.tick_s):
+    def _watch(self, last: float) -> None:
+        while True:
+            stopped = self._stop.wait(self.tick_s)
             now = time.monotonic()
             self.longest_gap_s = max(self.longest_gap_s, now - last - self.tick_s)
             last = now
+            if stopped:  # measured first: a pause that ends just before the block does is still seen
+                return
 
     def __enter__(self) -> "MachineWatch":
-        self._thread = threading.Thread(target=self._watch, daemon=True)
+        # the clock read here, not in the thread: a pause before the thread first runs is still seen
+        self._thread = threading.Thread(target=self._watch, args=(time.monotonic(),), daemon=True)
         self._thread.start()
         return self
 
