@@ -208,7 +208,7 @@ def _upgrade_header(path: Path) -> None:
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         rows, header = list(reader), reader.fieldnames or []
-    if tuple(header) == LOG_FIELDS:
+    if tuple(header[:len(LOG_FIELDS)]) == LOG_FIELDS:  # up to date, or upgraded already (retired columns last)
         return
     tmp = path.with_suffix(".csv.tmp")
     with open(tmp, "w", newline="") as f:

@@ -15,7 +15,8 @@ import torch
 from common import metrics as M
 from common.spec import make_spec
 from services.learner import sac
-from services.learner.service import DIAGNOSTICS, LOG_FIELDS, BatchSource, IntervalStats, Learner, learner_from
+from services.learner.service import (DIAGNOSTICS, LOG_FIELDS, BatchSource, IntervalStats, Learner, _upgrade_header,
+                                     learner_from)
 from services.bench.replay import _chunks
 from services.replay.client import LocalReplayClient
 from services.replay.server import ReplayServer, server_from
@@ -261,6 +262,9 @@ def test_a_resumed_learner_brings_an_older_csv_up_to_its_columns(tmp_path):
     assert [r["step"] for r in rows] == ["3", "2"]
     assert rows[0]["loss_barrier"] == "" and rows[0]["loss_critic"] == "0.5" and rows[0]["retired_column"] == "7"
     assert float(rows[1]["loss_barrier"]) == 0.0 and float(rows[1]["loss_critic"]) > 0 and not rows[1]["retired_column"]
+    upgraded = (tmp_path / "t" / "learner.csv").read_bytes()
+    _upgrade_header(tmp_path / "t" / "learner.csv")  # the next resume: already this version's, left as it is
+    assert (tmp_path / "t" / "learner.csv").read_bytes() == upgraded
 
 
 def test_an_unwritable_run_directory_costs_a_warning_not_the_learner(tmp_path, caplog):
