@@ -20,12 +20,12 @@
 # (learner.barrier_weight, docs/LEARNER.md: the collisions left are on spots the memory reported touching, driven into
 # all the same), and at 0.3 (at 1 the timeouts rose from 1 to 5 of 400), and at 1 with a step cost four times the
 # default's (the timeouts left are stalls beside an obstacle: at -0.05 a step a 500-step stall costs 25, a strike
-# 100); seeds 1 and 2 for the variants that earn it (docs/RESULTS.md says which ran).
+# 100); seeds 1-3 for the variants that earn it (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
 preset: default
 env_steps: 100000
-seeds: [0, 1, 2]
+seeds: [0, 1, 2, 3]
 # the shaping candidate on the default preset as it was before this study tuned it (its result is now the default)
 overrides: [sim.memory_keep_m=0, sim.shaping_progress=10, sim.shaping_step=-0.05, sim.memory_bins=0, sim.shaping_proximity=0, learner.bc_weight=0, learner.policy_average=0, learner.barrier_weight=0]
 variants:
