@@ -221,6 +221,10 @@ class LearnerConfig:
                                   "default)", lo=0.001, hi=1.0)
     barrier_horizon_s: float = opt(0.5, "seconds of the commanded arc the barrier checks (reactive.shield_horizon_s's "
                                    "default)", lo=0.05, hi=5.0)
+    barrier_min_speed_mps: float = opt(0.0, "the speed the barrier drives a slower action's arc at, its heading's "
+                                       "gradient kept (0 = the action's own): a stop facing a remembered point "
+                                       "then intrudes and is turned away instead of satisfying the rule "
+                                       "(docs/LEARNER.md)", lo=0.0, hi=1.0)
     policy_average: float = opt(0.0, "decay of an exponential moving average of the policy's weights over updates, "
                                 "the policy that evaluations, checkpoints' exported policies and `sesa eval` drive "
                                 "(0 = off: the last weights; 0.999 averages about the last 1,000 updates). The "
@@ -533,6 +537,9 @@ class Config:
                 raise ConfigError(f"learner.barrier_margin_m + the arc's reach in learner.barrier_horizon_s ({reach:.3g} m) "
                                   f"must stay below sim.memory_range_m={self.sim.memory_range_m}, the gap an empty "
                                   "sector reads")
+            if self.learner.barrier_min_speed_mps > MAX_LINEAR_MPS:
+                raise ConfigError(f"learner.barrier_min_speed_mps={self.learner.barrier_min_speed_mps} is above the "
+                                  f"robot's top speed {MAX_LINEAR_MPS} m/s")
         # A sample needs batch_size items of slack; less than that and the limiter blocks both sides.
         if self.replay.samples_per_insert > 0 and 2 * self.replay.error_buffer < self.learner.batch_size:
             raise ConfigError(f"replay.error_buffer={self.replay.error_buffer} must be >= learner.batch_size / 2 = "

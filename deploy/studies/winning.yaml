@@ -20,7 +20,9 @@
 # (learner.barrier_weight, docs/LEARNER.md: the collisions left are on spots the memory reported touching, driven into
 # all the same), and at 0.3 (at 1 the timeouts rose from 1 to 5 of 400), and at 1 with a step cost four times the
 # default's (the timeouts left are stalls beside an obstacle: at -0.05 a step a 500-step stall costs 25, a strike
-# 100); seeds 1-3 for the variants that earn it (docs/RESULTS.md says which ran).
+# 100); then at 1 with the arc of a slower action driven at 0.15 m/s (learner.barrier_min_speed_mps: the stalls stand
+# 5-20 cm from an obstacle at the front, where a stop meets the rule); seeds 1-3 for the variants that earn it
+# (docs/RESULTS.md says which ran).
 # `sesa study run deploy/studies/winning.yaml [--only VARIANT]`; results: docs/studies/winning/.
 name: winning
 preset: default
@@ -48,3 +50,4 @@ variants:
   mem24k05_avg_prox03_bc4_bar1: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995, learner.barrier_weight=1]
   mem24k05_avg_prox03_bc4_bar03: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995, learner.barrier_weight=0.3]
   mem24k05_avg_prox03_bc4_bar1_step02: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995, learner.barrier_weight=1, sim.shaping_step=-0.2]
+  mem24k05_avg_prox03_bc4_bar1_vmin015: [learner.bc_weight=4, sim.shaping_proximity=-0.3, sim.memory_bins=24, sim.memory_keep_m=0.5, learner.policy_average=0.9995, learner.barrier_weight=1, learner.barrier_min_speed_mps=0.15]

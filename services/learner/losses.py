@@ -68,7 +68,7 @@ def arc_poses(action: torch.Tensor, horizon_s: float, steps: int) -> tuple[torch
 
 
 def barrier_loss(action: torch.Tensor, gaps: torch.Tensor, margin_m: float, horizon_s: float,
-                 steps: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+                 steps: int = 8, min_speed_mps: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """The shield's rule as a loss: E[sum_k (max_j relu(margin - gap_jk) / margin)^2] over the batch.
 
     `gaps` (B, bins) are P_t's scan memory (`common.sim.memory.ring`: per sector of bearing 2 pi k / bins, the
@@ -76,7 +76,13 @@ def barrier_loss(action: torch.Tensor, gaps: torch.Tensor, margin_m: float, hori
     point at its sector's centre, and gap_jk is the disc's gap to point k from pose j of the arc `action`
     commands (`arc_poses`). Zero while the arc keeps `margin_m` from every point; where the robot is nearer
     than that already, it pulls the action toward arcs that open the gap (away, or stopping). Only
-    `action` gets a gradient. Returns (loss, share of the batch with a point inside the margin)."""
+    `action` gets a gradient. `min_speed_mps`: a slower action's arc is driven at that speed, its heading's
+    gradient kept and its speed's dropped, so a stop facing a near point intrudes too and is turned away.
+    Returns (loss, share of the batch with a point inside the margin)."""
+    if min_speed_mps > 0:
+        # clamp's gradient is 0 below the bound: the term turns a slow robot but neither speeds nor slows it
+        v = action[:, 0:1].clamp(min=2 * min_speed_mps / MAX_LINEAR_MPS - 1)
+        action = torch.cat([v, action[:, 1:]], dim=1)
     bins = gaps.shape[-1]
     bearing = 2 * math.pi * torch.arange(bins, device=gaps.device, dtype=gaps.dtype) / bins
     r = gaps.detach() + ROBOT_RADIUS_M

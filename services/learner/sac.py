@@ -195,7 +195,8 @@ def compute_losses(state: LearnerState, b: Batch) -> Losses:
         if cfg.barrier_weight > 0:
             # on the mean action, the one evaluations drive; the gaps are P_t's scan memory, after its first POS_DIM
             loss_bar, bar_share = L.barrier_loss(torch.tanh(mean.float()), b["pos"][:, S.POS_DIM:].float(),
-                                                 cfg.barrier_margin_m, cfg.barrier_horizon_s)
+                                                 cfg.barrier_margin_m, cfg.barrier_horizon_s,
+                                                 min_speed_mps=cfg.barrier_min_speed_mps)
             loss_pi = loss_pi + cfg.barrier_weight * q_pi.abs().mean() * loss_bar
 
     if state.alpha_opt is not None:

@@ -82,5 +82,7 @@ def test_the_barrier_needs_the_scan_memory_and_an_arc_short_of_its_range():
         load_config("default", ["learner.barrier_weight=1", "sim.memory_bins=0"])
     with pytest.raises(ConfigError, match="sim.memory_range_m"):  # 0.05 + 0.22 m/s * 5 s reaches past 1 m
         load_config("default", ["learner.barrier_weight=1", "learner.barrier_horizon_s=5"])
+    with pytest.raises(ConfigError, match="top speed"):
+        load_config("default", ["learner.barrier_min_speed_mps=0.3"])
     off = load_config("default", ["learner.barrier_weight=0", "learner.barrier_horizon_s=5"])
     assert off.learner.barrier_weight == 0  # off: no check

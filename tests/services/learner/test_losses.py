@@ -148,3 +148,22 @@ def test_the_barrier_pulls_the_action_off_a_remembered_point():
     action = torch.tensor([[1.0, 1.0], [0.0, -1.0]], requires_grad=True)
     loss, share = L.barrier_loss(action, torch.ones(2, bins), 0.05, 0.5)
     assert loss.item() == 0 and share.item() == 0
+
+
+def test_a_minimum_speed_turns_a_stop_that_faces_a_near_point_away():
+    """A point 8 cm off at the front right (-30 degrees): a stop keeps the margin, so the plain barrier is 0; driven
+    at 0.1 m/s it intrudes, and the gradient turns the robot left without touching its speed. An action faster
+    than the minimum gets the same loss as with none."""
+    from common.spec import MAX_LINEAR_MPS
+
+    gaps = torch.ones(1, 24)
+    gaps[0, 22] = 0.08  # bearing 2 pi 22 / 24: -30 degrees
+    stop = torch.tensor([[-1.0, 0.0]], requires_grad=True)
+    assert L.barrier_loss(stop, gaps, 0.05, 0.5)[0].item() == 0
+    loss, share = L.barrier_loss(stop, gaps, 0.05, 0.5, min_speed_mps=0.1)
+    loss.backward()
+    assert loss.item() > 0 and share.item() == 1.0
+    assert stop.grad[0, 0] == 0 and stop.grad[0, 1] < 0, stop.grad  # descent raises w: a left turn
+    fast = torch.tensor([[2 * 0.15 / MAX_LINEAR_MPS - 1, 0.3]])
+    assert (L.barrier_loss(fast, gaps, 0.05, 0.5, min_speed_mps=0.1)[0].item()
+            == L.barrier_loss(fast, gaps, 0.05, 0.5)[0].item() > 0)

@@ -311,3 +311,28 @@ def test_the_barrier_slows_the_policy_toward_a_point_it_remembers_ahead(precisio
     assert v1 < v0 - 0.3 and v1 < -0.5  # -1 is standing still
     assert m0["loss_barrier"] == 0 and m0["barrier_share"] == 0
     assert m1["loss_barrier"] > 0 and m1["barrier_share"] > 0
+
+
+@pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=NEEDS_BF16)])
+def test_a_barrier_minimum_speed_turns_the_policy_away_where_stopping_would_do(precision):
+    """Same seed and batches, a point 8 cm off at the front right (-45 degrees) of every item: the plain barrier is
+    met by slowing down, the heading left as it was; with learner.barrier_min_speed_mps the slow robot still
+    intrudes, so the policy learns to turn left, away from it."""
+    spec = make_spec(SimConfig(image_size=24, frame_stack=4, memory_bins=8))
+    batch = make_batch(0, spec=spec)
+    ring = torch.ones(16, 8)
+    ring[:, 7] = 0.08
+    batch["pos"] = torch.cat([batch["pos"][:, :4], ring], 1)
+    batch["next_pos"] = batch["pos"].clone()
+    runs = {}
+    for v_min in (0.0, 0.15):
+        state = make_state(seed=5, spec=spec, barrier_weight=20.0, barrier_min_speed_mps=v_min, lr=3e-3,
+                           precision=precision)
+        for _ in range(30):
+            state, metrics, _ = sac.update(state, batch)
+        with torch.no_grad():
+            mean, _ = state.nets.policy.head(state.nets.policy.encoder(batch["stack"]), batch["pos"])
+        runs[v_min] = (float(torch.tanh(mean[:, 1]).mean()), metrics)
+    (w0, m0), (w1, m1) = runs[0.0], runs[0.15]
+    assert abs(w0) < 0.05 and w1 > 0.2  # +1 is the fastest left turn
+    assert m1["barrier_share"] > 0  # the slow arc still reaches inside the margin on some items
