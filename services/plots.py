@@ -59,12 +59,14 @@ def _seeded(seed: int) -> Iterator[None]:
         np.random.set_state(state)
 
 
-def _estimates(scores: dict, func: Callable, reps: int, seed: int) -> tuple[dict, dict]:
+def _estimates(scores: dict, func: Callable, reps: int, seed: int, task_bootstrap: bool = False
+               ) -> tuple[dict, dict]:
     """rliable's point estimates and stratified-bootstrap intervals, reproducible from `seed`."""
     import rliable.library as rly
 
     with _seeded(seed):
-        return rly.get_interval_estimates(scores, func, reps=reps, confidence_interval_size=CONFIDENCE)
+        return rly.get_interval_estimates(scores, func, reps=reps, confidence_interval_size=CONFIDENCE,
+                                          task_bootstrap=task_bootstrap)
 
 
 def _by_task(runs: np.ndarray) -> np.ndarray:
@@ -87,6 +89,18 @@ def final_estimates(scores: dict[str, np.ndarray], reps: int = REPS["final"], se
     points, cis = _estimates({k: _by_task(v) for k, v in scores.items()}, func, reps, seed)
     return {k: {"runs": len(scores[k]), **{m: _interval(points[k][i], cis[k][0, i], cis[k][1, i])
                                            for i, m in enumerate(FINAL_METRICS)}} for k in scores}
+
+
+def paired_mean(diffs: np.ndarray, reps: int = REPS["final"], seed: int = 0) -> dict:
+    """The mean of per-episode paired differences, shape (runs, episodes) (each run's success minus a reference
+    driver's on the same suite episodes), with its 95% interval from rliable's stratified bootstrap over the
+    episodes and, within each, the runs (task_bootstrap: the episodes stand for the suite, the runs for the
+    seeds a recipe could have drawn; runs resampled per episode, so it is narrower than drawing whole seeds
+    again would be): {"runs", "episodes", "point", "lo", "hi"}."""
+    diffs = np.asarray(diffs, dtype=float)
+    points, cis = _estimates({"d": diffs}, lambda x: np.array([x.mean()]), reps, seed, task_bootstrap=True)
+    return {"runs": diffs.shape[0], "episodes": diffs.shape[1], **_interval(points["d"][0], cis["d"][0, 0],
+                                                                           cis["d"][1, 0])}
 
 
 def improvement(scores: dict[str, np.ndarray], reps: int = REPS["pairs"], seed: int = 0) -> dict:

@@ -81,3 +81,17 @@ def test_compare_by_variant_gives_one_row_per_variant_over_its_seeds(tmp_path, c
     sac = rows["sac, model depth"]
     assert (sac["runs"], sac["reached_goal"], sac["minutes_to_goal"]) == ("1", "0", "-")
     assert (sac["iqm_final_success"], sac["iqm_final_success_lo"], sac["final_from"]) == ("0.4", "0.4", "eval.csv")
+
+
+def test_the_paired_mean_resamples_both_the_runs_and_the_episodes():
+    """Three runs' per-episode differences: the point is their mean; its interval is the spread over runs where
+    the runs disagree, over episodes where the episodes do, and nothing where neither does."""
+    from services.plots import paired_mean
+
+    same = paired_mean(np.ones((3, 50)), reps=200)
+    assert (same["point"], same["lo"], same["hi"], same["runs"], same["episodes"]) == (1.0, 1.0, 1.0, 3, 50)
+    runs = paired_mean(np.array([[1.0] * 50, [1.0] * 50, [0.0] * 50]), reps=2000)
+    assert runs["point"] == pytest.approx(2 / 3, abs=1e-4) and runs["lo"] < 0.62 < 0.71 < runs["hi"]
+    episodes = paired_mean(np.tile(np.r_[np.ones(10), np.zeros(40)], (3, 1)), reps=2000)
+    assert episodes["point"] == pytest.approx(0.2) and episodes["lo"] < 0.14 < 0.26 < episodes["hi"]
+    assert paired_mean(np.tile(np.r_[np.ones(10), np.zeros(40)], (3, 1)), reps=2000) == episodes  # seeded
