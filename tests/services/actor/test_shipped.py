@@ -22,7 +22,7 @@ def test_the_shipped_files_match_their_card():
     assert sha256_file(SHIPPED) == card["sha256"]
     assert re.fullmatch(r"[0-9a-f]{64}", card["checkpoint_sha256"])
     assert (card["file_format"], card["variant"]) == ("onnx", "sesa")
-    assert SHIPPED.stat().st_size < 2_000_000  # small enough to commit
+    assert SHIPPED.stat().st_size < 3_000_000  # small enough to commit: the actor, and the critic choosing its action
 
 
 def test_it_acts_under_the_default_preset_and_a_changed_file_is_refused(tmp_path):
