@@ -7,6 +7,10 @@
 # preset's own study). Then the barrier (learner.barrier_weight, 2026-12-24): the winning study's
 # mem24k05_avg_prox03_bc4_bar1, 98.25-98.75% on 400 standard episodes with 0.5% collisions (the preset before it:
 # 1.25-2.75%) and 95-96% on hard with 0-1%, its failures now stalls (docs/RESULTS.md, "The barrier, a second seed").
+# Then the barrier's minimum speed (learner.barrier_min_speed_mps, 2026-12-24): mem24k05_avg_prox03_bc4_bar1_vmin015,
+# 99.75% on 400 standard episodes in each of two seeds with 0-1 timeouts (the barrier alone: 3-6), +1.5 points
+# [+0.03, +3.33] over the controller each, its mean action alone (docs/RESULTS.md, "A barrier that does not take a
+# stop as safe").
 # The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
@@ -23,6 +27,7 @@ expert:
 learner:                     # CPU-sized networks (paper sizes: `--preset paper`)
   bc_weight: 4               # clone the replay's expert items, Q-filtered (docs/LEARNER.md)
   barrier_weight: 1          # the shield's rule in the actor loss: no arc into what the scan memory holds
+  barrier_min_speed_mps: 0.15  # and a slower action's arc checked at 0.15 m/s: a stop facing an obstacle is turned away
   policy_average: 0.9995     # evaluations drive and checkpoints export an average of the last ~2,000 updates' policies
   conv_channels: 16
   hidden_1: 256

@@ -7,7 +7,7 @@ env_steps: 100000
 seeds: [0, 1, 2]
 # its finished runs' policies are their last weights, and their memory forgot by maps alone (the default preset
 # before it kept what it saw by distance too)
-overrides: [sim.memory_keep_m=0, learner.policy_average=0, learner.barrier_weight=0]
+overrides: [sim.memory_keep_m=0, learner.policy_average=0, learner.barrier_weight=0, learner.barrier_min_speed_mps=0]
 variants:
   sesa: [learner.variant=sesa]
   no_shared_encoder: [learner.variant=sesa, learner.shared_encoder=false]

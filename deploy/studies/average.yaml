@@ -10,7 +10,7 @@ name: average
 preset: default
 env_steps: 100000
 seeds: [2, 0, 1]
-overrides: [sim.memory_keep_m=0, learner.barrier_weight=0]
+overrides: [sim.memory_keep_m=0, learner.barrier_weight=0, learner.barrier_min_speed_mps=0]
 variants:
   last: [learner.variant=sesa, learner.policy_average=0]
   average: [learner.variant=sesa, learner.policy_average=0.9995]

@@ -10,7 +10,7 @@ name: default
 preset: default
 env_steps: 100000
 seeds: [3, 2, 0, 1, 4, 5]
-overrides: [learner.barrier_weight=0]
+overrides: [learner.barrier_weight=0, learner.barrier_min_speed_mps=0]
 variants:
   default: []
 reuse:

@@ -29,7 +29,7 @@ preset: default
 env_steps: 100000
 seeds: [0, 1, 2, 3]
 # the shaping candidate on the default preset as it was before this study tuned it (its result is now the default)
-overrides: [sim.memory_keep_m=0, sim.shaping_progress=10, sim.shaping_step=-0.05, sim.memory_bins=0, sim.shaping_proximity=0, learner.bc_weight=0, learner.policy_average=0, learner.barrier_weight=0]
+overrides: [sim.memory_keep_m=0, sim.shaping_progress=10, sim.shaping_step=-0.05, sim.memory_bins=0, sim.shaping_proximity=0, learner.bc_weight=0, learner.policy_average=0, learner.barrier_weight=0, learner.barrier_min_speed_mps=0]
 variants:
   bc1: [learner.bc_weight=1]
   bc4: [learner.bc_weight=4]

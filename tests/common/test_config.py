@@ -78,6 +78,8 @@ def test_preset_extends_another_key_by_key(tmp_path):
 def test_the_barrier_needs_the_scan_memory_and_an_arc_short_of_its_range():
     assert load_config("default").learner.barrier_weight == 1.0  # the default preset's
     assert load_config(None).learner.barrier_weight == 0.0  # the paper's: off
+    assert (load_config("default").learner.barrier_min_speed_mps, load_config(None).learner.barrier_min_speed_mps) \
+        == (0.15, 0.0)
     with pytest.raises(ConfigError, match="sim.memory_bins > 0"):
         load_config("default", ["learner.barrier_weight=1", "sim.memory_bins=0"])
     with pytest.raises(ConfigError, match="sim.memory_range_m"):  # 0.05 + 0.22 m/s * 5 s reaches past 1 m
