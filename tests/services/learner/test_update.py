@@ -289,25 +289,29 @@ def test_a_refused_update_leaves_the_policy_average_alone():
     assert all(torch.equal(a, b) for a, b in zip(state.nets.policy_average.parameters(), before))
 
 
+def _barrier_run(sector: int, gap_m: float, precision: str, **learner) -> tuple[torch.Tensor, dict]:
+    """30 updates on one batch whose every item remembers a point `gap_m` off in `sector` of an 8-sector scan
+    memory (the rest empty), seed 5: the policy's mean action (tanh) on the batch after, and the last metrics."""
+    spec = make_spec(SimConfig(image_size=24, frame_stack=4, memory_bins=8))
+    batch = make_batch(0, spec=spec)
+    ring = torch.ones(16, 8)
+    ring[:, sector] = gap_m
+    batch["pos"] = torch.cat([batch["pos"][:, :4], ring], 1)
+    batch["next_pos"] = batch["pos"].clone()
+    state = make_state(seed=5, spec=spec, lr=3e-3, precision=precision, **learner)
+    for _ in range(30):
+        state, metrics, _ = sac.update(state, batch)
+    with torch.no_grad():
+        mean, _ = state.nets.policy.head(state.nets.policy.encoder(batch["stack"]), batch["pos"])
+    return torch.tanh(mean), metrics
+
+
 @pytest.mark.parametrize("precision", ["fp32", pytest.param("bf16", marks=NEEDS_BF16)])
 def test_the_barrier_slows_the_policy_toward_a_point_it_remembers_ahead(precision):
     """Same seed and batches, barrier_weight 0 vs 20, with a scan memory that holds a point 3 cm ahead of every
     item: only the barrier's run learns to slow down there (its mean action's v falls), and it reports the term."""
-    spec = make_spec(SimConfig(image_size=24, frame_stack=4, memory_bins=8))
-    batch = make_batch(0, spec=spec)
-    ring = torch.ones(16, 8)
-    ring[:, 0] = 0.03
-    batch["pos"] = torch.cat([batch["pos"][:, :4], ring], 1)
-    batch["next_pos"] = batch["pos"].clone()
-    runs = {}
-    for w in (0.0, 20.0):
-        state = make_state(seed=5, spec=spec, barrier_weight=w, lr=3e-3, precision=precision)
-        for _ in range(30):
-            state, metrics, _ = sac.update(state, batch)
-        with torch.no_grad():
-            mean, _ = state.nets.policy.head(state.nets.policy.encoder(batch["stack"]), batch["pos"])
-        runs[w] = (float(torch.tanh(mean[:, 0]).mean()), metrics)
-    (v0, m0), (v1, m1) = runs[0.0], runs[20.0]
+    (a0, m0), (a1, m1) = (_barrier_run(0, 0.03, precision, barrier_weight=w) for w in (0.0, 20.0))
+    v0, v1 = float(a0[:, 0].mean()), float(a1[:, 0].mean())
     assert v1 < v0 - 0.3 and v1 < -0.5  # -1 is standing still
     assert m0["loss_barrier"] == 0 and m0["barrier_share"] == 0
     assert m1["loss_barrier"] > 0 and m1["barrier_share"] > 0
@@ -318,21 +322,8 @@ def test_a_barrier_minimum_speed_turns_the_policy_away_where_stopping_would_do(p
     """Same seed and batches, a point 8 cm off at the front right (-45 degrees) of every item: the plain barrier is
     met by slowing down, the heading left as it was; with learner.barrier_min_speed_mps the slow robot still
     intrudes, so the policy learns to turn left, away from it."""
-    spec = make_spec(SimConfig(image_size=24, frame_stack=4, memory_bins=8))
-    batch = make_batch(0, spec=spec)
-    ring = torch.ones(16, 8)
-    ring[:, 7] = 0.08
-    batch["pos"] = torch.cat([batch["pos"][:, :4], ring], 1)
-    batch["next_pos"] = batch["pos"].clone()
-    runs = {}
-    for v_min in (0.0, 0.15):
-        state = make_state(seed=5, spec=spec, barrier_weight=20.0, barrier_min_speed_mps=v_min, lr=3e-3,
-                           precision=precision)
-        for _ in range(30):
-            state, metrics, _ = sac.update(state, batch)
-        with torch.no_grad():
-            mean, _ = state.nets.policy.head(state.nets.policy.encoder(batch["stack"]), batch["pos"])
-        runs[v_min] = (float(torch.tanh(mean[:, 1]).mean()), metrics)
-    (w0, m0), (w1, m1) = runs[0.0], runs[0.15]
+    (a0, _), (a1, m1) = (_barrier_run(7, 0.08, precision, barrier_weight=20.0, barrier_min_speed_mps=v)
+                         for v in (0.0, 0.15))
+    w0, w1 = float(a0[:, 1].mean()), float(a1[:, 1].mean())
     assert abs(w0) < 0.05 and w1 > 0.2  # +1 is the fastest left turn
     assert m1["barrier_share"] > 0  # the slow arc still reaches inside the margin on some items
