@@ -8,9 +8,9 @@
 # mem24k05_avg_prox03_bc4_bar1, 98.25-98.75% on 400 standard episodes with 0.5% collisions (the preset before it:
 # 1.25-2.75%) and 95-96% on hard with 0-1%, its failures now stalls (docs/RESULTS.md, "The barrier, a second seed").
 # Then the barrier's minimum speed (learner.barrier_min_speed_mps, 2026-12-24): mem24k05_avg_prox03_bc4_bar1_vmin015,
-# 99.75% on 400 standard episodes in each of two seeds with 0-1 timeouts (the barrier alone: 3-6), +1.5 points
-# [+0.03, +3.33] over the controller each, its mean action alone (docs/RESULTS.md, "A barrier that does not take a
-# stop as safe").
+# 99.75%, 99.75% and 98.75% on 400 standard episodes in three seeds with 0, 1 and 3 timeouts (the barrier alone:
+# 3-6), +1.5, +1.5 and +0.5 points over the controller, its mean action alone (docs/RESULTS.md, "A barrier that does
+# not take a stop as safe").
 # The paper's reward and state, without these: the studies pin them back (deploy/studies/paper-comparison.yaml).
 run:
   name: default
