@@ -77,10 +77,17 @@ class RunPaths:
         return self.root / FINAL_EPISODES
 
 
+def snapshot_root(cfg: Config) -> Path:
+    """replay.snapshot_dir, else <root>/replay: the replay's snapshots (with shards, a folder each below it)."""
+    return Path(cfg.replay.snapshot_dir or RunPaths.at(Path(cfg.run.dir) / cfg.run.name).snapshots)
+
+
 def run_paths(cfg: Config) -> RunPaths:
     default = RunPaths.at(Path(cfg.run.dir) / cfg.run.name)
-    return RunPaths(default.root, Path(cfg.learner.checkpoint_dir or default.checkpoints),
-                    Path(cfg.replay.snapshot_dir or default.snapshots))
+    snapshots = snapshot_root(cfg)
+    if cfg.replay.shards > 1:  # a shard's snapshots and log of its own, under the one folder
+        snapshots = snapshots / f"shard-{cfg.replay.shard}"
+    return RunPaths(default.root, Path(cfg.learner.checkpoint_dir or default.checkpoints), snapshots)
 
 
 @dataclass(frozen=True)
@@ -105,5 +112,8 @@ class Built:
 
 
 def build(cfg: Config) -> Built:
+    """`keys`: with replay.shards > 1, their replay endpoints are shard replay.shard's (a replay server's
+    own; a learner or actor picks its shards' with `Keys.for_shard`)."""
     spec = make_spec(cfg.sim)
-    return Built(spec, make_schemas(spec), Keys(cfg.run.name), run_paths(cfg))
+    keys = Keys(cfg.run.name).for_shard(cfg.replay.shard, cfg.replay.shards)
+    return Built(spec, make_schemas(spec), keys, run_paths(cfg))

@@ -84,6 +84,8 @@ REPLAY_INSERT_WAIT = MetricDef("sesa_replay_insert_wait_seconds", "histogram",
                                "time an insert waited for the rate limiter", buckets=LATENCY_BUCKETS)
 REPLAY_SAMPLE_SECONDS = MetricDef("sesa_replay_sample_seconds", "histogram",
                                   "time to answer a sample query (wait + draw + encode)", buckets=LATENCY_BUCKETS)
+REPLAY_SHARD_UP = MetricDef("sesa_replay_shard_up", "gauge", "1 while the learner's sampler draws from replay "
+                            "shard <shard> (replay.shards > 1), 0 while it is down", ("shard",))
 REPLAY_SNAPSHOT_SECONDS = MetricDef("sesa_replay_snapshot_seconds", "histogram", "time to write a snapshot",
                                     buckets=(0.01, 0.1, 0.5, 1, 2.5, 5, 10, 30, 60, 120))
 
@@ -148,6 +150,7 @@ ALL = (PROCESS_START, ENV_STEPS, EPISODES, ENV_STEP_SECONDS, ACTOR_RETURN, ACTOR
        ACTOR_WEIGHT_AGE, ACTOR_RESENT, ACTOR_SHIELD_OVERRIDES, ACTOR_ACK_WAIT, EVAL_VALUE, WIRE_REJECTS, WIRE_BYTES,
        REPLAY_ITEMS, REPLAY_ROWS, REPLAY_SAMPLED, REPLAY_GAPS, REPLAY_DUPLICATES, REPLAY_OUT_OF_ORDER,
        REPLAY_PRIORITY_UPDATES, REPLAY_QUEUE, REPLAY_INSERT_WAIT, REPLAY_SAMPLE_SECONDS, REPLAY_SNAPSHOT_SECONDS,
+       REPLAY_SHARD_UP,
        LEARNER_UPDATES, LEARNER_SKIPPED, LEARNER_BATCH_WAIT, LEARNER_LOSS, LEARNER_ALPHA, LEARNER_ENTROPY,
        LEARNER_Q, LEARNER_TD_ERROR, LEARNER_GRAD_NORM, LEARNER_EXPERT_RATIO, LEARNER_BC_SHARE, LEARNER_BARRIER_SHARE,
        LEARNER_WEIGHT_VERSION, LEARNER_STAGE_SECONDS,

@@ -228,16 +228,35 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 @dataclass(frozen=True)
 class Keys:
-    """Key expressions of one run; the one place their layout is written down."""
+    """Key expressions of one run; the one place their layout is written down.
+
+    `shard`: the replay keys of one of several replay shards (replay.shards > 1) go under
+    `replay/shard-<i>/`; None (one replay server) keeps them at `replay/` (`for_shard`)."""
     run: str
+    shard: int | None = None
     _ROOT, _WEIGHTS = "sesa", "learner/weights"  # class attributes, not fields
 
     def __post_init__(self):
         check_segment(self.run, "run name")
 
+    def for_shard(self, shard: int, shards: int) -> "Keys":
+        """These keys with the replay endpoints of `shard` of `shards` (shards == 1: today's keys)."""
+        if not 0 <= shard < shards:
+            raise ConfigError(f"replay shard {shard} is not one of 0..{shards - 1}")
+        return Keys(self.run, shard if shards > 1 else None)
+
     @property
     def prefix(self) -> str:
         return f"{self._ROOT}/{self.run}"
+
+    @property
+    def _replay(self) -> str:
+        return f"{self.prefix}/replay" + ("" if self.shard is None else f"/shard-{self.shard}")
+
+    @property
+    def replay_service(self) -> str:
+        """The replay server's name for its stats and `sesa health`: `replay`, or `replay-<i>` for a shard."""
+        return "replay" if self.shard is None else f"replay-{self.shard}"
 
     @classmethod
     def weights_of_every_run(cls) -> str:
@@ -245,33 +264,34 @@ class Keys:
         (transport.weights_publishers); `**` matches no chunk too."""
         return f"{cls._ROOT}/*/{cls._WEIGHTS}/**"
 
+    # `replay/**/`: the one server's keys and every shard's (`**` matches no chunk too)
     @classmethod
     def priorities_of_every_run(cls) -> str:
-        """`priorities` of any run (guarded by transport.weights_publishers)."""
-        return f"{cls._ROOT}/*/replay/priorities"
+        """`priorities` of any run and shard (guarded by transport.weights_publishers)."""
+        return f"{cls._ROOT}/*/replay/**/priorities"
 
     @classmethod
     def transitions_of_every_run(cls, actor: str = "*") -> str:
-        """`transitions(actor)` of any run (guarded by transport.actor_publishers)."""
-        return f"{cls._ROOT}/*/replay/insert/{actor}"
+        """`transitions(actor)` of any run and shard (guarded by transport.actor_publishers)."""
+        return f"{cls._ROOT}/*/replay/**/insert/{actor}"
 
     def transitions(self, actor: str = "*") -> str:
-        return f"{self.prefix}/replay/insert/{actor}"
+        return f"{self._replay}/insert/{actor}"
 
     def acks(self, actor: str = "*") -> str:
-        return f"{self.prefix}/replay/ack/{actor}"
+        return f"{self._replay}/ack/{actor}"
 
     @property
     def watermark(self) -> str:
-        return f"{self.prefix}/replay/watermark"
+        return f"{self._replay}/watermark"
 
     @property
     def sample(self) -> str:
-        return f"{self.prefix}/replay/sample"
+        return f"{self._replay}/sample"
 
     @property
     def priorities(self) -> str:
-        return f"{self.prefix}/replay/priorities"
+        return f"{self._replay}/priorities"
 
     @property
     def depth(self) -> str:

@@ -43,7 +43,8 @@ import numpy as np
 
 from common import spec as S
 
-SCHEMA_VERSION = 2  # 2: transitions carry held_from; acks carry the server's epoch and a resend flag
+SCHEMA_VERSION = 3  # 2: transitions carry held_from; acks carry the server's epoch and a resend flag
+# 3: sample requests carry the other replay shards' inserts, batches their shard's mass, items and inserts
 DEFAULT_MAX_BYTES = 64 * 2**20
 
 STEP_FIRST, STEP_MID, STEP_LAST = S.STEP_FIRST, S.STEP_MID, S.STEP_LAST  # the spec's; senders import them here
@@ -185,9 +186,15 @@ def make_schemas(spec: S.Spec) -> Schemas:
                                  "truth_mm": _row(depth, "M")}),
         Schema("depth_reply", {"id": i64, "depth_mm": _row(depth, "N")}),
         # learner: the asking learner's incarnation; drawn: the samples behind its state so far (its
-        # checkpoint's plus those it received since), which the rate limiter takes on from a new asker
-        Schema("sample_request", {"batch_size": Num(int, 1, 1 << 16), "learner": Str(64), "drawn": i64}),
+        # checkpoint's plus those it received since), which the rate limiter takes on from a new asker;
+        # others: the other replay shards' inserts as the asker last heard them (0: one server); a shard is
+        # asked for 0 items when it is to send only its numbers (services/replay/shards.py)
+        Schema("sample_request", {"batch_size": Num(int, 0, 1 << 16), "learner": Str(64), "drawn": i64,
+                                  "others": i64}),
+        # mass, items, min_mass, inserts: the server's table (sum and smallest positive leaf, 0 when none) and
+        # rate limiter as it drew the batch, so shards drawn as one table give that table's probabilities
         Schema("batch", {
+            "mass": Num(float, 0.0, 1e300), "items": i64, "min_mass": Num(float, 0.0, 1e300), "inserts": i64,
             "key": Arr("<i8", ("B",)), "prob": Arr("<f8", ("B",)), "weight": Arr("<f4", ("B",)),
             "frames": _row(depth, "B", k + 1), "pos": _row(pos, "B"),
             "action": _row(spec.row(S.ACTION), "B"), "reward": _row(spec.row(S.REWARD), "B"),

@@ -38,10 +38,19 @@ class ReplayConfig:
     insert_queue: int = opt(64, "decoded-insert queue length; when full, inserts block upstream (backpressure)",
                             lo=1, hi=100_000)
     max_chunk_rows: int = opt(4096, "largest transitions chunk accepted, in rows", lo=1, hi=1_000_000)
+    shards: int = opt(1, "replay servers of the run, each with its own table, log, snapshots, rate limiter and "
+                      "every K-th expert episode; actors go to one by a stable hash of their id, and the "
+                      "learner draws across them as from one table (docs/REPLAY.md#shards)", lo=1, hi=64)
+    shard: int = opt(0, "which of the replay.shards servers this replay process is (0 .. shards-1)", lo=0, hi=63)
     sample_timeout_s: float = opt(1.0, "how long a sample query waits for the rate limiter before 'not_ready'",
                                   lo=0.0, hi=3600.0)
 
     def check(self) -> None:
+        if self.shard >= self.shards:
+            raise ConfigError(f"replay.shard={self.shard} must be below replay.shards={self.shards}")
+        if self.shards > 1 and self.sampler == "mix":  # its fixed expert share is per table, not of the union
+            raise ConfigError("replay.shards > 1 draws as one table by mass: it needs replay.sampler=prioritized "
+                              "or uniform, not mix")
         if self.samples_per_insert > 0 and self.error_buffer < max(1.0, self.samples_per_insert):
             raise ConfigError(f"replay.error_buffer={self.error_buffer} must be >= max(1, replay.samples_per_insert="
                               f"{self.samples_per_insert}), or one insert could overshoot the ratio for good")

@@ -49,7 +49,8 @@ def valid_messages(cfg: Config, spec: Spec | None = None) -> dict[str, bytes]:
     rows[DEPTH_MM][:] = rng.integers(0, 5000, rows[DEPTH_MM].shape, dtype=depth.dtype)
     return {
         "transitions": encode(sch["transitions"], {"actor": "fuzz", "seq": 0, "held_from": 0, "env": 0, **rows}),
-        "sample_request": encode(sch["sample_request"], {"batch_size": 16, "learner": "fuzz", "drawn": 0}),
+        "sample_request": encode(sch["sample_request"], {"batch_size": 16, "learner": "fuzz", "drawn": 0,
+                                                         "others": 0}),
         "priorities": encode(sch["priorities"], {"key": np.arange(8, dtype=np.int64),
                                                  "priority": np.ones(8)}),
         "depth_request": encode(sch["depth_request"], {"id": 1, "rgb": np.zeros((2, *spec[RGB].shape), spec[RGB].dtype),

@@ -40,7 +40,8 @@ STAGES = ("prep", "forward", "backward", "step")
 def synthetic_batch_message(spec, batch_size: int, seed: int = 0) -> bytes:
     r = np.random.default_rng(seed)
     k, s, b, pos, act = spec.frame_stack, spec.image_size, batch_size, spec[VECTOR].shape, spec[ACTION].shape
-    body = {"key": np.arange(b, dtype=np.int64), "prob": np.full(b, 1.0 / b), "weight": np.ones(b, np.float32),
+    body = {"mass": float(b), "items": b, "min_mass": 1.0, "inserts": b,  # a uniform table of b items
+            "key": np.arange(b, dtype=np.int64), "prob": np.full(b, 1.0 / b), "weight": np.ones(b, np.float32),
             "frames": quantize_depth(r.uniform(0.05, spec.depth_max_m, (b, k + 1, s, s))),
             "pos": r.normal(size=(b, *pos)).astype(np.float32),
             "action": r.uniform(-1, 1, (b, *act)).astype(np.float32),

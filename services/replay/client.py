@@ -33,9 +33,10 @@ class ReplayClient:
             raise TimeoutError(f"no reply from {key} within {self.timeout_s}s")
         return raw
 
-    def sample(self, batch_size: int, learner: str, drawn: int) -> dict[str, np.ndarray]:
-        """A batch for `learner` (an incarnation id), which has drawn `drawn` samples so far."""
-        raw = self._query(self.keys.sample, sample_request(self.schemas, batch_size, learner, drawn))
+    def sample(self, batch_size: int, learner: str, drawn: int, others: int = 0) -> dict[str, np.ndarray]:
+        """A batch for `learner` (an incarnation id), which has drawn `drawn` samples so far (`others`: the
+        other replay shards' inserts, services/replay/shards.py)."""
+        raw = self._query(self.keys.sample, sample_request(self.schemas, batch_size, learner, drawn, others))
         return _batch_or_raise(self.schemas, raw)
 
     def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
@@ -43,7 +44,7 @@ class ReplayClient:
                                                            "priority": np.asarray(priorities, np.float64)}))
 
     def stats(self) -> dict:
-        return decode(self.schemas["stats"], self._query(self.keys.stats("replay"), None))["values"]
+        return decode(self.schemas["stats"], self._query(self.keys.stats(self.keys.replay_service), None))["values"]
 
     def watermark(self, actor: str) -> int:
         """The highest sequence number of `actor` the server has stored (-1: none)."""
@@ -65,8 +66,8 @@ class LocalReplayClient:
         self.server = server
         self.schemas = server.schemas
 
-    def sample(self, batch_size: int, learner: str, drawn: int) -> dict[str, np.ndarray]:
-        raw = self.server.handle_sample(sample_request(self.schemas, batch_size, learner, drawn))
+    def sample(self, batch_size: int, learner: str, drawn: int, others: int = 0) -> dict[str, np.ndarray]:
+        raw = self.server.handle_sample(sample_request(self.schemas, batch_size, learner, drawn, others))
         return _batch_or_raise(self.schemas, raw)
 
     def update_priorities(self, keys: np.ndarray, priorities: np.ndarray) -> None:
@@ -120,8 +121,9 @@ class LocalTransitionWriter:
         return "alive"
 
 
-def sample_request(schemas: dict, batch_size: int, learner: str, drawn: int) -> bytes:
-    return encode(schemas["sample_request"], {"batch_size": batch_size, "learner": learner, "drawn": drawn})
+def sample_request(schemas: dict, batch_size: int, learner: str, drawn: int, others: int = 0) -> bytes:
+    return encode(schemas["sample_request"], {"batch_size": batch_size, "learner": learner, "drawn": drawn,
+                                              "others": others})
 
 
 def _batch_or_raise(schemas: dict, raw: bytes) -> dict[str, np.ndarray]:

@@ -4,6 +4,8 @@
 `[min_size * spi - error_buffer, min_size * spi + error_buffer]`: a learner that runs ahead
 waits for actors, actors that run ahead wait for the learner (backpressure, never drops).
 Only agent items count: the expert region is there from the start and is not "inserted".
+A replay shard (replay.shards > 1) holds the run's ratio, not its own: `others` (the other shards'
+inserts, as the learner last heard them) counts with its own inserts, and its samples are the run's.
 """
 
 from __future__ import annotations
@@ -25,17 +27,18 @@ class RateLimiter:
         self.error_buffer = error_buffer
         self.inserts = 0
         self.samples = 0
+        self.others = 0  # the other shards' inserts (0 with one server)
 
     def _diff(self) -> float:
-        return self.inserts * self.spi - self.samples
+        return (self.inserts + self.others) * self.spi - self.samples
 
     def can_insert(self) -> bool:
-        if self.spi == 0 or self.inserts < self.min_size:
+        if self.spi == 0 or self.inserts + self.others < self.min_size:
             return True
         return self._diff() <= self.min_size * self.spi + self.error_buffer
 
     def can_sample(self, batch_size: int) -> bool:
-        if self.inserts < self.min_size:
+        if self.inserts + self.others < self.min_size:
             return False
         if self.spi == 0:
             return True

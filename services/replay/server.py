@@ -209,13 +209,15 @@ class ReplayServer:
                 log.info("sampler %s with %d samples drawn (the rate limiter had %d)",
                          req["learner"], req["drawn"], self.limiter.samples)
                 self.learner, self.limiter.samples = req["learner"], req["drawn"]
-            while not (self.limiter.can_sample(b) and self.table.size > 0):
+            if self.r.shards > 1:  # a shard holds the run's ratio: the asker's counts of every shard, each time
+                self.limiter.samples, self.limiter.others = req["drawn"], req["others"]
+            while not (self.limiter.can_sample(b) and (self.table.size > 0 or b == 0)):
                 left = deadline - time.perf_counter()
                 if left <= 0 or self.stopping.is_set():
                     self.counts["not_ready"] += 1
                     return encode(self.schemas["error"], {"reason": "not_ready", "message": self._not_ready(b)})
                 self.cond.wait(left)
-            batch = self.table.sample(self.rng, b)
+            batch = {**self.table.sample(self.rng, b), **self.table.mass(), "inserts": self.limiter.inserts}
             self.limiter.sampled(b)
             self.counts["sampled_batches"] += 1
             self.cond.notify_all()
@@ -252,7 +254,7 @@ class ReplayServer:
             # expert_rows: E, the expert region (ids [0, E)); the learner tells expert items in a batch by key
             values = {"size": t.size, "expert_rows": t.E, "expert_items": t.num_items(True),
                       "agent_items": t.num_items(False),
-                      "agent_rows_total": t.agent_total, "capacity": t.C, "beta": t.beta,
+                      "agent_rows_total": t.agent_total, "capacity": t.C, "beta": t.beta, **t.mass(),
                       **self.counts, **t.counters, **self.limiter.state(), **self.restored}
         self.metrics(M.REPLAY_ITEMS, region="expert").set(values["expert_items"])
         self.metrics(M.REPLAY_ITEMS, region="agent").set(values["agent_items"])
@@ -344,7 +346,8 @@ class ZenohReplay:
             self.query_session.declare_subscriber(keys.priorities, self._on_priorities),
             self.query_session.declare_queryable(keys.sample, self._on_sample),
             self.query_session.declare_queryable(keys.watermark, self._on_watermark),
-            declare_stats(self.query_session, keys, "replay", server.stats),  # last: healthy = all declared
+            # last: healthy = all declared
+            declare_stats(self.query_session, keys, keys.replay_service, server.stats),
         ]
         for th in self._threads:
             th.start()
@@ -394,11 +397,18 @@ class ZenohReplay:
         close_session(self.query_session)
 
 
+def replay_instance(cfg: Config) -> str | None:
+    """The replay process's `instance` label: the run's (one server), or `<run>-shard-<i>`."""
+    return f"{cfg.run.name}-shard-{cfg.replay.shard}" if cfg.replay.shards > 1 else None
+
+
 def server_from(cfg: Config, table: Table, built: Built | None = None,
                 metrics: M.Metrics | None = None) -> ReplayServer:
     """The transport-free server of `cfg` over `table`, as it starts: no snapshot restored, no log."""
     built = built or build(cfg)
-    return ReplayServer(cfg.replay, table, built.schemas, metrics or built.metrics("replay"), cfg.run.seed,
+    metrics = metrics or built.metrics("replay", replay_instance(cfg))
+    seed = cfg.run.seed + 1009 * cfg.replay.shard  # shards draw independently of each other (shard 0: today's)
+    return ReplayServer(cfg.replay, table, built.schemas, metrics, seed,
                         cfg.transport.max_message_bytes, limits=RowLimits.of(cfg.sim), window=cfg.actor.ack_window,
                         priority_cap=priority_cap(cfg.sim, cfg.learner.gamma))
 
@@ -421,7 +431,8 @@ def build_server(cfg: Config, built: Built | None = None, metrics: M.Metrics | N
         from common.episodes import check_recorded_with, read_episodes, read_manifest  # the expert format's reader
         check_recorded_with(read_manifest(cfg.replay.expert_dir, built.spec), cfg.sim, cfg.expert.stored_depth,
                             cfg.replay.expert_dir)
-        episodes = read_episodes(cfg.replay.expert_dir, built.spec)
+        # a shard holds every shards-th episode from its index on: each its own, together all of them
+        episodes = read_episodes(cfg.replay.expert_dir, built.spec)[cfg.replay.shard::cfg.replay.shards]
         check_expert(episodes, RowLimits.of(cfg.sim), built.spec, cfg.replay.expert_dir)
     expert_rows = sum(len(ep["action"]) + 1 for ep in episodes)
     server = server_from(cfg, Table(built.spec, cfg.replay, expert_rows=expert_rows), built, metrics)
@@ -440,7 +451,7 @@ class ReplayService:
     def __init__(self, cfg: Config):
         built = build(cfg)
         self.snapshot_every_s, self.snapshots = cfg.replay.snapshot_every_s, built.paths.snapshots
-        self.metrics = built.metrics("replay")
+        self.metrics = built.metrics("replay", replay_instance(cfg))
         self.server = build_server(cfg, built, self.metrics)
         self.http = self.metrics.serve(cfg.metrics)
         log.info("metrics at %s", self.http.url)

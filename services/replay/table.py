@@ -52,6 +52,18 @@ def power(x: np.ndarray, exponent: float) -> np.ndarray:
     draw other batches on another machine (tests/integration/test_pinned_rows.py)."""
     return _POW(np.asarray(x, np.float64), float(exponent)).astype(np.float64)
 
+def anneal_beta(cfg: ReplayConfig, sample_calls: int) -> float:
+    """The importance-sampling exponent after `sample_calls` batches: beta_start to beta_end, linearly."""
+    frac = min(1.0, sample_calls / cfg.beta_steps)
+    return cfg.beta_start + frac * (cfg.beta_end - cfg.beta_start)
+
+
+def importance_weights(n_items: int, prob: np.ndarray, pmin: float, beta: float) -> np.ndarray:
+    """(N P(i))^-beta, normalised by the largest possible weight (N P_min)^-beta (Schaul et al.): the
+    one formula of one table and of shards drawn as one (services/replay/shards.py)."""
+    return (power(n_items * prob, -beta) / math.pow(n_items * pmin, -beta)).astype(np.float32)
+
+
 class Table:
     def __init__(self, spec: Spec, cfg: ReplayConfig, expert_rows: int = 0):
         self.spec, self.cfg = spec, cfg
@@ -220,8 +232,12 @@ class Table:
     # ---- sampling ------------------------------------------------------------------------
     @property
     def beta(self) -> float:
-        frac = min(1.0, self.sample_calls / self.cfg.beta_steps)
-        return self.cfg.beta_start + frac * (self.cfg.beta_end - self.cfg.beta_start)
+        return anneal_beta(self.cfg, self.sample_calls)
+
+    def mass(self) -> dict:
+        """What a shard reports for drawing as one table: total leaf mass, items, smallest positive leaf (0: none)."""
+        n = self.size
+        return {"mass": self.tree.total if n else 0.0, "items": n, "min_mass": self.tree.min_positive if n else 0.0}
 
     def _draw(self, rng: np.random.Generator, batch: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         """(slots, ids, P(i), P_min) for the configured sampler."""
@@ -248,14 +264,17 @@ class Table:
         return np.where(ring < 0, slots, self.E + ring + self.C * ((self.agent_total - 1 - ring) // self.C))
 
     def sample(self, rng: np.random.Generator, batch: int) -> dict:
+        """`batch` items (0: none, from any table: a shard asked only for its numbers)."""
         n_items = self.size
-        if n_items == 0:
+        if n_items == 0 and batch:
             raise ValueError("cannot sample: the table has no items")
-        si, ids, prob, pmin = self._draw(rng, batch)
-        beta = self.beta
-        # Importance weights (N P(i))^-beta, normalised by the largest possible weight (Schaul et al.).
-        weight = power(n_items * prob, -beta) / math.pow(n_items * pmin, -beta)
-        self.sample_calls += 1
+        if batch == 0:
+            si = ids = np.zeros(0, np.int64)
+            prob, weight = np.zeros(0), np.zeros(0, np.float32)
+        else:
+            si, ids, prob, pmin = self._draw(rng, batch)
+            weight = importance_weights(n_items, prob, pmin, self.beta)
+            self.sample_calls += 1
         nxt = self.next_slot[si]
         hist = [si]  # slots of h_0, h_1, ...; a missing parent repeats the row (padding)
         for _ in range(self.K - 1):
@@ -264,7 +283,7 @@ class Table:
         # s and s' share K-1 frames: gather K+1 frames once; s = frames[:, :K], s' = frames[:, 1:].
         frames = np.take(self.depth_mm, np.stack(hist[::-1] + [nxt], axis=1).ravel(), axis=0)
         return {
-            "key": ids, "prob": prob, "weight": weight.astype(np.float32),
+            "key": ids, "prob": prob, "weight": weight,
             "frames": frames.reshape(len(ids), self.K + 1, *self.depth_mm.shape[1:]),
             "pos": self.pos[si], "action": self.action[si], "reward": self.reward[si],
             "done": self.terminated[si], "next_pos": self.pos[nxt],

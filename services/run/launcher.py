@@ -26,7 +26,7 @@ import ray
 from tqdm import tqdm
 import zenoh
 
-from common.build import CONFIG, build, run_paths
+from common.build import CONFIG, build, run_paths, snapshot_root
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
 from common.durable import atomic_write_bytes
 from common.health import declare_stats
@@ -45,7 +45,7 @@ def run_dir(cfg: Config) -> Path:
 def resolve_paths(cfg: Config) -> Config:
     """Absolute paths: Ray workers need not share our working directory."""
     paths = run_paths(cfg)
-    replay = dataclasses.replace(cfg.replay, snapshot_dir=str(paths.snapshots.resolve()),
+    replay = dataclasses.replace(cfg.replay, snapshot_dir=str(snapshot_root(cfg).resolve()),
                                  expert_dir=str(Path(cfg.replay.expert_dir).resolve()) if cfg.replay.expert_dir else "")
     learner = dataclasses.replace(cfg.learner, checkpoint_dir=str(paths.checkpoints.resolve()))
     # Every process of the run writes its /metrics target here (deploy/prometheus/ray.yml reads it).

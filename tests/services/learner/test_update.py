@@ -143,7 +143,8 @@ def test_max_grad_norm_clips():
 def wire_batch_body(n=5, seed=0, spec=SPEC):
     r = np.random.default_rng(seed)
     k, s = spec.frame_stack, spec.image_size
-    return {"key": np.arange(n, dtype=np.int64), "prob": np.full(n, 0.1), "weight": np.ones(n, np.float32),
+    return {"mass": 10.0, "items": 10, "min_mass": 1.0, "inserts": 10,
+            "key": np.arange(n, dtype=np.int64), "prob": np.full(n, 0.1), "weight": np.ones(n, np.float32),
             "frames": quantize_depth(r.uniform(0, 5, (n, k + 1, s, s))),
             "pos": r.normal(size=(n, 4)).astype(np.float32),
             "action": r.uniform(-1, 1, (n, 2)).astype(np.float32), "reward": r.normal(size=n).astype(np.float32),
