@@ -14,13 +14,14 @@ from pathlib import Path
 from common.build import build
 from common.config import Config
 from common.health import declare_stats
-from common.transport import close_session, open_session, weights_key
+from common.transport import Keys, close_session, open_session, weights_key
 from services.policy.load import AVERAGE, LAST, load_deployed, policy_weights
 from services.evaluation.evaluator import evaluator_from
 from services.actor.worker import worker_from
 from services.actor.weights import WeightsListener
 from services.depth.client import make_depth_source
 from services.replay.client import ReplayClient, TransitionWriter
+from services.replay.shards import shard_of
 
 log = logging.getLogger("sesa.actor")
 
@@ -35,7 +36,9 @@ class RolloutProcess:
     def __init__(self, cfg: Config, index: int, episode_log: str | Path | None = None):
         self.actor_id = actor_id(index)
         built = build(cfg)
-        keys, spec = built.keys, built.spec
+        spec = built.spec
+        # this actor's stream goes to one replay shard (stable by its id; shards == 1: the one server)
+        keys = Keys(cfg.run.name).for_shard(shard_of(self.actor_id, cfg.replay.shards), cfg.replay.shards)
         self.session = open_session(cfg.transport)
         # Continue after what the replay server already stored: no duplicate, no skipped seq.
         next_seq = ReplayClient(self.session, keys, spec).watermark(self.actor_id) + 1

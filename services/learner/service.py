@@ -35,6 +35,7 @@ from services.learner.checkpoint import restore_latest, save_checkpoint
 from services.learner.sac import (GRAD_NETWORKS, METRIC_NAMES, TD_QUANTILES, LearnerState, StageTimer, batch_from_wire,
                                   export_policy, make_learner_state, update)
 from services.replay.client import Prefetcher, ReplayClient
+from services.replay.shards import ShardedReplayClient
 
 log = logging.getLogger("sesa.learner")
 STOP_POLL_S = 0.2  # how often a learner waiting for a batch looks at its stop event
@@ -378,6 +379,16 @@ def learner_from(cfg: Config, source: BatchSource, publish, built: Built | None 
                    cfg.run.seed)
 
 
+def replay_client(cfg: Config, session: zenoh.Session, built: Built, metrics: M.Metrics):
+    """The replay server's client, or with replay.shards > 1 the shards' drawn as one table."""
+    K = cfg.replay.shards
+    if K == 1:
+        return ReplayClient(session, built.keys, built.spec)
+    keys = Keys(cfg.run.name)
+    return ShardedReplayClient([ReplayClient(session, keys.for_shard(i, K), built.spec) for i in range(K)],
+                               cfg.replay, metrics, cfg.run.seed)
+
+
 class LearnerService:
     """The whole service: Zenoh session, replay client with prefetching, learner, /metrics."""
 
@@ -387,7 +398,7 @@ class LearnerService:
         self.http = self.metrics.serve(cfg.metrics)
         log.info("metrics at %s", self.http.url)
         self.session = open_session(cfg.transport)
-        client = ReplayClient(self.session, built.keys, built.spec)
+        client = replay_client(cfg, self.session, built, self.metrics)
         self.source = BatchSource(client, cfg.learner.batch_size, cfg.learner.prefetch)
         self.publisher = WeightPublisher(self.session, built.schemas, built.keys, cfg.learner.variant,
                                          weights_key(cfg.transport), average=cfg.learner.policy_ema_decay > 0)
@@ -408,6 +419,8 @@ class LearnerService:
         finally:
             self.health.undeclare()
             self.source.close()
+            if isinstance(self.source.client, ShardedReplayClient):
+                self.source.client.close()
             close_session(self.session)
             self.http.close()
 

@@ -191,6 +191,8 @@ class ShardedReplayClient:
                 raise not_ready
             if sum(r["items"] for r in replies.values()) == 0:
                 raise ReplayNotReady("the replay shards hold no items yet")
+            if sizes.sum() == 0:  # drawn by numbers from before the first items: again, by their answers
+                continue
             return self._merge(keyspace, replies, batch_size, drawn)
 
     def _merge(self, keyspace: KeySpace, replies: dict[int, dict], batch_size: int, drawn: int) -> dict:

@@ -120,7 +120,7 @@ def init_ray(cfg: Config, tries: int | None = None) -> None:
     for attempt in range(1, tries + 1):  # one local node, everything on loopback
         try:  # address="local": a node of its own, not one a `ray start` on this machine left running
             ray.init(address="local", _node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
-                     num_cpus=max(2, cfg.actor.actors + 3))
+                     num_cpus=max(2, cfg.actor.actors + 2 + cfg.replay.shards))
             return
         except Exception as e:
             if RAY_START_TIMEOUT not in str(e) or attempt == tries:
@@ -188,8 +188,9 @@ class Run:
         # A crashed service is restarted by Ray and comes back from its snapshot / checkpoint;
         # calls made meanwhile wait for it (max_task_retries) instead of failing the run.
         again = {"max_restarts": cfg.train.service_restarts, "max_task_retries": -1}
-        self.replay = remote(ServiceActor, "replay", name, **again).remote("replay", d)
-        ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
+        self.replays = start_replays(cfg, again)
+        self.replay = self.replays[0]  # the one server, or shard 0 (the benches and fault tests kill it)
+        ray.get([r.stats.remote() for r in self.replays])  # seeded (or restored) and serving before anyone sends
         self.depth, self.depth_model = None, ORACLE_DEPTH
         if cfg.sim.depth_source == "model":  # the paper's setting: the policy sees predicted depth
             self.depth = remote(ServiceActor, "depth", name, **again).remote("depth", d)
@@ -205,7 +206,8 @@ class Run:
 
     def poll(self) -> dict:
         actors = ray.get([a.stats.remote() for a in self.actors])
-        learner, replay = ray.get([self.learner.stats.remote(), self.replay.stats.remote()])
+        learner, *replays = ray.get([self.learner.stats.remote(), *(r.stats.remote() for r in self.replays)])
+        replay = summed(replays)
         for name, st in (("learner", learner), ("replay", replay), *(("actor", a) for a in actors)):
             if st.get("error"):
                 raise RuntimeError(f"{name} failed: {st['error']}")
@@ -225,11 +227,11 @@ class Run:
         """Stop collecting and learning at once, in parallel: the actors stop stepping and drain (all they
         sent acknowledged), the learner stops updating, publishes its last weights and checkpoints. The
         replay admits the actors' last chunks first: with the learner gone, the rate limiter would not."""
-        ray.get(self.replay.drain.remote())
+        ray.get([r.drain.remote() for r in self.replays])
         ray.get([a.stop.remote() for a in self.actors] + [self.learner.stop.remote()])
 
     def save_replay(self) -> None:
-        ray.get(self.replay.stop.remote())  # final snapshot, after the actors drained
+        ray.get([r.stop.remote() for r in self.replays])  # final snapshots, after the actors drained
 
     def close(self) -> None:
         """Evaluator and depth server down. An evaluator still running episodes (a skipped or abandoned
@@ -243,6 +245,27 @@ class Run:
             ray.get(self.evaluator.close.remote())
         if self.depth is not None:
             ray.get(self.depth.stop.remote())
+
+
+def start_replays(cfg: Config, options: dict) -> list:
+    """The run's replay.shards replay servers as Ray actors: one, `replay`, as ever; or `replay-<i>`, each with
+    its shard index and a CPU of its own (a shard is busy all the time, and Ray gives an actor none by default)."""
+    from services.run.ray_actors import ServiceActor, remote
+
+    K = cfg.replay.shards
+    if K == 1:
+        return [remote(ServiceActor, "replay", cfg.run.name, **options).remote("replay", to_dict(cfg))]
+    return [remote(ServiceActor, f"replay-{i}", cfg.run.name, num_cpus=1, **options).remote(
+        "replay", to_dict(dataclasses.replace(cfg, replay=dataclasses.replace(cfg.replay, shard=i))))
+        for i in range(K)]
+
+
+def summed(stats: list[dict]) -> dict:
+    """The replay shards' stats as one server's: counts added up, the first error."""
+    if len(stats) == 1:
+        return stats[0]
+    out = {k: sum(st[k] for st in stats) for k, v in stats[0].items() if isinstance(v, (int, float))}
+    return {**out, "error": next((st["error"] for st in stats if st.get("error")), None)}
 
 
 class Stop:

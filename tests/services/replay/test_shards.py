@@ -1,6 +1,8 @@
 """Replay shards drawn as one table: key space, the draw against one table, the run's rate limit."""
 
 import dataclasses
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -167,3 +169,102 @@ def test_samples_per_insert_holds_for_the_run_not_per_shard():
     finally:
         client.close()
 
+
+
+# ---- one shard of three killed under load, over Zenoh ------------------------------------------
+
+WINDOW, CHUNK = 8, 10  # chunks a writer may have unacknowledged (<= actor.ack_window); rows a chunk
+
+
+def start_shard(cfg, transport):
+    from common.build import build
+    from services.replay.server import ZenohReplay, build_server
+
+    server = build_server(cfg)  # its snapshot and log, as a restarted service restores them
+    return server, ZenohReplay(server, build(cfg).keys, transport)
+
+
+def write(writer, chunks, stop_at):
+    """`chunks` chunks of one episode, at most WINDOW unacknowledged (the actor's AckWindow, short)."""
+    from tests.services.replay.test_server import chunk
+
+    for c in chunks:
+        while writer.next_seq - 1 - writer.acked >= WINDOW and time.monotonic() < stop_at:
+            if not writer.wait_acked(writer.acked + 1, 0.5):
+                writer.recover(1.0)  # a shard that is down answers nothing: the writer holds and asks again
+        writer.send(0, chunk(CHUNK * c, CHUNK, first=c == 0))
+
+
+def test_one_shard_of_three_killed_under_load_loses_nothing_and_sampling_goes_on(zenoh_router, tmp_path):
+    from common.transport import open_session
+    from services.replay.client import ReplayClient, TransitionWriter
+
+    cfg = config(snapshot_dir=str(tmp_path), wal=True, snapshot_every_s=0)
+    cfg.transport = zenoh_router
+    shards = [start_shard(of_shard(cfg, s), zenoh_router) for s in range(K)]
+    session = open_session(zenoh_router)
+    actors = [f"actor-{i}" for i in range(6)]
+    home = {a: shard_of(a, K) for a in actors}  # 0, 2, 2, 1, 1, 1
+    killed = 1
+    writers = {a: TransitionWriter(session, Keys("t").for_shard(home[a], K), SPEC, a) for a in actors}
+    client = ShardedReplayClient([ReplayClient(session, Keys("t").for_shard(s, K), SPEC, timeout_s=2)
+                                  for s in range(K)], cfg.replay, seed=0, probe_s=0.3)
+    batches, sampling = [], threading.Event()
+
+    def learner():
+        drawn = 0
+        while not sampling.is_set():
+            try:
+                got = client.sample(16, "learner", drawn)
+            except ReplayNotReady:
+                time.sleep(0.05)
+                continue
+            drawn += 16
+            shard, _ = client.keyspace.decode(got["key"])
+            client.update_priorities(got["key"], np.ones(16))
+            batches.append((client.views[killed].up, set(shard.tolist())))
+
+    time.sleep(0.3)
+    stop_at = time.monotonic() + 120
+    sampler = threading.Thread(target=learner, daemon=True)
+    try:
+        first = [threading.Thread(target=write, args=(w, range(10), stop_at)) for w in writers.values()]
+        for t in first + [sampler]:
+            t.start()
+        for t in first:
+            t.join(60)
+        server, z = shards[killed]
+        z.close()  # killed: what it acknowledged is in its log, nothing else survives (no snapshot)
+        server.wal.close()
+        rest = [threading.Thread(target=write, args=(w, range(10, 30), stop_at)) for w in writers.values()]
+        for t in rest:
+            t.start()
+        while sum(not up for up, _ in batches) < 5:  # the learner goes on without it
+            assert time.monotonic() < stop_at, "no batches while a shard was down"
+            time.sleep(0.1)
+        assert all(killed not in drew for up, drew in batches if not up)
+        shards[killed] = start_shard(of_shard(cfg, killed), zenoh_router)  # back
+        for t in rest:
+            t.join(max(1.0, stop_at - time.monotonic()))
+        for a, w in writers.items():
+            while not w.wait_acked(w.next_seq - 1, 0.5):
+                assert time.monotonic() < stop_at, f"{a}: not everything acknowledged"
+                w.recover(1.0)
+        n = len(batches)
+        while not any(killed in drew for _, drew in batches[n:]):  # sampling is of the union again
+            assert time.monotonic() < stop_at, "the returned shard is never drawn from"
+            time.sleep(0.1)
+    finally:
+        sampling.set()
+        sampler.join(10)
+        client.close()
+        for w in writers.values():
+            w.close()
+        session.close()
+        for server, z in shards:
+            z.close()
+            server.wal.close()
+    for s, (server, _) in enumerate(shards):
+        st = server.stats()
+        sent = sum(30 * CHUNK for a in actors if home[a] == s)
+        assert (st["agent_rows_total"], st["gaps"]) == (sent, 0), s  # 0 rows lost
