@@ -51,9 +51,11 @@ services:
     volumes:
       - expert-data:/data
 
-  replay:
+  # The replay's replay.shards (2, deploy/configs/compose.yaml) shards, one service each: every K-th expert
+  # episode, its own snapshots and log under /snapshots/shard-<i>; the learner draws from both as one table.
+  replay-0: &replay
     <<: *project
-    command: ["python", "-m", "services.replay", "--preset", "compose"]
+    command: ["python", "-m", "services.replay", "--preset", "compose", "replay.shard=0"]
     depends_on:
       <<: *after-router
       collect-expert:
@@ -63,7 +65,14 @@ services:
       - snapshots:/snapshots
     healthcheck:
       <<: *health
-      test: ["CMD", "sesa", "health", "replay", "--preset", "compose"]
+      test: ["CMD", "sesa", "health", "replay-0", "--preset", "compose"]
+
+  replay-1:
+    <<: *replay
+    command: ["python", "-m", "services.replay", "--preset", "compose", "replay.shard=1"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "sesa", "health", "replay-1", "--preset", "compose"]
 
   depth:
     <<: *project
@@ -78,7 +87,9 @@ services:
     command: ["python", "-m", "services.learner", "--preset", "compose"]
     depends_on:
       <<: *after-router
-      replay:
+      replay-0:
+        condition: service_healthy
+      replay-1:
         condition: service_healthy
     volumes:
       - checkpoints:/checkpoints
@@ -95,7 +106,9 @@ services:
     command: ["python", "-m", "services.actor", "--index", "0", "--preset", "compose"]
     depends_on:
       <<: *after-router
-      replay:
+      replay-0:
+        condition: service_healthy
+      replay-1:
         condition: service_healthy
       depth:
         condition: service_healthy

@@ -13,7 +13,8 @@ run:
   dir: /runs             # eval.csv, the actors' episode logs
 replay:
   expert_dir: /data/expert
-  snapshot_dir: /snapshots
+  snapshot_dir: /snapshots   # a folder per shard below it
+  shards: 2              # the replay-0 and replay-1 services of docker-compose.yml
 learner:
   checkpoint_dir: /checkpoints
   threads: 4             # = the learner container's cpus in docker-compose.yml

@@ -9,8 +9,10 @@ scrape_configs:
     # The processes label their own series with run, service and instance (common/metrics.py); keep those.
     honor_labels: true
     static_configs:
-      - targets: ["replay:9400"]
-        labels: {run: default, service: replay, instance: default}
+      - targets: ["replay-0:9400"]
+        labels: {run: default, service: replay, instance: default-shard-0}
+      - targets: ["replay-1:9400"]
+        labels: {run: default, service: replay, instance: default-shard-1}
       - targets: ["learner:9400"]
         labels: {run: default, service: learner, instance: default}
       - targets: ["depth:9400"]

@@ -31,7 +31,7 @@ from services.cli import build_parser
 from tests.deploy.helpers import ROOT, compose, get_text
 from tests.stall import isolated, unstalled
 
-METRICS_SERVICES = ("replay", "depth", "learner", "actor-0", "actor-1", "evaluator")  # long-running, our image
+METRICS_SERVICES = ("replay-0", "replay-1", "depth", "learner", "actor-0", "actor-1", "evaluator")  # long-running, our image
 # The Compose Specification's JSON schema, as published (github.com/compose-spec/compose-spec,
 # schema/compose-spec.json at 170098ba07d9, Apache-2.0), checked with the jsonschema library.
 COMPOSE_SCHEMA = Path(__file__).with_name("compose-spec.json")
@@ -65,6 +65,8 @@ def labels_of(cmd: list[str], cfg: Config) -> dict:
         args = command_args(cmd)
         return {"run": cfg.run.name, "service": "evaluator", "instance": cfg.run.name} if args.role == "eval" else \
             {"run": cfg.run.name, "service": "actor", "instance": f"actor-{args.index}"}
+    if module == "services.replay" and cfg.replay.shards > 1:
+        return {"run": cfg.run.name, "service": "replay", "instance": f"{cfg.run.name}-shard-{cfg.replay.shard}"}
     return {"run": cfg.run.name, "service": module.split(".")[1], "instance": cfg.run.name}
 
 
@@ -198,9 +200,13 @@ def test_ports_volumes_and_health_checks_match_what_the_services_read():
             test = svc["healthcheck"]["test"]
             assert test[0] == "CMD" and test[1:4] == ["sesa", "health", health_name(name)], (name, test)
             assert command_config(test[1:]).transport == cfg.transport, name  # it asks where the service is
-    replay, collect = mounts(services["replay"]), mounts(services["collect-expert"])
-    assert replay["/data"] == collect["/data"]  # the replay reads what collect-expert wrote
-    assert services["replay"]["depends_on"]["collect-expert"]["condition"] == "service_completed_successfully"
+    shards = [n for n in services if n.startswith("replay-")]
+    assert [command_config(services[n]["command"]).replay.shard for n in shards] == list(range(len(shards))) and \
+        command_config(services["learner"]["command"]).replay.shards == len(shards)  # one service a shard
+    for name in shards:
+        replay, collect = mounts(services[name]), mounts(services["collect-expert"])
+        assert replay["/data"] == collect["/data"]  # the replay reads what collect-expert wrote
+        assert services[name]["depends_on"]["collect-expert"]["condition"] == "service_completed_successfully"
 
 
 def test_prometheus_and_grafana_are_pinned_and_wired_together():
@@ -415,7 +421,8 @@ def test_every_service_command_and_health_check_runs_locally(tmp_path):
         for name in METRICS_SERVICES:
             wait(f"{name} to be healthy", lambda: healthy(name))
         # Data flows between the containers' commands: actors -> depth -> actors -> replay.
-        wait("transitions stored", lambda: metric_value(get_text(url("replay")), "sesa_replay_inserted_rows_total") > 0)
+        wait("transitions stored", lambda: sum(metric_value(get_text(url(n)), "sesa_replay_inserted_rows_total")
+                                               for n in ("replay-0", "replay-1")) > 0)
         for name in ("actor-0", "actor-1"):
             assert metric_value(get_text(url(name)), "sesa_env_steps_total") > 0, name
         assert metric_value(get_text(url("depth")), "sesa_depth_frames_total") > 0
@@ -433,7 +440,7 @@ def test_every_service_command_and_health_check_runs_locally(tmp_path):
         {n: logs[n].read_text()[-1500:] for n in procs if procs[n].returncode}
     assert not list(sd.glob("*.json"))  # each clean stop removed its target file
     volumes = tmp_path / "volumes"
-    assert list((volumes / "snapshots").glob("snapshot-*.json"))   # the replay's final snapshot
+    assert all(list((volumes / "snapshots" / f"shard-{i}").glob("snapshot-*.json")) for i in (0, 1))  # shards
     assert list((volumes / "checkpoints").glob("ckpt-*.sesa"))     # the learner's final checkpoint
     assert list((volumes / "expert-data" / "expert").iterdir())    # collect-expert's episodes
     assert (volumes / "runs" / "default" / "eval.csv").exists()    # the evaluator's, on the runs volume

@@ -34,7 +34,8 @@ BASE = "sesa-base:bookworm"
 IMAGE = compose()["services"]["learner"]["image"]
 CA_BUNDLE = "/etc/ssl/certs/ca-certificates.crt"
 RUN_FOR_S = 60
-SHORT = ["sim.depth_source=oracle", "learner.threads=1"]  # 2 cores: no depth service, one learner thread
+# 2 cores: no depth service, one learner thread, one replay server (compose runs two shards)
+SHORT = ["sim.depth_source=oracle", "learner.threads=1", "replay.shards=1"]
 
 
 def docker(*args: str, timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess:
