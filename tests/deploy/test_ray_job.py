@@ -74,7 +74,8 @@ def test_ray_job_submit_as_the_readme_says_trains(ray_head, tmp_path):
     submit = cmd[:sep + 1]
     submit[submit.index("--address") + 1] = address
     job = ["python", "-m", "services.cli", "train", "--preset", "tiny", f"run.dir={tmp_path}",
-           f"replay.expert_dir={tmp_path / 'expert'}", "train.total_env_steps=300"]
+           f"replay.expert_dir={tmp_path / 'expert'}", "train.total_env_steps=300",
+           "replay.shards=2"]  # two replay Ray actors with a CPU each on the cluster (docs/REPLAY.md#shards)
     done = subprocess.run([str(BIN / "ray"), *submit[1:], *job], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=400)
     out = done.stdout + done.stderr
@@ -84,7 +85,8 @@ def test_ray_job_submit_as_the_readme_says_trains(ray_head, tmp_path):
     s = summary[-1]
     assert s["updates"] > 0 and s["rows_stored"] == s["rows_sent"] > 0 and s["replay_gaps"] == 0
     run = tmp_path / "tiny"
-    assert list((run / "learner").glob("ckpt-*.sesa")) and list((run / "replay").glob("snapshot-*.json"))
+    assert list((run / "learner").glob("ckpt-*.sesa"))
+    assert all(list((run / "replay" / f"shard-{i}").glob("snapshot-*.json")) for i in (0, 1))
 
 
 def test_cluster_example_is_a_valid_ray_cluster_config():
