@@ -116,12 +116,12 @@ class EvaluatorProcess:
     def run(self, stop: threading.Event, poll_s: float = 5.0) -> None:
         """Standalone (no launcher to ask it): evaluate whenever the replay server has stored another
         `actor.eval_every_steps` agent rows (env steps plus one final row per episode)."""
-        cfg = self.cfg
-        client = ReplayClient(self.session, self.built.keys, self.built.spec)
+        cfg, K = self.cfg, self.cfg.replay.shards
+        clients = [ReplayClient(self.session, Keys(cfg.run.name).for_shard(i, K), self.built.spec) for i in range(K)]
         every, done = cfg.actor.eval_every_steps, 0
         while not stop.wait(poll_s):
             try:
-                rows = client.stats()["agent_rows_total"]
+                rows = sum(c.stats()["agent_rows_total"] for c in clients)  # every replay shard's
             except TimeoutError as e:
                 log.warning("evaluator: %s", e)
                 continue

@@ -20,6 +20,7 @@ from common.sim.wrappers import OracleDepth
 from services.actor.worker import worker_from
 from services.replay.client import LocalReplayClient, LocalTransitionWriter
 from services.replay.server import build_server
+from services.replay.shards import SHARD_NUMBERS
 
 ROWS_SHA256 = "a7756af3ce48e5b9a3a97cd088982f2fc6d926855a8d513f1fc07bd9bb7a5940"
 BATCHES_SHA256 = "4009272c81289c2397839876c613ec45ead17378e6e8409d000bb9bdc732ae39"
@@ -66,7 +67,8 @@ def _fill_and_sample(tmp_path):
         batch = client.sample(32, "test", 0)
         rng_batches.append(batch)
         client.update_priorities(batch["key"], np.linspace(0.1, 2.0, len(batch["key"])) * (i + 1))
-    batches = {f"{i}/{k}": v for i, b in enumerate(rng_batches) for k, v in b.items()}
+    # the sampled items (a batch's numbers of its table, for drawing shards as one, are not what is pinned)
+    batches = {f"{i}/{k}": v for i, b in enumerate(rng_batches) for k, v in b.items() if k not in SHARD_NUMBERS}
     return server.table.agent_total, rows, batches
 
 
