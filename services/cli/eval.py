@@ -53,6 +53,10 @@ def _driver_args(p: argparse.ArgumentParser) -> None:
                        "stacks) on the episodes both hold: each one's rates, the paired success difference and the "
                        "criterion's verdict; runs nothing. FILE@DRIVER takes that driver's rows of a file of two "
                        "(e.g. @reactive), else its first driver's")
+    which.add_argument("--pooled", nargs="+", metavar="FILE", help="several seeds' paired episodes files already "
+                       "written (each `sesa eval --against REFERENCE --out FILE`), the same episodes under the same "
+                       "protocol: each seed's figures and verdict, and the criterion over the seeds (hierarchical "
+                       "bootstrap: seeds resampled, then episodes); runs nothing")
     which.add_argument("--driver", choices=("reactive",), help="reactive: the reactive controller on the camera, "
                        "through the depth model (the renderer's depth with sim.depth_source=oracle)")
 
@@ -71,10 +75,10 @@ def _driving_args(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, cfg: Config) -> int:
     from services.evaluation.runner import evaluate_suite, make_driver
-    from services.evaluation.summary import paired_runs
+    from services.evaluation.summary import paired_runs, pooled_runs
 
-    if args.paired:  # two episodes files written before: nothing is run
-        print(json.dumps(paired_runs(*args.paired)))
+    if args.paired or args.pooled:  # episodes files written before: nothing is run
+        print(json.dumps(paired_runs(*args.paired) if args.paired else pooled_runs(args.pooled)))
         return 0
     protocol = _protocol(args)
     kind, spec = next((k, v) for k, v in (("checkpoint", args.checkpoint), ("policy", args.policy),

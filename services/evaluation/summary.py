@@ -5,7 +5,8 @@ One summariser (`summarise`) for every command that drives episodes: rates with 
 shortest path), return, path length. An episodes file holds one row per driver and episode
 (`sesa eval --out`, a run's final_episodes.csv, `sesa sim-robot --out`); `paired_runs` pairs two of
 them episode for episode, the success difference with Newcombe's paired interval, and `paired_criterion`
-judges the pair on both outcomes (common/stats.py `judge`: ahead, level or behind).
+judges the pair on both outcomes (common/stats.py `judge`: ahead, level or behind); `pooled_runs` judges
+several seeds' paired files at once, the interval across seeds.
 """
 
 from __future__ import annotations
@@ -117,6 +118,7 @@ def paired_runs(first: str | Path, second: str | Path) -> dict:
         raise ConfigError(f"{first} and {second} share no suite episode")
     if moved := [e for e in both if a[e]["seed"] != b[e]["seed"]]:  # suites defined differently when written
         raise ConfigError(f"{first} and {second}: {moved[0][0]} episode {moved[0][1]} has another seed in each")
+    _same_protocol({first: a[both[0]], second: b[both[0]]})
     out = {"episodes": len(both), "suites": sorted({s for s, _ in both})}
     records = {}
     for name, path, rows in (("first", first, a), ("second", second, b)):
@@ -126,6 +128,58 @@ def paired_runs(first: str | Path, second: str | Path) -> dict:
     out["paired"] = paired_difference(*([r["success"] for r in records[n]] for n in ("first", "second")))
     out["criterion"] = paired_criterion(records["first"], records["second"])
     return out
+
+
+def pooled_runs(files: list[str | Path]) -> dict:
+    """Several seeds' paired episodes files (each `sesa eval --against REFERENCE --out FILE`: its first driver
+    the seed's policy, its second the reference driver) on the same episodes: each seed's figures and
+    verdict, and the criterion over the seeds (`common.stats.judge`: the hierarchical bootstrap, seeds
+    resampled, then the episodes they share). The files must hold the same episodes, driven under the same
+    protocol, and the same reference outcomes on each episode (one reference run, paired with every seed)."""
+    if len(files) < 2:
+        raise ConfigError(f"--pooled needs two or more seeds' files, {len(files)} given")
+    drivers, outcomes = {}, {}
+    for f in files:
+        with open(f, newline="") as fh:
+            names = list(dict.fromkeys(r["driver"] for r in csv.DictReader(fh)))
+        if len(names) != 2:
+            raise ConfigError(f"{f}: {len(names)} driver(s) ({', '.join(names)}); a pooled file holds two, the "
+                              "policy then the reference (`sesa eval --against ... --out`)")
+        drivers[f] = [read_episodes(f, n) for n in names]
+    keys = sorted(drivers[files[0]][0])
+    for f, (policy, reference) in drivers.items():
+        if sorted(policy) != keys or sorted(reference) != keys:
+            raise ConfigError(f"{f} and {files[0]} hold other episodes: a pooled figure needs the same ones")
+        for e in keys:
+            if policy[e]["seed"] != drivers[files[0]][0][e]["seed"]:
+                raise ConfigError(f"{f}: {e[0]} episode {e[1]} has another seed than in {files[0]}")
+            if any(reference[e][k] != drivers[files[0]][1][e][k] for k in OUTCOMES):
+                raise ConfigError(f"{f}: the reference's {e[0]} episode {e[1]} ended otherwise than in {files[0]}: "
+                                  "not one reference run paired with every seed")
+        outcomes[f] = [[{**{k: rows[e][k] == "True" for k in OUTCOMES}, "steps": int(rows[e]["steps"])} for e in keys]
+                       for rows in (policy, reference)]
+    _same_protocol({f: d[0][keys[0]] for f, d in drivers.items()})
+    seeds = []
+    for f, (policy, reference) in outcomes.items():
+        seeds.append({"file": str(f), "driver": drivers[f][0][keys[0]]["driver"],
+                      "policy": summarise(policy),
+                      "criterion": paired_criterion(policy, reference)})
+    diffs = {k: [[float(a[k]) - float(b[k]) for a, b in zip(*outcomes[f])] for f in files] for k in ("success",
+                                                                                                      "collision")}
+    first = drivers[files[0]]
+    return {"seeds": seeds, "episodes": len(keys), "suites": sorted({s for s, _ in keys}),
+            "reference": {"driver": first[1][keys[0]]["driver"], **summarise(outcomes[files[0]][1])},
+            "protocol": first[0][keys[0]].get("protocol") or None,
+            "protocol_commit": first[0][keys[0]].get("protocol_commit") or None,
+            "criterion": judge(diffs["success"], diffs["collision"])}
+
+
+def _same_protocol(first_rows: dict) -> None:
+    """Files paired or pooled must have been driven under one protocol (or all under none): {file: a row}."""
+    signed = {f: (r.get("protocol") or None, r.get("protocol_commit") or None) for f, r in first_rows.items()}
+    if len(set(signed.values())) > 1:
+        raise ConfigError("episodes driven under different protocols cannot be paired: " +
+                          "; ".join(f"{f}: {p or 'none'}{f' at {c[:12]}' if c else ''}" for f, (p, c) in signed.items()))
 
 
 def _file_and_driver(spec: str | Path) -> tuple[str, str | None]:
