@@ -27,6 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--critic-choice", type=int, metavar="K", help="the checkpoint's critic goes into the file "
                    "and chooses the action it rates highest among the policy's mean and K samples around it (as "
                    "`sesa eval --critic-choice K`; 0 = the mean alone; default: actor.critic_choice)")
+    p.add_argument("--protocol", metavar="FILE", help="the committed protocol the checkpoint's run was picked under "
+                   "(e.g. docs/protocol/v1.md): the card names it and carries its config_sha256 and the run's "
+                   "resolved config (its config.yaml, which then replaces --preset and overrides)")
     p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format to write")
     p.add_argument("--out", required=True, help="file to write (atomically); the card goes to OUT.json")
     config_args(p)
@@ -40,11 +43,17 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     if args.ensemble:
         if args.format != "onnx":
             raise PolicyExportError(f"--ensemble writes ONNX, not {args.format} (--format onnx)")
+        if args.protocol:
+            raise PolicyExportError("--protocol names one run's policy, picked under it (--checkpoint), not an ensemble")
         if args.critic_choice:  # the config's is a checkpoint's default: an ensemble of files has no critic
             raise PolicyExportError("--critic-choice needs a checkpoint's critic (--checkpoint), not an ensemble's")
         print(json.dumps(export_ensemble(args.ensemble, args.out, args.combine or "mean")))
         return 0
     if args.combine is not None:
         raise PolicyExportError("--combine is an ensemble's (--ensemble FILE FILE ...), not a checkpoint's")
-    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out, args.critic_choice)))
+    protocol = None
+    if args.protocol:
+        from common.protocol import committed_protocol
+        protocol = committed_protocol(args.protocol)
+    print(json.dumps(export_policy(cfg, args.checkpoint, args.format, args.out, args.critic_choice, protocol)))
     return 0

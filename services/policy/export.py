@@ -31,14 +31,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common.config import Config
+from common.config import Config, load_config, to_dict
 from common.driver import Observation
 from common.durable import atomic_write_bytes, sha256_file
 from common.export import export_network
+from common.protocol import PROJECT_ROOT, Protocol
 from common.spec import ACTION, EXPORT_FORMATS, MAX_ANGULAR_RPS, MAX_LINEAR_MPS, VECTOR, STACK, Spec, make_spec
 from services.policy.load import (CARD_FORMAT, CARD_VERSION, CRITIC_NOISE_SEED, MEMORY_SETTINGS, ExportedPolicy,
                                   PolicyDriver, PolicyExportError, card_path, load_deployed, load_policy, policy_file,
                                   policy_weights, read_card)
+from services.policy.provenance import PROTOCOL_KEYS, flat, protocol_preset, run_config_of
 
 
 def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: Path) -> dict:
@@ -57,19 +59,31 @@ def _card(cfg: Config, spec: Spec, fmt: str, checkpoint: Path, body: dict, out: 
 
 
 def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path,
-                  critic_samples: int | None = None) -> dict:
+                  critic_samples: int | None = None, protocol: Protocol | None = None) -> dict:
     """Write the checkpoint's deterministic policy to `out` (atomically) and its card to `out`.json; with
     `critic_samples` (None: actor.critic_choice's), its critic inside, choosing the action (`CriticChoice`;
-    the card's `critic_choice`)."""
+    the card's `critic_choice`). With `protocol` (the one the policy was picked under), the run's own saved
+    config replaces `cfg`, and the card carries the protocol, `config_sha256` and that config
+    (services/policy/provenance.py)."""
     if fmt not in EXPORT_FORMATS:
         raise PolicyExportError(f"policy format {fmt!r}: one of {EXPORT_FORMATS}")
     checkpoint, out = Path(checkpoint), Path(out)
+    provenance = {}
+    if protocol is not None:
+        run_config = run_config_of(checkpoint)
+        cfg = load_config(run_config)
+        named = protocol_preset((PROJECT_ROOT / protocol.path).read_text(), protocol.path)
+        config = to_dict(cfg)
+        provenance = {"protocol": {"path": protocol.path, "commit": protocol.commit,
+                                   "preset_commit": named["preset_commit"]},
+                      "config_sha256": named["config_sha256"],
+                      "protocol_keys": {k: flat(config)[k] for k in PROTOCOL_KEYS}, "config": config}
     net, body = load_deployed(cfg, checkpoint, critic_samples=critic_samples)
     spec = make_spec(cfg.sim)
     example = (torch.rand(2, spec.frame_stack, spec.image_size, spec.image_size) * cfg.sim.depth_max_m,
                torch.rand(2, *spec[VECTOR].shape))
     export_network(net, example, fmt, out, [STACK, VECTOR], ["action", "twist"])
-    card = _card(cfg, spec, fmt, checkpoint, body, out)
+    card = _card(cfg, spec, fmt, checkpoint, body, out) | provenance
     if net.critic_samples:  # the critic's weights are the checkpoint's last: it keeps no average of them
         card["critic_choice"] = {"samples": net.critic_samples, "noise_seed": CRITIC_NOISE_SEED}
     atomic_write_bytes(card_path(out), (json.dumps(card, indent=2) + "\n").encode())
