@@ -66,5 +66,5 @@ def test_export_under_a_protocol_puts_it_and_the_runs_config_on_the_card(tmp_pat
     (run / "config.yaml").unlink()
     capsys.readouterr()
     assert main(["export-policy", "--checkpoint", str(ckpt), "--format", "onnx", "--out", str(out),
-                 "--protocol", PROTOCOL]) == 2
+                 "--protocol", PROTOCOL]) == 1
     assert "no config.yaml in its run directory" in capsys.readouterr().err
