@@ -112,23 +112,51 @@ def test_hostile_rows_are_refused_by_reason_and_the_real_stream_stores_every_row
         assert b["frames"].max() <= limits.depth_mm_max
 
 
-def test_a_stranger_can_open_a_stream_of_its_own_but_not_speak_for_a_known_one(tmp_path):
-    """Identity by sequence alone: a stream the server has no watermark for takes its first chunk
-    as it comes (a new actor, or one a stale snapshot does not know); with authentication on, the
-    router's access control is what keeps a stranger off another actor's key."""
+def _forge_first(server, actor, seq, held=None):
+    """A stranger's chunk on `actor`'s stream: one well-formed episode of 3 rows at `seq`."""
+    row = {"step_type": np.array([STEP_FIRST, STEP_MID, STEP_LAST], np.uint8),
+           "depth_mm": np.full((3, 16, 16), 1000, np.uint16), "pos": np.zeros((3, 4), np.float32),
+           "action": np.zeros((3, 2), np.float32), "reward": np.zeros(3, np.float32),
+           "terminated": np.array([False, True, False]), "truncated": np.zeros(3, bool)}
+    return server.handle_insert(encode(server.schemas["transitions"], {
+        "actor": actor, "seq": seq, "held_from": seq if held is None else held, "env": 0, **row}))
+
+
+def test_a_forged_first_chunk_costs_only_itself_and_the_real_stream_stores_every_row(tmp_path):
+    """Issue 44 item 5: a stranger starts actor-0's stream at seq 10^12 before actor-0 has sent anything;
+    then the real actor-0 sends from seq 0 and every one of its rows is stored."""
+    cfg = _config(tmp_path)
+    server = build_server(cfg)
+    forged = [_forge_first(server, "actor-0", 10**12),  # a start nobody can prove
+              _forge_first(server, "actor-0", 5, held=0),  # beyond seq 0 plus the senders' window
+              _forge_first(server, "actor-0", 1, held=1)]  # a claimed gap before any chunk
+    writer, sent = LocalTransitionWriter(server, "actor-0"), []
+    send = writer.send
+    writer.send = lambda env, rows: (sent.append(rows), send(env, rows))[1]
+    worker = worker_from(cfg, "actor-0", 0, OracleDepth(), writer)
+    for _ in range(60):
+        worker.step()
+    worker.close()
+    assert len(sent) > 3 and writer.acked == writer.next_seq - 1
+    assert server.table.agent_total == sum(map(len_rows, sent)) and server.counts["gaps"] == 0
+    assert forged == [None] * 3 and _rejects(server, "insert") == {"stream": 3.0}
+
+
+def test_a_stranger_can_neither_start_a_stream_past_seq_0_nor_speak_for_a_known_one(tmp_path):
+    """Identity by sequence alone: a stream the server holds nothing of begins at seq 0 (held_from 0),
+    the one start any writer can prove; a known stream goes on only from its watermark. With
+    authentication on, the router's access control is what keeps a stranger off another actor's key."""
     cfg = _config(tmp_path)
     server = build_server(cfg)
     worker = worker_from(cfg, "actor-0", 0, OracleDepth(), LocalTransitionWriter(server, "actor-0"))
     for _ in range(20):
         worker.step()
     worker.close()
-    row = {"step_type": np.array([STEP_FIRST, STEP_MID, STEP_LAST], np.uint8),
-           "depth_mm": np.full((3, 16, 16), 1000, np.uint16), "pos": np.zeros((3, 4), np.float32),
-           "action": np.zeros((3, 2), np.float32), "reward": np.zeros(3, np.float32),
-           "terminated": np.array([False, True, False]), "truncated": np.zeros(3, bool)}
-    raw = encode(server.schemas["transitions"], {"actor": "mallory", "seq": 7, "held_from": 7, "env": 0, **row})
-    assert server.handle_insert(raw) is not None and server.watermarks["mallory"] == 7
-    assert server.watermarks["actor-0"] >= 1  # untouched
+    last = server.watermarks["actor-0"]
+    assert _forge_first(server, "mallory", 7) is None and "mallory" not in server.watermarks
+    assert _forge_first(server, "mallory", 0) is not None and server.watermarks["mallory"] == 0
+    assert _forge_first(server, "actor-0", last + 2, held=last + 2) is None  # a gap the server knows is not
+    assert server.watermarks["actor-0"] == last  # untouched
 
 
 def test_rows_within_limits_pass_and_each_limit_names_what_broke():
