@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 import time
@@ -14,6 +15,8 @@ import zenoh
 from common.spec import Spec
 from common.transport import Keys, reliable_publisher, request
 from common.wire import WireError, decode, decode_one_of, encode, make_schemas
+
+log = logging.getLogger("sesa.replay")
 
 
 class ReplayNotReady(RuntimeError):
@@ -208,6 +211,11 @@ class TransitionWriter:
     unacknowledged (`actor.ack_window`) and when to call `recover()` (after each
     `actor.ack_timeout_s` without an ack) are the caller's: an actor's `AckWindow`
     (services/actor/adder.py), the one loop that waits and recovers.
+
+    A server that holds nothing of this stream takes it only from seq 0 (services/replay/server.py
+    `_check_stream`): when `recover()` finds one (restarted with neither snapshot nor log) while this
+    writer is past seq 0, the stream starts again there. On the wire a chunk's seq is its own minus
+    `base`; the caller's sequence numbers (the adders', the window's) go on unchanged.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, actor: str, next_seq: int = 0):
@@ -218,6 +226,10 @@ class TransitionWriter:
         self.epoch: int | None = None       # the server incarnation that sent the last ack
         self.resent = 0
         self._resend_after: int | None = None  # set when the server wants chunks after this seq again
+        self.base = 0  # own seq - wire seq: where the stream started again on a server that lost it
+        self.lost = 0  # chunks acknowledged by a server that then lost them (restarted with no state)
+        self._epochs: set[int] = set()  # every server incarnation heard from
+        self._stale_epochs: set[int] = set()  # those numbering this stream before it started again
         self._cond = threading.Condition()
         self._pub = reliable_publisher(session, keys.transitions(actor))
         self._sub = session.declare_subscriber(keys.acks(actor), self._on_ack)
@@ -232,14 +244,36 @@ class TransitionWriter:
 
     def _heard(self, ack: dict) -> None:
         """Take in an ack or watermark reply (caller holds the lock)."""
+        if ack["epoch"] in self._stale_epochs:  # a late ack in the numbering before the restart
+            return
         restarted = self.epoch is not None and ack["epoch"] != self.epoch
         self.epoch = ack["epoch"]
-        self.acked = max(self.acked, ack["seq"])
-        for seq in [s for s in self.outbox if s <= ack["seq"]]:
+        self._epochs.add(self.epoch)
+        upto = ack["seq"] + self.base
+        self.acked = max(self.acked, upto)
+        for seq in [s for s in self.outbox if s <= upto]:
             del self.outbox[seq]
         if ack["resend"] or restarted:
-            self._resend_after = ack["seq"]
+            self._resend_after = upto
         self._cond.notify_all()
+
+    def _start_again(self, epoch: int) -> None:
+        """Server `epoch` holds nothing of this stream: it starts again at wire seq 0 with the oldest chunk
+        still held (caller holds the lock). What was acknowledged before is gone with the server's state."""
+        first = min(self.outbox, default=self.next_seq)
+        lost = first - self.base  # every chunk before the oldest held one was acknowledged
+        if lost <= 0:
+            return  # numbered from wire seq 0 already
+        self.lost += lost
+        self._stale_epochs |= self._epochs
+        self.base = first
+        for seq, payload in self.outbox.items():
+            msg = dict(decode(self.schemas["transitions"], payload, len(payload)))
+            msg.update(seq=seq - first, held_from=0)
+            self.outbox[seq] = encode(self.schemas["transitions"], msg)
+        log.warning("%s: the replay server holds nothing of this stream (restarted with neither snapshot nor "
+                    "log): it starts again at seq 0 with chunk %d; %d acknowledged chunks are lost",
+                    self.actor, first, lost)
 
     def _resend_if_asked(self) -> None:
         with self._cond:
@@ -254,9 +288,9 @@ class TransitionWriter:
         self._resend_if_asked()  # what the server is missing goes first: it stores in sequence
         seq = self.next_seq
         with self._cond:
-            held = min(self.outbox, default=seq)
-        payload = encode(self.schemas["transitions"], {"actor": self.actor, "seq": seq, "held_from": held,
-                                                       "env": env, **rows})
+            held, base = min(self.outbox, default=seq), self.base
+        payload = encode(self.schemas["transitions"], {"actor": self.actor, "seq": seq - base,
+                                                       "held_from": held - base, "env": env, **rows})
         with self._cond:
             self.outbox[seq] = payload
         self._pub.put(payload)
@@ -297,10 +331,14 @@ class TransitionWriter:
                 return "down"
             raise
         with self._cond:
+            if ack["epoch"] in self._stale_epochs:
+                return "alive"  # a late reply in the numbering before the restart: ask again later
             restarted = ack["epoch"] != self.epoch  # or never heard from: resend all it lacks
+            if restarted and ack["seq"] == -1:
+                self._start_again(ack["epoch"])
             self._heard(ack)  # a resend flag (nothing queued at the server) asks for the rest
             if restarted:
-                self._resend_after = ack["seq"]
+                self._resend_after = ack["seq"] + self.base
         self._resend_if_asked()
         return "restarted" if restarted else "alive"
 

@@ -137,12 +137,23 @@ class ReplayServer:
         return "store"
 
     def _check_stream(self, msg: dict) -> None:
-        """A chunk of a stream whose watermark W is exact: its sender holds nothing from before W + 1
-        and has sent at most `window` chunks past W. Anything else is a stranger speaking for it,
-        refused so that it can neither skip the real chunks (a gap) nor silence them (a watermark
-        far ahead). A stream with no exact watermark yet (new, or restored from a snapshot alone)
-        takes its first chunk as it comes (caller holds the lock)."""
+        """Where a chunk may take its stream, on no one's word but the server's own state (caller holds
+        the lock). A stream the server holds nothing of begins at seq 0 (held_from 0), the one start any
+        writer can prove; a stranger's start elsewhere would make the real chunks duplicates. A stream
+        whose watermark W is exact (stored in this incarnation, or restored with the write-ahead log)
+        goes on only from W: its sender holds nothing from before W + 1 and has sent at most `window`
+        chunks past W; anything else is a stranger trying to skip the real chunks (a gap) or silence
+        them (a watermark far ahead). A stream restored from a snapshot alone (which may be behind
+        what was acknowledged) believes its sender's held_from. Each refusal costs only its chunk."""
         actor, seq, held = msg["actor"], msg["seq"], msg["held_from"]
+        if actor not in self.watermarks:
+            if held != 0:
+                raise WireError("stream", f"actor {actor!r}: a stream the server holds nothing of begins at "
+                                          f"seq 0, not at held_from {held}")
+            if self.window is not None and seq >= self.window:
+                raise WireError("stream", f"actor {actor!r}: seq {seq} of a new stream is beyond seq 0 plus "
+                                          f"the senders' window of {self.window}")
+            return
         if self.window is None or actor not in self.exact:
             return
         last = self.watermarks[actor]

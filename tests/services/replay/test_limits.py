@@ -128,7 +128,7 @@ def test_a_forged_first_chunk_costs_only_itself_and_the_real_stream_stores_every
     cfg = _config(tmp_path)
     server = build_server(cfg)
     forged = [_forge_first(server, "actor-0", 10**12),  # a start nobody can prove
-              _forge_first(server, "actor-0", 5, held=0),  # beyond seq 0 plus the senders' window
+              _forge_first(server, "actor-0", cfg.actor.ack_window, held=0),  # past seq 0 plus the window
               _forge_first(server, "actor-0", 1, held=1)]  # a claimed gap before any chunk
     writer, sent = LocalTransitionWriter(server, "actor-0"), []
     send = writer.send

@@ -122,6 +122,41 @@ def test_chunks_are_stored_in_sequence_and_a_missing_one_is_asked_for(tmp_path):
     assert decode(server.schemas["ack"], server.handle_watermark(ask, pipeline_empty=False))["resend"] == 0  # busy
 
 
+def test_a_server_restarted_with_no_state_takes_the_stream_from_seq_0_and_no_forged_start(zenoh_router):
+    """The server holds nothing of a0 (restarted with neither snapshot nor log), while a0's writer is at
+    seq 3: a0's stream starts again at wire seq 0 with the chunks it holds; a stranger's start at seq
+    10^12 or a resume at a seq the server never saw costs only its own chunk."""
+    cfg = config(zenoh_router, wal=False)
+    session = open_session(zenoh_router)
+    first = server_from(cfg, Table(SPEC, cfg.replay))
+    z = ZenohReplay(first, Keys("t"), cfg.transport)
+    time.sleep(0.3)
+    w = TransitionWriter(session, Keys("t"), SPEC, "a0")
+    try:
+        assert send_chunks(w, range(3))
+        z.close()
+        second = server_from(cfg, Table(SPEC, cfg.replay))
+        z = ZenohReplay(second, Keys("t"), cfg.transport)
+        time.sleep(0.3)
+        stranger = session.declare_publisher(Keys("t").transitions("a0"))
+        for seq, held in ((10**12, 10**12), (3, 3), (10**12, 0)):
+            stranger.put(encode(second.schemas["transitions"], {"actor": "a0", "seq": seq, "held_from": held,
+                                                                "env": 0, **chunk(0, 3, first=True)}))
+        for c in (3, 4):
+            w.send(0, chunk(10 * c, 10))     # held_from 3 on a server that holds nothing of a0: refused
+        assert not w.wait_acked(4, 1.0)
+        assert w.recover(5.0) == "restarted" and w.base == 3 and w.lost == 3
+        assert w.wait_acked(4, 10.0) and not w.outbox
+        w.send(0, chunk(50, 10))             # a0's seq 5 is wire seq 2 from now on
+        assert w.wait_acked(5, 10.0) and w.acked == 5
+        st = ReplayClient(session, Keys("t"), SPEC).stats()
+        assert second.watermarks["a0"] == 2 and st["agent_rows_total"] == 30 and st["gaps"] == 0
+        assert st["rejected"] == 5 and st["duplicates"] == 0  # three forged, then a0's 3 and 4 before it started again
+    finally:
+        z.close()
+        session.close()
+
+
 @pytest.mark.parametrize("replay", [{"min_size": 100, "sample_timeout_s": 0.2}], indirect=True)
 def test_sample_before_min_size_says_not_ready(replay):
     _, session = replay
