@@ -72,6 +72,12 @@ def test_a_server_that_dies_without_a_final_snapshot_restarts_with_everything_it
         np.testing.assert_array_equal(again.table.state_dict()[name], expected[name])
     _send(again, "a0", 5, chunk(60, 10))       # a resend of what was acked: dropped, counted
     assert again.stats()["duplicates"] == 1 and again.stats()["agent_rows_total"] == 67
+    _send(again, "a0", 6, chunk(60, 10))       # the resume the snapshot and the log vouch for: stored
+    for actor, seq in (("a0", 8), ("a2", 3)):  # a resume at a seq it never saw, a start past seq 0: refused
+        raw = encode(again.schemas["transitions"], {"actor": actor, "seq": seq, "held_from": seq, "env": 0,
+                                                    **chunk(0, 3, first=True)})
+        assert again.handle_insert(raw) is None
+    assert again.watermarks == {"a0": 6, "a1": 0} and again.stats()["agent_rows_total"] == 77
 
 
 def test_without_a_log_an_in_process_server_keeps_working(tmp_path):
