@@ -268,3 +268,21 @@ def test_one_shard_of_three_killed_under_load_loses_nothing_and_sampling_goes_on
         st = server.stats()
         sent = sum(30 * CHUNK for a in actors if home[a] == s)
         assert (st["agent_rows_total"], st["gaps"]) == (sent, 0), s  # 0 rows lost
+
+
+def test_each_shard_is_seeded_with_every_kth_expert_episode(monkeypatch, tmp_path):
+    import common.episodes
+    import services.replay.server as server_module
+    from services.replay.server import build_server
+
+    lengths = [3, 4, 5, 6, 7]
+    monkeypatch.setattr(common.episodes, "read_manifest", lambda *a: {})  # the episodes as read from disk
+    monkeypatch.setattr(common.episodes, "check_recorded_with", lambda *a: None)
+    monkeypatch.setattr(common.episodes, "read_episodes", lambda *a: [expert_episode(n, 100 * i)
+                                                                        for i, n in enumerate(lengths)])
+    monkeypatch.setattr(server_module, "check_expert", lambda *a: None)
+    cfg = config(expert_dir=str(tmp_path / "expert"), snapshot_dir=str(tmp_path / "replay"), wal=False)
+    tables = [build_server(of_shard(cfg, s)).table for s in range(K)]
+    assert [t.expert_filled for t in tables] == [sum(n + 1 for n in lengths[s::K]) for s in range(K)]
+    firsts = [sorted(set(t.depth_mm[:t.expert_filled, 0, 0] // 100)) for t in tables]
+    assert firsts == [[0, 3], [1, 4], [2]]  # episode i on shard i % K
