@@ -52,6 +52,7 @@ def power(x: np.ndarray, exponent: float) -> np.ndarray:
     draw other batches on another machine (tests/integration/test_pinned_rows.py)."""
     return _POW(np.asarray(x, np.float64), float(exponent)).astype(np.float64)
 
+
 def anneal_beta(cfg: ReplayConfig, sample_calls: int) -> float:
     """The importance-sampling exponent after `sample_calls` batches: beta_start to beta_end, linearly."""
     frac = min(1.0, sample_calls / cfg.beta_steps)
