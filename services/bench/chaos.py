@@ -2,8 +2,8 @@
 
 Every `--every-s` seconds on average (exponential gaps, seeded), one service of the run is killed
 with SIGKILL, no warning: a rollout actor, the depth server (with `sim.depth_source=model`), the
-replay server, the learner or the evaluator (the embedded router lives in the driver: a separate
-router's restart is tests/integration/test_router_restart.py). The bench then waits until the
+replay server, the learner or the evaluator (a router's restart is
+tests/integration/test_router_restart.py). The bench then waits until the
 service is back (a new process) and the run has moved on past where it stood (env steps and
 learner updates both higher), before the next kill: the run makes progress throughout, or the
 bench fails saying what did not come back.

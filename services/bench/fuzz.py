@@ -250,7 +250,8 @@ def run_fuzz_bench(cfg: Config, rate: float, seconds: float, rounds: int, kinds:
                     raise RuntimeError("the run did not start learning within 180 s")
                 time.sleep(0.5)
             st = run.poll()
-            pids = {"attacker": attacker.pid, "driver+router": os.getpid(),
+            pids = {"attacker": attacker.pid, "driver": os.getpid(),
+                    **{f"router-{i}": r["pid"] for i, r in enumerate(run.router.stats().values())},
                     "replay": ray.get(run.replay.pid.remote()), "learner": ray.get(run.learner.pid.remote())}
             if run.depth is not None:
                 pids["depth"] = ray.get(run.depth.pid.remote())

@@ -1,7 +1,7 @@
 """`sesa train`: compose the services into one run, on one machine or on a Ray cluster.
 
-Embedded default (`train.ray_address=''`): a local Ray node on 127.0.0.1 and a Zenoh router on
-loopback in this process; the same code joins an existing cluster with `train.ray_address=auto`
+Embedded default (`train.ray_address=''`): a local Ray node on 127.0.0.1 with its Zenoh router on
+loopback, a Ray actor of its own (one router per node: services/run/routers.py); the same code joins an existing cluster with `train.ray_address=auto`
 (what `ray job submit -- sesa train ...` gives it). The run directory holds the resolved config,
 the expert data reference, learner checkpoints, replay snapshots, CSV logs and PNG curves.
 Ctrl-C stops collection and learning at once, then checkpoints and snapshots; a second Ctrl-C skips
@@ -24,7 +24,6 @@ from typing import Iterator
 
 import ray
 from tqdm import tqdm
-import zenoh
 
 from common.build import CONFIG, build, run_paths
 from common.config import Config, ConfigError, dump_yaml, load_config, to_dict
@@ -33,7 +32,8 @@ from common.health import declare_stats
 from common.metrics import target_file_name
 from common.service import signals_to
 from common.spec import ORACLE_DEPTH
-from common.transport import Keys, close_session, free_port, open_session, weights_key
+from services.run.routers import Routers, start_routers
+from common.transport import Keys, free_port, open_session, weights_key
 
 log = logging.getLogger("sesa.launcher")
 
@@ -86,14 +86,16 @@ def prepare(preset: str, overrides: list[str], resume: str | None) -> Config:
     return cfg
 
 
-def start_router(cfg: Config):
-    """The run's Zenoh router; returns (session, the client transport config that reaches it)."""
+def start_router(cfg: Config, connect: list[str] | tuple = ()):
+    """A Zenoh router on `train.router_listen`, linked to the routers at `connect`; returns (session, the
+    client transport config that reaches it). `sesa router` runs one; under Ray each node's router is one
+    (services/run/routers.py)."""
     listen = cfg.train.router_listen
     if listen.endswith(":0"):
         host = listen.split("/", 1)[1].rsplit(":", 1)[0]
         listen = f"{listen[:-2]}:{free_port(host)}"
     # With the run's TLS and authentication settings: the router is what strangers would reach.
-    router = open_session(dataclasses.replace(cfg.transport, mode="router", listen=[listen], connect=[]))
+    router = open_session(dataclasses.replace(cfg.transport, mode="router", listen=[listen], connect=list(connect)))
     started = time.monotonic()
     # `sesa health router`; Zenoh keeps a queryable declared until its session closes
     declare_stats(router, Keys(cfg.run.name), "router", lambda: {"uptime_s": time.monotonic() - started})
@@ -120,7 +122,7 @@ def init_ray(cfg: Config, tries: int | None = None) -> None:
     for attempt in range(1, tries + 1):  # one local node, everything on loopback
         try:  # address="local": a node of its own, not one a `ray start` on this machine left running
             ray.init(address="local", _node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
-                     num_cpus=max(2, cfg.actor.actors + 3))
+                     num_cpus=max(2, cfg.actor.actors + 3) + 1)  # + 1: the node's Zenoh router
             return
         except Exception as e:
             if RAY_START_TIMEOUT not in str(e) or attempt == tries:
@@ -179,11 +181,11 @@ def reap(pids: set[int], grace_s: float = NODE_EXIT_S) -> list[str]:
 class Run:
     """The services of one run as Ray actors, polled for progress."""
 
-    def __init__(self, cfg: Config, router: zenoh.Session, steps_before: int = 0):
+    def __init__(self, cfg: Config, router: Routers, steps_before: int = 0):
         from services.run.ray_actors import EvaluatorActor, RolloutActor, ServiceActor, remote
 
         self.cfg, self.paths, self.steps_before = cfg, run_paths(cfg), steps_before
-        self.router = router  # the driver's Zenoh session (its transport events, for tests)
+        self.router = router  # the run's routers, one per node (their stats, for tests)
         d, name = to_dict(cfg), cfg.run.name
         # A crashed service is restarted by Ray and comes back from its snapshot / checkpoint;
         # calls made meanwhile wait for it (max_task_retries) instead of failing the run.
@@ -266,27 +268,21 @@ class Stop:
 
 @contextlib.contextmanager
 def running(cfg: Config, steps_before: int = 0, stop: Stop | None = None) -> Iterator[Run]:
-    """Router, Ray and every service of the run; torn down on exit, whatever happened. `stop` takes
+    """Ray, the routers and every service of the run; torn down on exit, whatever happened. `stop` takes
     SIGINT/SIGTERM from just after ray.init, which installs a SIGTERM handler of its own that would end
     the driver uncleanly."""
-    router, transport = start_router(cfg)
-    cfg = dataclasses.replace(cfg, transport=transport)
     before = _descendants()
+    init_ray(cfg)
     try:
-        init_ray(cfg)
-    except BaseException:
-        close_session(router)  # an open router session beside Ray's failed start keeps the process from exiting
-        raise
-    try:
+        routers, cfg = start_routers(cfg)  # the driver holds no Zenoh session: Ray actors, one a node
         with stop.installed() if stop is not None else contextlib.nullcontext():
-            yield Run(cfg, router, steps_before)
+            yield Run(cfg, routers, steps_before)
     finally:
         node = _descendants() - before  # a local node's processes (none when joining a cluster)
-        ray.shutdown()
+        ray.shutdown()  # the routers go with it, after the services closed their sessions
         if killed := reap(node):
             log.warning("%d processes of the local Ray node outlived ray.shutdown() by %.0f s, killed: %s",
                         len(killed), NODE_EXIT_S, killed)
-        close_session(router)
 
 
 class Progress:
@@ -419,6 +415,7 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
     """Halt collection and learning, save (learner checkpoint, replay snapshot, progress), then the final
     evaluation, which a second Ctrl-C skips."""
     stop = stop or Stop()
+    routers = run.router.stats()  # while every service is connected
     run.halt()
     stats = run.poll()
     run.save_replay()
@@ -432,7 +429,8 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
             "rows_stored": stats["replay"]["agent_rows_total"],
             "seqs": {a["actor"]: [a["next_seq"] - 1, a["acked"]] for a in stats["actors"]},
             "actor_nodes": [a["node"] for a in stats["actors"]],
-            "driver_node": ray.get_runtime_context().get_node_id(),
+            "driver_node": ray.get_runtime_context().get_node_id(), "driver_pid": os.getpid(),
+            "routers": routers, "actor_routers": [a["router"] for a in stats["actors"]],
             "last_eval": run.evals[-1] if run.evals else None, "final_eval_skipped": final is None,
             "wall_s": round(time.monotonic() - t0, 1)}
 

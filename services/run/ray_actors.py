@@ -20,6 +20,7 @@ import threading
 import ray
 
 from common.config import config_from_dict
+from services.run.routers import node_config
 from common.service import tune_allocator
 
 log = logging.getLogger("sesa.ray")
@@ -59,7 +60,7 @@ class ServiceActor(_Threaded):
     def __init__(self, name: str, cfg: dict):
         logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s")
         tune_allocator()
-        cfg = config_from_dict(cfg)
+        cfg = node_config(config_from_dict(cfg))
         if name == "replay":
             from services.replay.server import ReplayService as Service
         elif name == "learner":
@@ -84,7 +85,7 @@ class RolloutActor(_Threaded):
         from services.actor.process import RolloutProcess, actor_id
 
         logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {actor_id(index)} %(levelname)s %(message)s")
-        self.rollout = RolloutProcess(config_from_dict(cfg), index, episode_log)
+        self.rollout = RolloutProcess(node_config(config_from_dict(cfg)), index, episode_log)
         self.worker = self.rollout.worker
         self._start(self.rollout.run)
 
@@ -98,14 +99,15 @@ class RolloutActor(_Threaded):
 
     def stats(self) -> dict:
         return {**self.worker.stats(), "error": self._error, "pid": os.getpid(),
-                "node": ray.get_runtime_context().get_node_id()}
+                "node": ray.get_runtime_context().get_node_id(),
+                "router": ",".join(str(z) for z in self.rollout.session.info.routers_zid())}  # the one it is on
 
 
 class EvaluatorActor:
     def __init__(self, cfg: dict, csv_path: str | None):
         from services.actor.process import EvaluatorProcess
 
-        self.process = EvaluatorProcess(config_from_dict(cfg), csv_path)
+        self.process = EvaluatorProcess(node_config(config_from_dict(cfg)), csv_path)
 
     def evaluate(self, env_steps: int, updates: int, **kwargs) -> dict:
         return self.process.evaluate(env_steps, updates, **kwargs)
@@ -120,8 +122,9 @@ class EvaluatorActor:
         return type(self).__name__
 
 
-def remote(cls: type, instance: str, run: str, **options):
-    """The Ray actor class for one `instance` of `cls` (ServiceActor, RolloutActor, EvaluatorActor),
-    named after it, with `options` (restarts, resources) and the Ray actor name `<run>-<instance>`."""
+def remote(cls: type, instance: str, run: str, name: str = "", **options):
+    """The Ray actor class for one `instance` of `cls` (ServiceActor, RolloutActor, EvaluatorActor,
+    RouterActor), named after it, with `options` (restarts, resources) and the Ray actor name `name`
+    (default `<run>-<instance>`)."""
     named = type(instance, (cls,), {"__qualname__": instance, "__module__": cls.__module__})
-    return ray.remote(named).options(name=f"{run}-{instance}", **options)
+    return ray.remote(named).options(name=name or f"{run}-{instance}", **options)

@@ -22,6 +22,7 @@ import pytest
 from common.transport import free_port
 from services.run.launcher import RAY_START_TIMEOUT, RAY_START_TRIES
 from tests.deploy.helpers import ROOT, compose
+from tests.integration.routers import assert_router_per_node
 from tests.processes import stop_session
 
 BIN = Path(sys.executable).parent
@@ -83,6 +84,7 @@ def test_ray_job_submit_as_the_readme_says_trains(ray_head, tmp_path):
     assert summary, out[-5000:]
     s = summary[-1]
     assert s["updates"] > 0 and s["rows_stored"] == s["rows_sent"] > 0 and s["replay_gaps"] == 0
+    assert_router_per_node(s, nodes=1)  # the head's router in a process of its own, not the job's driver
     run = tmp_path / "tiny"
     assert list((run / "learner").glob("ckpt-*.sesa")) and list((run / "replay").glob("snapshot-*.json"))
 

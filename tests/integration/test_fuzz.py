@@ -10,7 +10,6 @@ import time
 
 import pytest
 import ray
-import zenoh
 
 from common.config import TransportConfig
 from common.transport import Keys, open_session, request
@@ -45,7 +44,7 @@ def test_bad_messages_to_every_endpoint_while_a_run_goes_on(tmp_path, N):
         for service in ("replay", "depth"):  # the attacker's session sees the services' endpoints first
             while request(session, keys.stats(service), None, 2.0) is None:
                 time.sleep(0.2)
-        links = run.router.info.declare_transport_events_listener()  # a link closed would lose what it held
+        closed_before = {n: r["links_closed"] for n, r in run.router.stats().items()}  # a link closed loses what it held
         replies, unanswered = {"sample_request": 0, "depth_request": 0}, []
         attacker = threading.Thread(target=attack, args=(session, keys, bad, RATE),
                                     kwargs={"replies": replies, "unanswered": unanswered})
@@ -67,8 +66,8 @@ def test_bad_messages_to_every_endpoint_while_a_run_goes_on(tmp_path, N):
             if arrived or time.monotonic() > deadline:
                 break
             time.sleep(0.5)
-        closed = [str(e.transport) for e in iter(links.try_recv, None) if e.kind == zenoh.SampleKind.DELETE]
-        links.undeclare()
+        # the attacker's own session closes below, after this
+        closed = [c for n, r in run.router.stats().items() for c in r["links_closed"][len(closed_before[n]):]]
         session.close()
         assert [ray.get(h.pid.remote()) for h in (run.replay, run.learner, run.depth)] == pids  # nobody died
         assert all(a["pid"] == b["pid"] for a, b in zip(before["actors"], final["actors"]))

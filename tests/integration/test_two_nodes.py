@@ -1,8 +1,10 @@
-"""The same run on a two-node Ray cluster on 127.0.0.1, with the actors on the second node."""
+"""The same run on a two-node Ray cluster on 127.0.0.1, with the actors on the second node: a router on
+each node, the actors on the second node's."""
 
 import pytest
 
 from services.run.launcher import prepare, train
+from tests.integration.routers import assert_router_per_node
 
 
 @pytest.fixture
@@ -30,3 +32,4 @@ def test_run_on_two_nodes_with_actors_on_the_second(two_node_cluster, tmp_path):
     assert out["rows_sent"] == out["rows_stored"] > 0 and out["replay_gaps"] == 0
     assert out["updates"] > 0 and out["last_eval"]["weight_version"] >= 0
     assert len(set(out["actor_nodes"])) == 1 and out["actor_nodes"][0] != out["driver_node"]
+    assert_router_per_node(out, nodes=2)
