@@ -61,7 +61,11 @@ class TrainConfig:
                              lo=0.0, hi=10**7)
     ray_address: str = opt("", "Ray cluster to join ('' = start a local node on 127.0.0.1; 'auto' under "
                            "ray job submit)")
-    router_listen: str = opt("tcp/127.0.0.1:0", "where the run's Zenoh router listens (port 0 = a free port)")
+    router_listen: str = opt("tcp/127.0.0.1:0", "where the run's Zenoh router listens (port 0 = a free port); under "
+                             "Ray each node's router listens on the node's Ray address and this port (0 = a free "
+                             "one each), or on every interface with host 0.0.0.0")
+    router_cpus: float = opt(1.0, "CPUs Ray reserves on each node for its Zenoh router (0 = none: the router "
+                             "shares the node's CPUs with the services)", lo=0.0, hi=64.0)
     poll_s: float = opt(2.0, "seconds between progress/stat polls of the launcher", lo=0.1, hi=600.0)
     service_restarts: int = opt(-1, "times Ray restarts a crashed replay, learner, depth or evaluator process "
                                 "(-1 = always); each comes back from its snapshot or checkpoint", lo=-1, hi=10**6)

@@ -13,7 +13,7 @@ from .common import config_args
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("router", help="the run's Zenoh router on its own, until SIGTERM: train.router_listen, "
                               "with the run's transport settings (block-don't-drop, TLS, authentication, access "
-                              "control), as `sesa train` embeds it")
+                              "control), as `sesa train` runs one on each Ray node")
     config_args(p)
     p.set_defaults(func=run)
 

@@ -14,6 +14,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -122,7 +123,7 @@ def init_ray(cfg: Config, tries: int | None = None) -> None:
     for attempt in range(1, tries + 1):  # one local node, everything on loopback
         try:  # address="local": a node of its own, not one a `ray start` on this machine left running
             ray.init(address="local", _node_ip_address="127.0.0.1", include_dashboard=False, log_to_driver=False,
-                     num_cpus=max(2, cfg.actor.actors + 3) + 1)  # + 1: the node's Zenoh router
+                     num_cpus=max(2, cfg.actor.actors + 3) + math.ceil(cfg.train.router_cpus))  # + the router's
             return
         except Exception as e:
             if RAY_START_TIMEOUT not in str(e) or attempt == tries:

@@ -1,6 +1,6 @@
 """The run's Zenoh routers under Ray: one per node, off the driver.
 
-Each node gets a router of its own: a Ray actor pinned to the node (its own process, one CPU), opened
+Each node gets a router of its own: a Ray actor pinned to the node (its own process, `train.router_cpus` CPUs reserved), opened
 from the same settings as `sesa router` (services/run/launcher.start_router). The head node's router
 (the driver's node) listens first; every other node's router connects to it, and Zenoh's routers route
 between them. Each service connects to the router of its own node (`node_config`), so a message between
@@ -119,7 +119,7 @@ def start_routers(cfg: Config) -> tuple[Routers, Config]:
         node_port = port or ray.get(ray.remote(num_cpus=0)(free_port).options(scheduling_strategy=pinned)
                                     .remote(host if host not in ANY_HOST else ip), timeout=ROUTER_START_S)
         endpoints[node] = f"{proto}/{ip}:{node_port}"
-        cpus = min(1, nodes[node]["Resources"].get("CPU", 0))  # a head started with --num-cpus=0 has none
+        cpus = min(cfg.train.router_cpus, nodes[node]["Resources"].get("CPU", 0))  # --num-cpus=0 heads have none
         handles[node] = remote(RouterActor, "router", cfg.run.name, name=router_name(cfg.run.name, node),
                                num_cpus=cpus, scheduling_strategy=pinned, max_restarts=-1, max_task_retries=-1
                                ).remote(d, f"{proto}/{host}:{node_port}",

@@ -1,5 +1,5 @@
-"""Fault injection on a real run: SIGKILL a rollout actor, the depth server, the replay server and the
-learner, one at a time, while training goes on. The run finishes, nothing any actor published
+"""Fault injection on a real run: SIGKILL a rollout actor, the depth server, the replay server, the
+learner and the node's Zenoh router (Ray restarts it on its address, every session reconnects), one at a time, while training goes on. The run finishes, nothing any actor published
 is lost or stored twice, and the learner continues from its checkpoint."""
 
 import os
@@ -28,7 +28,8 @@ def test_every_service_killed_in_turn_loses_nothing(tmp_path):
     t0 = time.monotonic()
     with running(cfg) as run:
         _wait(run, lambda s: s["updates"] > 20 and min(a["next_seq"] for a in s["actors"]) > 3, "a running start")
-        targets = [("actor", None), ("depth", run.depth), ("replay", run.replay), ("learner", run.learner)]
+        targets = [("actor", None), ("depth", run.depth), ("replay", run.replay), ("learner", run.learner),
+                   ("router", run.router.handles[run.router.head])]
         for name, handle in targets:
             before = run.poll()
             pid = before["actors"][0]["pid"] if handle is None else ray.get(handle.pid.remote())

@@ -81,7 +81,8 @@ def test_ctrl_c_halts_at_once_saves_and_a_second_skips_the_final_evaluation(tmp_
     proc = _sesa_train(tmp_path, "train.total_env_steps=0", "actor.final_eval_episodes=500")
     try:
         _wait_for(lambda: (_learner_updates(sd_dir) or 0) > 20, 240, "learning", proc)
-        assert {"ray::replay", "ray::learner", "ray::evaluator", "ray::actor-0", "ray::actor-1"} <= _titles(proc.pid)
+        assert {"ray::replay", "ray::learner", "ray::evaluator", "ray::actor-0", "ray::actor-1",
+                "ray::router"} <= _titles(proc.pid)
         first = _learner_updates(sd_dir)
         time.sleep(1.0)
         rate = _learner_updates(sd_dir) - first  # updates per second, for the bound below

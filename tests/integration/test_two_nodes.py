@@ -17,8 +17,9 @@ def two_node_cluster(monkeypatch):
     monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     monkeypatch.setattr(ray._private.ray_constants, "ENABLE_RAY_CLUSTER", False)
     cluster = Cluster(initialize_head=True, head_node_args={
-        "num_cpus": 3, "resources": {"head": 1}, "node_ip_address": "127.0.0.1", "include_dashboard": False})
-    cluster.add_node(num_cpus=2, resources={"rollout": 10}, node_ip_address="127.0.0.1")
+        "num_cpus": 4, "resources": {"head": 1}, "node_ip_address": "127.0.0.1", "include_dashboard": False})
+    # each node's router holds a CPU (train.router_cpus), as each rollout actor does (actor.resource)
+    cluster.add_node(num_cpus=3, resources={"rollout": 10}, node_ip_address="127.0.0.1")
     try:
         yield cluster.address
     finally:
