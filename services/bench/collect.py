@@ -135,14 +135,14 @@ def bench_distributed(cfg: Config, seconds: float) -> tuple[float, dict | None]:
     import ray
 
     from common.config import to_dict
-    from services.run.launcher import init_ray, start_router
+    from services.run.launcher import init_ray
     from services.run.ray_actors import RolloutActor, ServiceActor, remote
+    from services.run.routers import start_routers
 
-    router, transport = start_router(cfg)
-    cfg = dataclasses.replace(cfg, transport=transport)
     init_ray(cfg)
     print_ray_logs()
     try:
+        cfg = start_routers(cfg)[1]  # as `sesa train` runs them: a router per node, off this process
         d, name = to_dict(cfg), cfg.run.name
         replay = remote(ServiceActor, "replay", name).remote("replay", d)
         _check("replay", ray.get(replay.stats.remote()))
@@ -175,7 +175,6 @@ def bench_distributed(cfg: Config, seconds: float) -> tuple[float, dict | None]:
         return rate, served
     finally:
         ray.shutdown()
-        router.close()
 
 
 def run_collect_bench(cfg: Config, seconds: float = 20.0) -> dict:

@@ -87,6 +87,8 @@ class RolloutActor(_Threaded):
         logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {actor_id(index)} %(levelname)s %(message)s")
         self.rollout = RolloutProcess(node_config(config_from_dict(cfg)), index, episode_log)
         self.worker = self.rollout.worker
+        # the router its session reached (the one of its node, services/run/routers.py); kept: gone at close
+        self.router = ",".join(str(z) for z in self.rollout.session.info.routers_zid())
         self._start(self.rollout.run)
 
     def stop(self, timeout_s: float = 120.0) -> bool:
@@ -99,8 +101,7 @@ class RolloutActor(_Threaded):
 
     def stats(self) -> dict:
         return {**self.worker.stats(), "error": self._error, "pid": os.getpid(),
-                "node": ray.get_runtime_context().get_node_id(),
-                "router": ",".join(str(z) for z in self.rollout.session.info.routers_zid())}  # the one it is on
+                "node": ray.get_runtime_context().get_node_id(), "router": self.router}
 
 
 class EvaluatorActor:
