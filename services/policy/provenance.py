@@ -29,7 +29,7 @@ NOT_TRAINING = ("run.name", "run.dir", "transport.", "metrics.", "robot.",
                 "depth.server_threads", "depth.timeout_s", "depth.retries", "depth.patience_s", "depth_train.threads",
                 "actor.ack_window", "actor.ack_timeout_s", "actor.max_restarts", "actor.resource",
                 "actor.eval_every_steps", "actor.eval_episodes", "actor.final_eval_episodes",
-                "train.max_minutes", "train.ray_address", "train.router_listen", "train.poll_s",
+                "train.max_minutes", "train.ray_address", "train.router_listen", "train.router_cpus", "train.poll_s",
                 "train.service_restarts")
 PROTOCOL_KEYS = ("run.seed", "train.total_env_steps")  # set by the protocol's study for each seed
 # key added after a shipped card -> why its default trains as the card's config did

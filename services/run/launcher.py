@@ -1,8 +1,8 @@
 """`sesa train`: compose the services into one run, on one machine or on a Ray cluster.
 
 Embedded default (`train.ray_address=''`): a local Ray node on 127.0.0.1 with its Zenoh router on
-loopback, a Ray actor of its own (one router per node: services/run/routers.py); the same code joins an existing cluster with `train.ray_address=auto`
-(what `ray job submit -- sesa train ...` gives it). The run directory holds the resolved config,
+loopback, a Ray actor of its own (one router per node: services/run/routers.py); the same code joins
+an existing cluster with `train.ray_address=auto` (what `ray job submit -- sesa train ...` gives it). The run directory holds the resolved config,
 the expert data reference, learner checkpoints, replay snapshots, CSV logs and PNG curves.
 Ctrl-C stops collection and learning at once, then checkpoints and snapshots; a second Ctrl-C skips
 the final evaluation. `--resume RUN_DIR` goes on from there.

@@ -1,7 +1,7 @@
 """The run's Zenoh routers under Ray: one per node, off the driver.
 
-Each node gets a router of its own: a Ray actor pinned to the node (its own process, `train.router_cpus` CPUs reserved), opened
-from the same settings as `sesa router` (services/run/launcher.start_router). The head node's router
+Each node gets a router of its own: a Ray actor pinned to the node (its own process, with
+`train.router_cpus` CPUs reserved), opened from the same settings as `sesa router` (services/run/launcher.start_router). The head node's router
 (the driver's node) listens first; every other node's router connects to it, and Zenoh's routers route
 between them. Each service connects to the router of its own node (`node_config`), so a message between
 two services of one node stays on that node, and a message for N subscribers on another node crosses

@@ -1,6 +1,7 @@
 """Fault injection on a real run: SIGKILL a rollout actor, the depth server, the replay server, the
-learner and the node's Zenoh router (Ray restarts it on its address, every session reconnects), one at a time, while training goes on. The run finishes, nothing any actor published
-is lost or stored twice, and the learner continues from its checkpoint."""
+learner and the node's Zenoh router (Ray restarts it on its address, every session reconnects), one
+at a time, while training goes on. The run finishes, nothing any actor published is lost or stored
+twice, and the learner continues from its checkpoint."""
 
 import os
 import signal

@@ -44,7 +44,8 @@ def test_bad_messages_to_every_endpoint_while_a_run_goes_on(tmp_path, N):
         for service in ("replay", "depth"):  # the attacker's session sees the services' endpoints first
             while request(session, keys.stats(service), None, 2.0) is None:
                 time.sleep(0.2)
-        closed_before = {n: r["links_closed"] for n, r in run.router.stats().items()}  # a link closed loses what it held
+        # a link closed at a router would lose what it held
+        closed_before = {n: r["links_closed"] for n, r in run.router.stats().items()}
         replies, unanswered = {"sample_request": 0, "depth_request": 0}, []
         attacker = threading.Thread(target=attack, args=(session, keys, bad, RATE),
                                     kwargs={"replies": replies, "unanswered": unanswered})
