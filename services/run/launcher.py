@@ -2,8 +2,9 @@
 
 Embedded default (`train.ray_address=''`): a local Ray node on 127.0.0.1 with its Zenoh router on
 loopback, a Ray actor of its own (one router per node: services/run/routers.py); the same code joins
-an existing cluster with `train.ray_address=auto` (what `ray job submit -- sesa train ...` gives it). The run directory holds the resolved config,
-the expert data reference, learner checkpoints, replay snapshots, CSV logs and PNG curves.
+an existing cluster with `train.ray_address=auto` (what `ray job submit -- sesa train ...` gives it).
+The run directory holds the resolved config, the expert data reference, learner checkpoints, replay
+snapshots, CSV logs and PNG curves.
 Ctrl-C stops collection and learning at once, then checkpoints and snapshots; a second Ctrl-C skips
 the final evaluation. `--resume RUN_DIR` goes on from there.
 """
@@ -33,8 +34,8 @@ from common.health import declare_stats
 from common.metrics import target_file_name
 from common.service import signals_to
 from common.spec import ORACLE_DEPTH
-from services.run.routers import Routers, start_routers
 from common.transport import Keys, free_port, open_session, weights_key
+from services.run.routers import Routers, start_routers
 
 log = logging.getLogger("sesa.launcher")
 

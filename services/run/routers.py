@@ -1,12 +1,13 @@
 """The run's Zenoh routers under Ray: one per node, off the driver.
 
 Each node gets a router of its own: a Ray actor pinned to the node (its own process, with
-`train.router_cpus` CPUs reserved), opened from the same settings as `sesa router` (services/run/launcher.start_router). The head node's router
-(the driver's node) listens first; every other node's router connects to it, and Zenoh's routers route
-between them. Each service connects to the router of its own node (`node_config`), so a message between
-two services of one node stays on that node, and a message for N subscribers on another node crosses
-the network once and fans out there (the weights: the learner publishes once per version). The driver
-holds no Zenoh session: it talks to the services through Ray only.
+`train.router_cpus` CPUs reserved), opened from the same settings as `sesa router`
+(services/run/launcher.start_router). The head node's router (the driver's node) listens first; every
+other node's router connects to it, and Zenoh's routers route between them. Each service connects to the
+router of its own node (`node_config`), so a message between two services of one node stays on that
+node, and a message for N subscribers on another node crosses the network once and fans out there (the
+weights: the learner publishes once per version). The driver holds no Zenoh session: it talks to the
+services through Ray only.
 
 With access control (transport.weights_publishers / actor_publishers) the run keeps one router, the head
 node's, for every service: a router judges a message by the user of the session it came in on, and Zenoh's
@@ -44,7 +45,7 @@ class RouterActor:
         from services.run.launcher import start_router
 
         cfg = config_from_dict(cfg)
-        self.endpoint_ = advertise
+        self._endpoint = advertise
         self.clients_seen: set[str] = set()
         self.links_closed: list[str] = []
         self.session, _ = start_router(dataclasses.replace(cfg, train=dataclasses.replace(
@@ -59,11 +60,11 @@ class RouterActor:
             self.clients_seen.add(str(t.zid))
 
     def endpoint(self) -> str:
-        return self.endpoint_
+        return self._endpoint
 
     def stats(self) -> dict:
         transports = list(self.session.info.transports())
-        return {"endpoint": self.endpoint_, "zid": str(self.session.info.zid()), "pid": os.getpid(),
+        return {"endpoint": self._endpoint, "zid": str(self.session.info.zid()), "pid": os.getpid(),
                 "node": ray.get_runtime_context().get_node_id(),
                 "clients": sorted(str(t.zid) for t in transports if str(t.whatami) == "client"),
                 "clients_seen": sorted(self.clients_seen), "links_closed": list(self.links_closed),
@@ -77,10 +78,10 @@ class RouterActor:
 
 
 class Routers:
-    """The driver's handles on the run's routers: `head` first, one per node in `nodes` order."""
+    """The driver's handles on the run's routers, by node id; `head`: the driver's node."""
 
-    def __init__(self, handles: dict[str, ray.actor.ActorHandle], endpoints: dict[str, str], head: str):
-        self.handles, self.endpoints, self.head = handles, endpoints, head
+    def __init__(self, handles: dict[str, ray.actor.ActorHandle], head: str):
+        self.handles, self.head = handles, head
 
     def stats(self) -> dict[str, dict]:
         """Each node's router's stats, by node id (a router restarting is waited for)."""
@@ -126,7 +127,7 @@ def start_routers(cfg: Config) -> tuple[Routers, Config]:
                                         [] if node == head else [endpoints[head]], endpoints[node])
         ray.get(handles[node].endpoint.remote(), timeout=ROUTER_START_S)  # listening
     client = dataclasses.replace(cfg.transport, mode="client", connect=[endpoints[head]], listen=[])
-    return Routers(handles, endpoints, head), dataclasses.replace(cfg, transport=client)
+    return Routers(handles, head), dataclasses.replace(cfg, transport=client)
 
 
 def node_config(cfg: Config) -> Config:
