@@ -66,11 +66,12 @@ class FrameStack:
         self._check(np.shape(frame), self._buf.shape[2:], "reset")
         self._buf[i] = frame  # broadcast over the k slots
 
-    def push(self, frames: np.ndarray) -> None:
-        """One new map per env, (n, *shape): the oldest of each stack drops out."""
-        self._check(np.shape(frames), (len(self._buf), *self._buf.shape[2:]), "push")
-        self._buf[:, :-1] = self._buf[:, 1:]  # overlapping copy: numpy buffers it
-        self._buf[:, -1] = frames
+    def push(self, frames: np.ndarray, envs: slice = slice(None)) -> None:
+        """One new map per env of `envs` (default all), (n, *shape): the oldest of each stack drops out."""
+        buf = self._buf[envs]
+        self._check(np.shape(frames), (len(buf), *buf.shape[2:]), "push")
+        buf[:, :-1] = buf[:, 1:]  # overlapping copy: numpy buffers it
+        buf[:, -1] = frames
 
     @staticmethod
     def _check(got: tuple, want: tuple, what: str) -> None:

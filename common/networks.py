@@ -196,19 +196,21 @@ class Policy(nn.Module):
     def forward(self, stack: torch.Tensor, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.head(self.encoder(stack), pos)
 
-    def sample(self, stack: torch.Tensor, pos: torch.Tensor,
-               generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def sample(self, stack: torch.Tensor, pos: torch.Tensor, generator: torch.Generator | None = None,
+               noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """`noise`: the standard normal draws to use (else drawn here from `generator`)."""
         mean, log_std = self(stack, pos)
-        noise = torch.randn(mean.shape, generator=generator, device=mean.device)
+        if noise is None:
+            noise = torch.randn(mean.shape, generator=generator, device=mean.device)
         return tanh_gaussian(mean, log_std, noise)
 
     @torch.no_grad()
     def act(self, stack: torch.Tensor, pos: torch.Tensor, deterministic: bool = False,
-            generator: torch.Generator | None = None) -> torch.Tensor:
+            generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
         """Actions in [-1, 1]; deterministic = tanh(mean), the evaluation action."""
         if deterministic:
             return torch.tanh(self(stack, pos)[0].float())
-        return self.sample(stack, pos, generator)[0]
+        return self.sample(stack, pos, generator, noise)[0]
 
 
 class Critic(nn.Module):

@@ -15,6 +15,7 @@ import logging
 import re
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -219,6 +220,21 @@ def request(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: 
         pause = min(2 * pause, 0.1)
 
 
+def ask(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: float) -> Callable[[], bytes | None]:
+    """`request` without the wait: the query goes out now, and the call returned waits for its first reply
+    (asking again, as `request` does, where nobody took it) until `timeout_s` after the send."""
+    deadline = time.monotonic() + timeout_s
+    replies = session.get(key, payload=payload, timeout=timeout_s, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def first() -> bytes | None:
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        left = deadline - time.monotonic()
+        return request(session, key, payload, left) if left > 0 else None
+    return first
+
+
 def free_port(host: str = "127.0.0.1") -> int:
     """A port free on `host` right now (for embedded routers, tests and benchmarks)."""
     with socket.socket() as s:
@@ -275,7 +291,16 @@ class Keys:
 
     @property
     def depth(self) -> str:
-        return f"{self.prefix}/depth/infer"
+        return self.depth_of(0)
+
+    @staticmethod
+    def depth_service(server: int) -> str:
+        """Depth server `server`'s name (its stats key, its Ray actor): `depth`, then `depth-1`, `depth-2`..."""
+        return "depth" if server == 0 else f"depth-{server}"
+
+    def depth_of(self, server: int) -> str:
+        """Depth server `server`'s queryable (depth.servers); server 0 keeps the one-server key."""
+        return f"{self.prefix}/{self.depth_service(server)}/infer"
 
     @property
     def weights(self) -> str:

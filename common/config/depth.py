@@ -38,6 +38,8 @@ class DepthConfig:
                               lo=0, hi=1024)
     timeout_s: float = opt(2.0, "client: how long one depth request waits for its reply", lo=0.01, hi=3600.0)
     retries: int = opt(3, "client: extra tries after a timeout or a 'busy' reply, with backoff", lo=0, hi=100)
+    servers: int = opt(1, "depth services the run starts; rollout actor i asks server i % K (round robin), the "
+                       "evaluator server 0", lo=1, hi=1024)
     patience_s: float = opt(120.0, "actors and the evaluator: how long to keep asking an unanswering depth server "
                             "(one that is being restarted) before failing", lo=0.0, hi=1e6)
 

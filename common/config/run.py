@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common.config.options import check_segment, opt
+from common.config.options import ConfigError, check_segment, opt
 
 
 @dataclass
@@ -51,6 +51,15 @@ class ActorConfig:
     shield: bool = opt(False, "pass every exploration action through the reactive controller's safety layer "
                        "(reactive.*): one that would hit the camera's scan is replaced, and the executed action "
                        "is the one stored")
+    depth_pipeline: int = opt(1, "groups each actor steps its envs in: one group's frames are at the depth "
+                              "server while the others act and step; the policy still acts on the depth of the "
+                              "frame just rendered, so the stored rows do not change (docs/DEPTH.md); 1 = every "
+                              "env waits for one round trip", lo=1, hi=256)
+
+    def check(self) -> None:
+        if self.depth_pipeline > self.envs_per_actor:
+            raise ConfigError(f"actor.depth_pipeline={self.depth_pipeline} groups exceeds actor.envs_per_actor="
+                              f"{self.envs_per_actor}: each group needs one env at least")
 
 
 @dataclass

@@ -18,6 +18,7 @@ ground-truth depth directly.
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -40,6 +41,12 @@ class DepthSource(abc.ABC):
     def predict(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
         """The same maps in float32 metres (`spec.dequantize_depth`)."""
         return dequantize_depth(self.predict_mm(rgb, true_depth))
+
+    def submit(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> Callable[[], np.ndarray]:
+        """`predict_mm` without the wait: the call returned gives the maps. A source that answers in this
+        process (this default) has them at once; a served one's request is in flight meanwhile."""
+        out = self.predict_mm(rgb, true_depth)
+        return lambda: out
 
 
 class OracleDepth(DepthSource):

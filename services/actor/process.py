@@ -29,6 +29,11 @@ def actor_id(index: int) -> str:
     return f"actor-{index}"
 
 
+def depth_server(cfg: Config, index: int) -> int:
+    """The depth server rollout actor `index` asks: round robin over depth.servers."""
+    return index % cfg.depth.servers
+
+
 class RolloutProcess:
     """A `RolloutWorker` that sends to the replay server and acts with the broadcast weights."""
 
@@ -44,8 +49,8 @@ class RolloutProcess:
         self.http = metrics.serve(cfg.metrics)
         if episode_log:
             Path(episode_log).parent.mkdir(parents=True, exist_ok=True)
-        self.worker = worker_from(cfg, self.actor_id, index, make_depth_source(cfg, self.session)[0], writer,
-                                  None, metrics, episode_log, built)
+        depth = make_depth_source(cfg, self.session, server=depth_server(cfg, index))[0]
+        self.worker = worker_from(cfg, self.actor_id, index, depth, writer, None, metrics, episode_log, built)
         self.worker.weights = WeightsListener(self.session, keys, spec, self.worker.policy, cfg.learner.variant,
                                               cfg.transport.max_message_bytes, metrics, weights_key(cfg.transport))
         self.health = declare_stats(self.session, keys, self.actor_id, self.worker.stats)

@@ -84,6 +84,9 @@ class RolloutWorker:
         self.pos = np.zeros((n, *spec[VECTOR].shape), spec[VECTOR].dtype)  # P_t of each env
         self.slots = [EnvSlot(NavEnv(sim, collision_margin_m=actor.collision_margin_m),  # training's inflated footprint
                               Adder(self.window, i, spec.row_signature, actor.chunk_rows)) for i in range(n)]
+        # actor.depth_pipeline: the envs in that many groups of consecutive envs, each with its step in flight
+        self.groups = [slice(int(g[0]), int(g[-1]) + 1) for g in np.array_split(np.arange(n), actor.depth_pipeline)]
+        self.in_flight: list[tuple | None] = [None] * len(self.groups)
         for i, env_seed in enumerate(env_seeds(seed, "train", index, n, epoch)):
             self._start(i, env_seed)
         self.t0 = time.monotonic()
@@ -96,10 +99,15 @@ class RolloutWorker:
                 self._log.writerow(EPISODE_FIELDS)
 
     # ---- depth and episodes ------------------------------------------------------------
+    @staticmethod
+    def _frames_of(obs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+        """What a depth request carries: the RGB frames and the renderer's depth (only an oracle reads it)."""
+        return np.stack([o[RGB] for o in obs]), np.stack([o[DEPTH] for o in obs])
+
     def _depth(self, obs: list[dict]) -> np.ndarray:
         """(N, H, W) uint16 mm, as replied and as stored; the stacks get them in metres."""
         t0 = time.perf_counter()
-        out = self.depth.predict_mm(np.stack([o[RGB] for o in obs]), np.stack([o[DEPTH] for o in obs]))
+        out = self.depth.predict_mm(*self._frames_of(obs))
         self.metrics(M.ACTOR_DEPTH_SECONDS).observe(time.perf_counter() - t0)
         return out
 
@@ -122,29 +130,72 @@ class RolloutWorker:
         self.metrics(M.ACTOR_WEIGHT_VERSION).set(self.version)
         self.metrics(M.ACTOR_WEIGHT_AGE).set(time.monotonic() - self.weights_at)
 
-    def _sample_actions(self) -> np.ndarray:
-        """Every env's action drawn from the policy (exploration: not a `Driver`'s deterministic one)."""
+    def _sample_actions(self, envs: slice = slice(None), noise: torch.Tensor | None = None) -> np.ndarray:
+        """The actions of `envs` drawn from the policy (exploration: not a `Driver`'s deterministic one), with
+        `noise` as their normal draws (else drawn from the worker's generator)."""
         with torch.no_grad():  # the stacks are read here, before the next push
-            return self.policy.act(torch.from_numpy(self.frames.stack), torch.from_numpy(self.pos),
-                                   generator=self.generator).numpy()
+            return self.policy.act(torch.from_numpy(self.frames.stack[envs]), torch.from_numpy(self.pos[envs]),
+                                   generator=self.generator, noise=noise).numpy()
+
+    def _shield(self, actions: np.ndarray, first: int) -> None:
+        """What is stored is what was executed: SAC learns off-policy from it. `actions`: envs first, first+1..."""
+        if self.new_shield is None:
+            return
+        before = self.shield_overrides
+        for i, a in enumerate(actions, first):
+            slot = self.slots[i]
+            a[:] = slot.shield.filter(a, self.frames.newest[i], self.pos[i])
+            self.shield_overrides += slot.shield.overrides
+            slot.shield.overrides = 0
+        self.metrics(M.ACTOR_SHIELD_OVERRIDES).inc(self.shield_overrides - before)
+
+    def _act_and_step(self, envs: slice, noise: torch.Tensor | None = None) -> tuple[np.ndarray, list]:
+        actions = self._sample_actions(envs, noise)
+        self._shield(actions, envs.start or 0)
+        return actions, [self.slots[i].env.step(a) for i, a in enumerate(actions, envs.start or 0)]
 
     def step(self) -> None:
         """One step of every env: act, step, depth for all new frames at once, hand each env's step
-        to its adder; an episode that ended starts the next."""
+        to its adder; an episode that ended starts the next. With actor.depth_pipeline > 1, in groups
+        (`_step_pipelined`)."""
         self._refresh_weights()
         t0 = time.perf_counter()
-        actions = self._sample_actions()
-        if self.new_shield is not None:  # what is stored is what was executed: SAC learns off-policy from it
-            before = self.shield_overrides
-            for i, (slot, a) in enumerate(zip(self.slots, actions)):
-                a[:] = slot.shield.filter(a, self.frames.newest[i], self.pos[i])
-                self.shield_overrides += slot.shield.overrides
-                slot.shield.overrides = 0
-            self.metrics(M.ACTOR_SHIELD_OVERRIDES).inc(self.shield_overrides - before)
-        results = [slot.env.step(a) for slot, a in zip(self.slots, actions)]
-        frames = self._depth([r[0] for r in results])
-        self.frames.push(dequantize_depth(frames))
-        for i, (slot, a, (obs, reward, term, trunc, info), d) in enumerate(zip(self.slots, actions, results, frames)):
+        if len(self.groups) > 1:
+            self._step_pipelined()
+        else:
+            actions, results = self._act_and_step(slice(None))
+            self._record(0, actions, results, self._depth([r[0] for r in results]))
+        self.metrics(M.ENV_STEP_SECONDS).observe((time.perf_counter() - t0) / len(self.slots))
+
+    def _step_pipelined(self) -> None:
+        """Group g's new frames go to the depth server, and while they are there the next groups take the
+        depth that came back for theirs, act and step. Each env still acts on the depth of its newest frame,
+        the noise is drawn for every env at once and the adders get the steps in env order, as in the blocking
+        loop: the same rows (docs/DEPTH.md). A step's rows are handed over at the group's next turn (`flush`
+        hands over what is in flight)."""
+        noise = torch.randn((len(self.slots), *self.spec[ACTION].shape), generator=self.generator)
+        for g, envs in enumerate(self.groups):
+            self._finish(g)
+            actions, results = self._act_and_step(envs, noise[envs])
+            self.in_flight[g] = (actions, results, self.depth.submit(*self._frames_of([r[0] for r in results])))
+
+    def _finish(self, g: int) -> None:
+        """Group g's step in flight, if any: its depth waited for, its rows handed to the adders."""
+        if self.in_flight[g] is None:
+            return
+        (actions, results, depth), self.in_flight[g] = self.in_flight[g], None
+        t0 = time.perf_counter()
+        frames = depth()
+        self.metrics(M.ACTOR_DEPTH_SECONDS).observe(time.perf_counter() - t0)  # what is left of the round trip
+        self._record(self.groups[g].start, actions, results, frames)
+
+    def _record(self, first: int, actions: np.ndarray, results: list, frames: np.ndarray) -> None:
+        """Envs first, first+1...: their new maps onto the stacks, each step to its adder; an episode that
+        ended starts the next."""
+        self.frames.push(dequantize_depth(frames), slice(first, first + len(frames)))
+        for i, a, (obs, reward, term, trunc, info), d in zip(range(first, first + len(frames)), actions, results,
+                                                             frames):
+            slot = self.slots[i]
             slot.ep_return += reward
             slot.ep_len += 1
             self.pos[i] = self.memory.step(i, self.frames.newest[i], obs[VECTOR])
@@ -157,12 +208,13 @@ class RolloutWorker:
                 self._start(i, None)
             else:
                 slot.adder.add(step, observation)
-        self.env_steps += len(self.slots)
-        self.metrics(M.ENV_STEPS).inc(len(self.slots))
-        self.metrics(M.ENV_STEP_SECONDS).observe((time.perf_counter() - t0) / len(self.slots))
+        self.env_steps += len(frames)
+        self.metrics(M.ENV_STEPS).inc(len(frames))
 
     def flush(self, timeout_s: float) -> bool:
         """Until every chunk sent is stored (recovering on the way), at most `timeout_s` in all."""
+        for g in range(len(self.groups)):
+            self._finish(g)
         deadline = time.monotonic() + timeout_s
         return all([slot.adder.flush(max(0.0, deadline - time.monotonic())) for slot in self.slots])
 

@@ -20,6 +20,8 @@ import logging
 import os
 import random
 import time
+from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 import zenoh
@@ -29,7 +31,7 @@ from common.config import Config
 from common.limits import depth_mm_max
 from common.sim.wrappers import DepthSource
 from common.spec import Spec, dequantize_depth, make_spec, quantize_depth
-from common.transport import Keys, request
+from common.transport import Keys, ask, request
 from common.wire import WireError, decode, encode, make_schemas
 
 BACKOFF_S = 0.005  # first retry pause; doubles per retry
@@ -50,9 +52,10 @@ class DepthRequestError(RuntimeError):
 
 class DepthClient:
     def __init__(self, session: zenoh.Session, keys: Keys, spec: Spec, timeout_s: float = 2.0,
-                 retries: int = 3, send_truth: bool = False):
+                 retries: int = 3, send_truth: bool = False, server: int = 0):
+        """`server`: which of the run's depth servers (depth.servers) it asks."""
         self.session, self.keys, self.timeout_s, self.retries = session, keys, timeout_s, retries
-        self.key = keys.depth
+        self.key, self.service = keys.depth_of(server), keys.depth_service(server)
         self.send_truth = send_truth
         self.schemas = make_schemas(spec)
         self.size = spec.image_size
@@ -62,10 +65,11 @@ class DepthClient:
         self.counts = {"requests": 0, "retries": 0, "busy": 0, "timeouts": 0, "rejected": 0}
 
     @classmethod
-    def from_config(cls, session: zenoh.Session, cfg: Config, built: Built | None = None) -> "DepthClient":
+    def from_config(cls, session: zenoh.Session, cfg: Config, built: Built | None = None,
+                    server: int = 0) -> "DepthClient":
         built = built or build(cfg)
         return cls(session, built.keys, built.spec, cfg.depth.timeout_s, cfg.depth.retries,
-                   send_truth=cfg.depth.model == "oracle")
+                   send_truth=cfg.depth.model == "oracle", server=server)
 
     def encode_request(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> tuple[int, bytes]:
         rid = next(self._ids)
@@ -79,14 +83,24 @@ class DepthClient:
 
     def predict_mm(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
         """rgb (N, H, W, 3) uint8 -> depth (N, H, W) uint16 mm, as sent on the wire."""
-        rid, payload = self.encode_request(np.ascontiguousarray(rgb, np.uint8), true_depth)
+        return self.send(rgb, true_depth)()
+
+    def send(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> Callable[[], np.ndarray]:
+        """`predict_mm` in two halves: the request goes out now, the call returned waits for its reply
+        (the retries, if any, are asked from there)."""
+        rgb = np.ascontiguousarray(rgb, np.uint8)
+        rid, payload = self.encode_request(rgb, true_depth)
         self.counts["requests"] += 1
+        first = self.ask(payload)
+        return lambda: self._receive(rid, len(rgb), payload, first)
+
+    def _receive(self, rid: int, n: int, payload: bytes, first: Callable[[], bytes | None]) -> np.ndarray:
         last = "timeout"
         for attempt in range(self.retries + 1):
             if attempt:
                 self.counts["retries"] += 1
                 time.sleep(BACKOFF_S * 2 ** (attempt - 1) * (0.5 + random.random()))
-            raw = self.query(payload)
+            raw = self.query(payload) if attempt else first()
             if raw is None:
                 self.counts["timeouts"] += 1
                 last = "timeout"
@@ -98,9 +112,9 @@ class DepthClient:
                     last = "busy"
                     continue
                 raise DepthRequestError(err["reason"], err["message"])
-            if reply["id"] != rid or len(reply["depth_mm"]) != len(rgb):
+            if reply["id"] != rid or len(reply["depth_mm"]) != n:
                 raise WireError("fields", f"reply for request {reply['id']} with {len(reply['depth_mm'])} maps, "
-                                          f"expected request {rid} with {len(rgb)}")
+                                          f"expected request {rid} with {n}")
             if reply["depth_mm"].max(initial=0) > self.depth_mm_max:  # no camera of this spec sees that far
                 self.counts["rejected"] += 1
                 last = "rejected"
@@ -130,8 +144,12 @@ class DepthClient:
         """One encoded request out, blocking; the first good reply's bytes, or None on timeout."""
         return request(self.session, self.key, payload, self.timeout_s)
 
+    def ask(self, payload: bytes) -> Callable[[], bytes | None]:
+        """`query` without the wait: out now, the call returned gives its reply (more than one in flight)."""
+        return ask(self.session, self.key, payload, self.timeout_s)
+
     def stats(self) -> dict:
-        raw = request(self.session, self.keys.stats("depth"), None, self.timeout_s)
+        raw = request(self.session, self.keys.stats(self.service), None, self.timeout_s)
         if raw is not None:
             return decode(self.schemas["stats"], raw)["values"]
         raise TimeoutError("no stats reply from the depth server")
@@ -150,6 +168,10 @@ class LocalDepthClient(DepthClient):
         except TimeoutError:
             return None
 
+    def ask(self, payload: bytes) -> Callable[[], bytes | None]:
+        raw = self.query(payload)  # in-process: answered before it returns
+        return lambda: raw
+
     def stats(self) -> dict:
         return self.server.stats()
 
@@ -167,10 +189,19 @@ class ServedDepth(DepthSource):
         self.waits = 0
 
     def predict_mm(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> np.ndarray:
-        deadline, pause = time.monotonic() + self.patience_s, 0.05
+        return self.submit(rgb, true_depth)()
+
+    def submit(self, rgb: np.ndarray, true_depth: np.ndarray | None = None) -> Callable[[], np.ndarray]:
+        """The request out now; the call returned waits for its maps, with the patience from now."""
+        truth = true_depth if self.client.send_truth else None
+        return partial(self._wait, self.client.send(rgb, truth), rgb, truth, time.monotonic() + self.patience_s)
+
+    def _wait(self, pending: Callable[[], np.ndarray], rgb: np.ndarray, truth: np.ndarray | None,
+              deadline: float) -> np.ndarray:
+        pause = 0.05
         while True:
             try:
-                return self.client.predict_mm(rgb, true_depth if self.client.send_truth else None)
+                return pending()
             except (TimeoutError, DepthBusy) as e:
                 if time.monotonic() + pause > deadline:
                     raise
@@ -178,16 +209,18 @@ class ServedDepth(DepthSource):
                 log.warning("depth server unavailable (%s); asking again in %.2fs", e, pause)
                 time.sleep(pause)
                 pause = min(1.0, 2 * pause)
+                pending = self.client.send(rgb, truth)
 
 
-def make_model_depth_source(cfg: Config, session: zenoh.Session) -> ServedDepth:
-    """The actors' `DepthSource` for sim.depth_source=model: the depth server, through a client."""
-    return ServedDepth(DepthClient.from_config(session, cfg), cfg.depth.patience_s)
+def make_model_depth_source(cfg: Config, session: zenoh.Session, server: int = 0) -> ServedDepth:
+    """The actors' `DepthSource` for sim.depth_source=model: depth server `server`, through a client."""
+    return ServedDepth(DepthClient.from_config(session, cfg, server=server), cfg.depth.patience_s)
 
 
-def make_depth_source(cfg: Config, session: zenoh.Session | None = None,
-                      source: str | None = None) -> tuple[DepthSource, object | None]:
+def make_depth_source(cfg: Config, session: zenoh.Session | None = None, source: str | None = None,
+                      server: int = 0) -> tuple[DepthSource, object | None]:
     """The depth maps a driver sees, and the depth server this made in-process (to close after; else None).
+    `server`: which of the run's depth services a session asks (depth.servers).
 
     `source` (default sim.depth_source): 'oracle', the renderer's depth; 'model', the depth model: the batched
     depth service over `session` (the actors), or without a session a depth server in this process, so an
@@ -197,7 +230,7 @@ def make_depth_source(cfg: Config, session: zenoh.Session | None = None,
     if (source or cfg.sim.depth_source) == "oracle":
         return OracleDepth(), None
     if session is not None:
-        return make_model_depth_source(cfg, session), None
+        return make_model_depth_source(cfg, session, server), None
     from services.depth.server import build_server
 
     server = build_server(cfg).start()

@@ -300,11 +300,12 @@ def build_server(cfg: Config, built: Built | None = None, metrics: M.Metrics | N
 class ZenohDepth:
     """The server's queryables on one Zenoh session; replies go out from the batcher thread."""
 
-    def __init__(self, server: DepthServer, keys: Keys, transport: TransportConfig):
+    def __init__(self, server: DepthServer, keys: Keys, transport: TransportConfig, index: int = 0):
+        """`index`: which of the run's depth servers this is (depth.servers), its keys `Keys.depth_of(index)`."""
         self.server, self.keys = server, keys
         self.session = open_session(transport)
-        self._decl = [self.session.declare_queryable(keys.depth, self._on_infer),
-                      declare_stats(self.session, keys, "depth", server.stats)]
+        self._decl = [self.session.declare_queryable(keys.depth_of(index), self._on_infer),
+                      declare_stats(self.session, keys, keys.depth_service(index), server.stats)]
 
     def _on_infer(self, query) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
@@ -326,16 +327,17 @@ class ZenohDepth:
 class DepthService:
     """The whole service: model, batcher, Zenoh queryables, /metrics (`run(stop)`, `stats()`)."""
 
-    def __init__(self, cfg: Config):
+    def __init__(self, cfg: Config, index: int = 0):
+        """Depth server `index` of depth.servers (ZenohDepth)."""
         # Zenoh callbacks (one per request) wait for the interpreter lock while the batcher holds it;
         # Python's default 5 ms hand-over turns a burst of requests into a convoy. 0.5 ms does not.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         built = build(cfg)
-        self.metrics = built.metrics("depth")
+        self.metrics = built.metrics("depth", built.keys.depth_service(index) if index else None)
         self.server = build_server(cfg, built, self.metrics).start()
         self.http = self.metrics.serve(cfg.metrics)
-        log.info("metrics at %s; serving %s", self.http.url, built.keys.depth)
-        self.zenoh = ZenohDepth(self.server, built.keys, cfg.transport)
+        log.info("metrics at %s; serving %s", self.http.url, built.keys.depth_of(index))
+        self.zenoh = ZenohDepth(self.server, built.keys, cfg.transport, index)
 
     def stats(self) -> dict:
         return self.server.stats()

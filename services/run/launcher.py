@@ -190,10 +190,12 @@ class Run:
         again = {"max_restarts": cfg.train.service_restarts, "max_task_retries": -1}
         self.replay = remote(ServiceActor, "replay", name, **again).remote("replay", d)
         ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
-        self.depth, self.depth_model = None, ORACLE_DEPTH
+        self.depths, self.depth_model = [], ORACLE_DEPTH
         if cfg.sim.depth_source == "model":  # the paper's setting: the policy sees predicted depth
-            self.depth = remote(ServiceActor, "depth", name, **again).remote("depth", d)
-            self.depth_model = ray.get(self.depth.stats.remote())["model"]  # bf16 only with AMX or CUDA
+            self.depths = [remote(ServiceActor, Keys.depth_service(i), name, **again).remote("depth", d, i)
+                           for i in range(cfg.depth.servers)]  # actor i asks server i % K
+            self.depth_model = ray.get([s.stats.remote() for s in self.depths])[0]["model"]  # bf16 only with AMX or CUDA
+        self.depth = self.depths[0] if self.depths else None  # server 0, the evaluator's
         self.learner = remote(ServiceActor, "learner", name, **again).remote("learner", d)
         self.evaluator = remote(EvaluatorActor, "evaluator", name, **again).remote(d, str(self.paths.eval_csv))
         placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
@@ -241,8 +243,7 @@ class Run:
                  ).unlink(missing_ok=True)
         else:
             ray.get(self.evaluator.close.remote())
-        if self.depth is not None:
-            ray.get(self.depth.stop.remote())
+        ray.get([s.stop.remote() for s in self.depths])
 
 
 class Stop:

@@ -56,7 +56,8 @@ class _Threaded:
 class ServiceActor(_Threaded):
     """Hosts `replay`, `learner` or `depth` (their `*Service` classes: `run(stop)` and `stats()`)."""
 
-    def __init__(self, name: str, cfg: dict):
+    def __init__(self, name: str, cfg: dict, index: int = 0):
+        """`index`: which depth server (depth.servers) a `depth` one is."""
         logging.basicConfig(level=logging.INFO, format=f"%(asctime)s {name} %(levelname)s %(message)s")
         tune_allocator()
         cfg = config_from_dict(cfg)
@@ -68,7 +69,7 @@ class ServiceActor(_Threaded):
             from services.depth.server import DepthService as Service
         else:
             raise ValueError(f"unknown service {name!r}")
-        self.service = Service(cfg)
+        self.service = Service(cfg, index) if name == "depth" else Service(cfg)
         self._start(self.service.run)
 
     def stats(self) -> dict:
