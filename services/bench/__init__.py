@@ -7,6 +7,7 @@ how it is measured (tests/test_layering.py holds the tree to that).
   replay.py   `sesa bench replay`: the replay table in-process (against cpprb) and over Zenoh
   learner.py  `sesa bench learner`: updates/s per variant and precision, an update's time split
   depth.py    `sesa bench depth`: the depth server batched vs unbatched
+  pipeline.py `sesa bench pipeline`: an actor's envs in groups (actor.depth_pipeline) vs the blocking loop
   env.py      `sesa bench env`: the simulator's step, render and physics costs
   fuzz.py     hostile messages for every endpoint, and `sesa bench fuzz` (the fuzz test shares them)
   stall.py    `sesa bench stall`: messages lost when a receiver stalls, Zenoh's transport vs ours

@@ -68,3 +68,11 @@ def test_bench_fuzz(capsys, tmp_path, monkeypatch):
                     "--preset", "tiny", *SHORT_RUN, f"run.dir={tmp_path}")
     assert {"rate_msg_per_s", "seconds", "rounds", "kinds"} <= set(res)
     assert set(res["kinds"]) == {"all"} and res["kinds"]["all"]["ratio_median"] > 0
+
+
+def test_bench_pipeline(capsys):
+    res = run_bench(capsys, "pipeline", "--envs", "4", "--groups", "2", "--latency-ms", "5", "--steps", "2",
+                    "--repeats", "1", "--preset", "tiny", "sim.image_size=16")
+    assert {"envs", "G", "L_ms", "C_ms", "blocking_ms_per_step", "pipelined_ms_per_step", "speedup", "ideal",
+            "of_ideal", "runs_ms"} <= set(res)
+    assert res["G"] == 2 and res["L_ms"] == 5 and res["C_ms"] > 0 and res["of_ideal"] == res["speedup"] / res["ideal"]
