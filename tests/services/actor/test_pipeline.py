@@ -59,8 +59,9 @@ def test_more_than_one_groups_request_is_at_the_depth_server_at_once(zenoh_route
     """The stub keeps every reply until two requests wait: the pipelined loop goes on (its next group's request
     arrives before the last one's reply), through the real client over Zenoh, storing the blocking loop's rows;
     the blocking loop waiting for each reply never hears back."""
-    cfg = _cfg(4, "sim.depth_source=model", "depth.model=oracle", "sim.max_episode_steps=200",
-               "depth.timeout_s=0.5", "depth.retries=0", "depth.patience_s=0")
+    served = ("sim.depth_source=model", "depth.model=oracle", "sim.max_episode_steps=200", "depth.retries=0",
+              "depth.patience_s=0")
+    cfg = _cfg(4, *served, "depth.timeout_s=10")  # a loaded machine's round trip, many times over
     built = build(cfg)
     with open_session(zenoh_router) as server, open_session(zenoh_router) as session:
         stub = StubDepth(server, built.keys, built.spec, latency_s=0.0)
@@ -75,8 +76,9 @@ def test_more_than_one_groups_request_is_at_the_depth_server_at_once(zenoh_route
         _assert_same(writer.chunks, _rows(1, 3, cfg=_cfg(1, "sim.max_episode_steps=200")))
 
         stub.hold = 1
-        blocking = worker_from(_cfg(1, "sim.depth_source=model", "depth.model=oracle", "sim.max_episode_steps=200"),
-                               "actor-0", 0, ServedDepth(client, 0.0), _Writer())
+        one = _cfg(1, *served, "depth.timeout_s=1")
+        blocking = worker_from(one, "actor-0", 0, ServedDepth(DepthClient.from_config(session, one, built), 0.0),
+                               _Writer())
         stub.hold = 2
         with pytest.raises(TimeoutError):
             blocking.step()
