@@ -212,7 +212,8 @@ class RolloutWorker:
         self.metrics(M.ENV_STEPS).inc(len(frames))
 
     def flush(self, timeout_s: float) -> bool:
-        """Until every chunk sent is stored (recovering on the way), at most `timeout_s` in all."""
+        """The steps in flight (actor.depth_pipeline) handed to the adders, then until every chunk sent is
+        stored (recovering on the way), at most `timeout_s` in all."""
         for g in range(len(self.groups)):
             self._finish(g)
         deadline = time.monotonic() + timeout_s

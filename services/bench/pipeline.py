@@ -7,7 +7,8 @@ Zenoh). C, the blocking loop's own compute per step of all its envs, is measured
 L = 0; then the blocking loop (G = 1) and G groups against L, on the same envs (the same seeds: the same
 episodes), alternating, `repeats` times; each figure is the median. The ideal speedup of G groups is
 (L + C) / max(L + C/G, C): a group's turn is its own compute and one round trip, and the actor's core
-does C per step of all its envs whatever G is. `run_pipeline_bench` is what `sesa bench scale` calls too.
+does C per step of all its envs whatever G is. Speedup and of_ideal are medians of each repeat's own
+ratios (its three runs adjacent in time, under one machine load). `run_pipeline_bench` is what `sesa bench scale` calls too.
 """
 
 from __future__ import annotations
@@ -125,9 +126,10 @@ def _seconds_per_step(worker, steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
-def run_pipeline_bench(cfg: Config, envs: int = 16, groups: int = 4, latency_ms: float = 20.0, steps: int = 40,
-                       warmup: int = 5, repeats: int = 3, log=print) -> dict:
-    """C, L, G, speedup (the blocking loop's s/step over the pipelined one's at L) and of_ideal, medians."""
+def run_pipeline_bench(cfg: Config, envs: int = 16, groups: int = 4, latency_ms: float = 20.0, steps: int = 10,
+                       warmup: int = 5, repeats: int = 9, log=print) -> dict:
+    """C, L, G, speedup (the blocking loop's s/step over the pipelined one's at L) and of_ideal (speedup over
+    the ideal): the medians over the repeats of each repeat's own figures."""
     from common.config import to_dict
     from services.actor.worker import worker_from
     from services.depth.client import DepthClient, ServedDepth
@@ -164,12 +166,14 @@ def run_pipeline_bench(cfg: Config, envs: int = 16, groups: int = 4, latency_ms:
         stop.set()
         stub.join(30)
         router.close()
+    L = latency_ms / 1e3
+    # each repeat's three runs are adjacent in time: ratios within a repeat see one machine load
+    speedups = [b / p for b, p in zip(runs["blocking"], runs["pipelined"])]
+    ideals = [(L + c) / max(L + c / groups, c) for c in runs["C"]]
     med = {name: statistics.median(v) for name, v in runs.items()}
-    C, L = med["C"], latency_ms / 1e3
-    ideal = (L + C) / max(L + C / groups, C)
-    speedup = med["blocking"] / med["pipelined"]
-    return {"envs": envs, "G": groups, "L_ms": latency_ms, "C_ms": 1e3 * C, "steps": steps, "repeats": repeats,
+    return {"envs": envs, "G": groups, "L_ms": latency_ms, "C_ms": 1e3 * med["C"], "steps": steps, "repeats": repeats,
             "blocking_ms_per_step": 1e3 * med["blocking"], "pipelined_ms_per_step": 1e3 * med["pipelined"],
-            "speedup": speedup, "ideal": ideal, "of_ideal": speedup / ideal,
+            "speedup": statistics.median(speedups), "ideal": statistics.median(ideals),
+            "of_ideal": statistics.median([s / i for s, i in zip(speedups, ideals)]),
             "runs_ms": {name: [round(1e3 * x, 2) for x in v] for name, v in runs.items()},
             "image_size": cfg.sim.image_size}
