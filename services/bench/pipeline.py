@@ -23,7 +23,7 @@ import time
 
 import zenoh
 
-from common.config import Config, TransportConfig
+from common.config import Config, TransportConfig, validate
 from common.spec import Spec, make_spec
 from common.transport import Keys, close_session, free_port, open_session
 from common.wire import decode, encode, make_schemas
@@ -113,9 +113,10 @@ class _Discard:
 
 def bench_config(cfg: Config, envs: int, groups: int) -> Config:
     """`cfg` with an actor of `envs` envs in `groups` groups asking the oracle depth server over Zenoh."""
+    actor = dataclasses.replace(cfg.actor, envs_per_actor=envs, depth_pipeline=groups)
+    validate(actor, "actor")  # a G the envs cannot make is refused, named
     return dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, depth_source="model"),
-                               depth=dataclasses.replace(cfg.depth, model="oracle"),
-                               actor=dataclasses.replace(cfg.actor, envs_per_actor=envs, depth_pipeline=groups))
+                               depth=dataclasses.replace(cfg.depth, model="oracle"), actor=actor)
 
 
 def _seconds_per_step(worker, steps: int) -> float:
@@ -134,6 +135,7 @@ def run_pipeline_bench(cfg: Config, envs: int = 16, groups: int = 4, latency_ms:
     from services.actor.worker import worker_from
     from services.depth.client import DepthClient, ServedDepth
 
+    bench_config(cfg, envs, groups)  # a bad G refused before anything starts
     cfg = dataclasses.replace(cfg, depth=dataclasses.replace(cfg.depth, timeout_s=max(cfg.depth.timeout_s, 10.0)))
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(TransportConfig(mode="router", listen=[ep]))

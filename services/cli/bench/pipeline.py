@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from common.config import Config, ConfigError
+from common.config import Config
 
 from ..common import config_args
 
@@ -24,8 +24,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace, cfg: Config) -> int:
     from services.bench.pipeline import run_pipeline_bench
 
-    if not 1 <= args.groups <= args.envs:
-        raise ConfigError(f"sesa bench pipeline: --groups {args.groups} must be in [1, --envs {args.envs}]")
     res = run_pipeline_bench(cfg, envs=args.envs, groups=args.groups, latency_ms=args.latency_ms, steps=args.steps,
                              repeats=args.repeats)
     print(f"C {res['C_ms']:.1f} ms, L {res['L_ms']:.0f} ms, G {res['G']}: speedup {res['speedup']:.2f}x of an ideal "

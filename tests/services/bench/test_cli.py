@@ -76,3 +76,11 @@ def test_bench_pipeline(capsys):
     assert {"envs", "G", "L_ms", "C_ms", "blocking_ms_per_step", "pipelined_ms_per_step", "speedup", "ideal",
             "of_ideal", "runs_ms"} <= set(res)
     assert res["G"] == 2 and res["L_ms"] == 5 and res["C_ms"] > 0 and res["of_ideal"] == res["speedup"] / res["ideal"]
+
+
+def test_bench_pipeline_refuses_more_groups_than_envs():
+    from common.config import ConfigError, load_config
+    from services.bench.pipeline import run_pipeline_bench
+
+    with pytest.raises(ConfigError, match="actor.depth_pipeline=5 groups exceeds actor.envs_per_actor=4"):
+        run_pipeline_bench(load_config("tiny", []), envs=4, groups=5)
