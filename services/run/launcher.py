@@ -443,6 +443,7 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
     stop = stop or Stop()
     routers = run.router.stats()  # while every service is connected
     run.halt()
+    depth = ray.get([s.stats.remote() for s in run.depths])  # after the actors' last requests
     stats = run.poll()
     run.save_replay()
     save_progress(run.paths.progress, stats, saved=True, since=run.steps_before)
@@ -457,6 +458,7 @@ def finish(run: Run, t0: float, stop: Stop | None = None, pending: ray.ObjectRef
             "actor_nodes": [a["node"] for a in stats["actors"]],
             "driver_node": ray.get_runtime_context().get_node_id(), "driver_pid": os.getpid(),
             "routers": routers, "actor_routers": [a["router"] for a in stats["actors"]],
+            "depth_frames": [d["frames"] for d in depth],  # each depth server's (depth.servers)
             "last_eval": run.evals[-1] if run.evals else None, "final_eval_skipped": final is None,
             "wall_s": round(time.monotonic() - t0, 1)}
 
