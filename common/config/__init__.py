@@ -16,12 +16,12 @@ from common.config.renamed import RENAMED, reject_renamed
 from common.config.replay import ReplayConfig
 from common.config.robot import RobotConfig
 from common.config.root import Config
-from common.config.run import ActorConfig, RunConfig, TrainConfig
+from common.config.run import ActorConfig, RayConfig, RunConfig, TrainConfig
 from common.config.sim import SIM_ADDED_LATER, SimConfig
 from common.config.transport import MetricsConfig, TransportConfig
 
 __all__ = ["ABLATION_SWITCHES", "KEY_SEGMENT", "PRESET_DIR", "RENAMED", "SIM_ADDED_LATER", "ActorConfig", "Config",
            "ConfigError", "DepthConfig", "DepthTrainConfig", "ExpertConfig", "LearnerConfig", "MetricsConfig",
-           "ReactiveConfig", "ReplayConfig", "RobotConfig", "RunConfig", "SimConfig", "TrainConfig",
+           "RayConfig", "ReactiveConfig", "ReplayConfig", "RobotConfig", "RunConfig", "SimConfig", "TrainConfig",
            "TransportConfig", "check_segment", "config_from_dict", "describe", "dump_yaml", "load_config", "opt",
            "parse_override", "preset_path", "reject_renamed", "to_dict", "validate"]

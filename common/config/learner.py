@@ -73,6 +73,9 @@ class LearnerConfig:
                          choices=("auto", "fp32", "bf16"))
     memory_format: str = opt("auto", "conv tensor layout: auto = channels_last on CPU and with bf16, "
                              "contiguous for CUDA fp32", choices=("auto", "contiguous", "channels_last"))
+    compile: bool = opt(False, "torch.compile each encoder and head of the learner (nn.Module.compile: parameter "
+                        "names, checkpoints and the exported policy unchanged); off by default: see docs/LEARNER.md "
+                        "for what it measured")
     threads: int = opt(0, "torch intra-op threads of the learner (0 = as the process has it: torch's default "
                        "standalone, 1 under Ray, which sets OMP_NUM_THREADS=1); on a node of its own, its cores",
                        lo=0, hi=1024)

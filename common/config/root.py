@@ -10,7 +10,7 @@ from common.config.learner import LearnerConfig
 from common.config.options import ConfigError
 from common.config.replay import ReplayConfig
 from common.config.robot import RobotConfig
-from common.config.run import ActorConfig, RunConfig, TrainConfig
+from common.config.run import ActorConfig, RayConfig, RunConfig, TrainConfig
 from common.config.sim import SimConfig
 from common.config.transport import MetricsConfig, TransportConfig
 from common.constants import MAX_LINEAR_MPS
@@ -28,6 +28,7 @@ class Config:
     depth_train: DepthTrainConfig = field(default_factory=DepthTrainConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    ray: RayConfig = field(default_factory=RayConfig)
     transport: TransportConfig = field(default_factory=TransportConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)

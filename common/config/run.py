@@ -1,10 +1,11 @@
-"""The run and the processes it starts: the run's name and seed, the rollout actors, the launcher."""
+"""The run and the processes it starts: the run's name and seed, the rollout actors, the launcher, what it asks
+Ray for."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common.config.options import check_segment, opt
+from common.config.options import ConfigError, check_segment, opt
 
 
 @dataclass
@@ -65,3 +66,18 @@ class TrainConfig:
     poll_s: float = opt(2.0, "seconds between progress/stat polls of the launcher", lo=0.1, hi=600.0)
     service_restarts: int = opt(-1, "times Ray restarts a crashed replay, learner, depth or evaluator process "
                                 "(-1 = always); each comes back from its snapshot or checkpoint", lo=-1, hi=10**6)
+
+
+@dataclass
+class RayConfig:
+    learner_gpus: float = opt(0.0, "GPUs the learner's Ray actor asks for: a fraction shares a card (0.5 with "
+                              "ray.depth_gpus=0.5: both on one), above 1 a whole number; 0 = none asked for "
+                              "(docs/deploy/gpu.md)", lo=0.0, hi=64.0)
+    depth_gpus: float = opt(0.0, "GPUs the depth server's Ray actor asks for (as ray.learner_gpus)", lo=0.0, hi=64.0)
+
+    def check(self) -> None:
+        for name in ("learner_gpus", "depth_gpus"):
+            value = getattr(self, name)
+            if value > 1 and value != int(value):  # Ray's own rule: a share of one card, or whole cards
+                raise ConfigError(f"ray.{name}={value}: above 1 GPU it must be a whole number (Ray shares one "
+                                  "card by fractions, not several)")

@@ -10,13 +10,19 @@ as a whole (no half-applied update).
 
 `state` is mutated in place and returned, so a service can hold one object and call
 `update` in a loop; `export_policy` is the cheap copy the weight broadcast needs.
+
+On a GPU an update reads back from the device once: whether to step (losses and gradients finite) and
+the priorities, in one copy; its diagnostics stay device tensors (`UpdateMetrics`) until a logging step
+reads them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import time
 from collections import defaultdict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Iterator, NamedTuple
 
@@ -25,13 +31,11 @@ import torch
 
 from common import spec as S
 from common.config import LearnerConfig
-from common.networks import Networks, make_networks, policy_params, tanh_gaussian
+from common.networks import ActorHead, Encoder, Networks, QHead, make_networks, policy_params, tanh_gaussian
 from common.runtime import Runtime, cpu_bf16_is_fast  # noqa: F401  (re-exported for callers)
 from common.runtime import resolve_runtime as _resolve_runtime
 from services.learner import losses as L
-
-Batch = dict[str, torch.Tensor]
-BATCH_FLOAT_FIELDS = ("pos", "action", "reward", "next_pos", "weight")
+from services.learner.feed import BATCH_FLOAT_FIELDS, Batch, assemble, host_tensor  # noqa: F401  (re-exported)
 
 
 # ---- where and how torch runs (common.runtime, shared with the depth server) -----------------
@@ -68,9 +72,11 @@ def make_learner_state(spec: S.Spec, cfg: LearnerConfig, seed: int = 0,
         torch.manual_seed(seed)
         nets = make_networks(spec, cfg)
     nets = nets.to(rt.device).set_memory_format(rt.memory_format)
+    if cfg.compile:
+        compile_networks(nets)
     autotune = cfg.autotune_alpha
     log_alpha = torch.tensor(float(np.log(cfg.alpha_init)), device=rt.device, requires_grad=autotune)
-    adam = dict(lr=cfg.lr, foreach=True)
+    adam = dict(lr=cfg.lr, **adam_options(rt.device))
     return LearnerState(
         cfg=cfg, runtime=rt, nets=nets,
         critic_opt=torch.optim.Adam(nets.critic_parameters(), **adam),
@@ -82,6 +88,20 @@ def make_learner_state(spec: S.Spec, cfg: LearnerConfig, seed: int = 0,
     )
 
 
+def adam_options(device: torch.device) -> dict:
+    """Adam's implementation flags for `device`: fused (one kernel per step of a group) on CUDA; on CPU foreach, as
+    always, so a CPU run's numbers stay what they were (torch's CPU fused Adam rounds differently)."""
+    return {"fused": True, "foreach": None} if torch.device(device).type == "cuda" else {"fused": None, "foreach": True}
+
+
+def compile_networks(nets: Networks) -> None:
+    """learner.compile: torch.compile each encoder and head in place (nn.Module.compile), so the parameter
+    names, and with them checkpoints and the exported policy, stay those of the plain modules."""
+    for m in nets.modules():
+        if isinstance(m, (Encoder, ActorHead, QHead)):
+            m.compile()
+
+
 def export_policy(state: LearnerState, average: bool = False) -> dict[str, np.ndarray]:
     """The policy's weights (with `average`, the moving average's) as the `params` map of a wire `weights`
     message (a copy)."""
@@ -91,49 +111,79 @@ def export_policy(state: LearnerState, average: bool = False) -> dict[str, np.nd
 # ---- batches --------------------------------------------------------------------------------
 
 def batch_from_wire(fields: dict, device: torch.device | str = "cpu", expert_rows: int | None = None) -> Batch:
-    """Decoded `batch` message fields (numpy) -> tensors on `device`.
+    """Decoded `batch` message fields (numpy) -> tensors on `device`, in the caller's thread (the learner service
+    stages them in its prefetch thread instead: services/learner/feed.py).
 
     With `expert_rows` E (the replay's expert region: keys [0, E)), "expert" marks those items
     (1.0) for the behaviour-cloning term; without it the batch has no "expert" and no item is cloned.
 
     The wire carries K+1 frames per item (s and s' share K-1): they are dequantized once and
-    s = frames[:, :K], s' = frames[:, 1:] are views. Depth travels as uint16 mm and becomes
-    float metres after the copy to the device (half the bytes over PCIe), with the scale of
-    `spec.dequantize_depth`.
+    s = frames[:, :K], s' = frames[:, 1:] are views.
     """
-    def tensor(name: str) -> torch.Tensor:
-        return torch.from_numpy(np.array(fields[name]))  # a writable copy: wire views are read-only
-
-    out = {name: tensor(name).to(device, non_blocking=True) for name in BATCH_FLOAT_FIELDS}
-    frames = tensor("frames").to(device, non_blocking=True).to(torch.float32).mul_(np.float32(1e-3))
-    out[S.STACK], out["next_stack"] = frames[:, :-1], frames[:, 1:]
-    out["done"] = tensor("done").to(device).to(torch.float32)
-    out["key"] = tensor("key")  # stays on the host: it only goes back out with the priorities
-    if expert_rows is not None:
-        out["expert"] = (out["key"] < expert_rows).to(device=device, dtype=torch.float32)
-    return out
+    names = (*BATCH_FLOAT_FIELDS, "frames", "done")
+    tensors = {name: host_tensor(fields[name], pin=False).to(device) for name in names}
+    key = np.array(fields["key"])
+    tensors["key"] = torch.from_numpy(key).to(device)
+    return assemble(tensors, key, expert_rows)
 
 
 # ---- timing ---------------------------------------------------------------------------------
 
+MAX_PENDING_STAGES = 3000  # CUDA stage timings held before a read is forced: one sync per ~1,000 updates at most
+
+
 @dataclass
 class StageTimer:
-    """Wall seconds per named stage, summed over calls (TorchRL-style `timer("stage")`)."""
+    """Seconds per named stage, summed over calls (TorchRL-style `timer("stage")`); `read()` takes them.
+
+    On CPU, wall seconds as each stage ends. On CUDA a stage's bounds are CUDA events recorded on the
+    stream, which costs no host sync; `read()` waits for the last one (one sync) and adds up what each
+    pair spanned, so a learner that reads on its logging steps only syncs there.
+    """
     device: torch.device | None = None
     seconds: dict[str, float] = field(default_factory=lambda: defaultdict(float))
+    pending: list = field(default_factory=list)  # (stage, start event, end event), not read yet
+
+    def __post_init__(self):
+        self.events = self.device is not None and torch.device(self.device).type == "cuda"
+
+    @staticmethod
+    def _event():
+        return torch.cuda.Event(enable_timing=True)
 
     @contextlib.contextmanager
     def __call__(self, stage: str) -> Iterator[None]:
-        sync = self.device is not None and self.device.type == "cuda"
-        if sync:
-            torch.cuda.synchronize(self.device)
+        if self.events:
+            start = self._event()
+            start.record()
+            try:
+                yield
+            finally:
+                end = self._event()
+                end.record()
+                self.pending.append((stage, start, end))
+            if len(self.pending) >= MAX_PENDING_STAGES:
+                self._collect()
+            return
         t0 = time.perf_counter()
         try:
             yield
         finally:
-            if sync:
-                torch.cuda.synchronize(self.device)
             self.seconds[stage] += time.perf_counter() - t0
+
+    def _collect(self) -> None:
+        if self.pending:
+            self.pending[-1][2].synchronize()  # events complete in stream order: the last one covers all
+            for stage, start, end in self.pending:
+                self.seconds[stage] += start.elapsed_time(end) / 1e3  # ms -> s
+            self.pending.clear()
+
+    def read(self) -> dict[str, float]:
+        """The seconds per stage since the last read (then cleared); on CUDA, one sync."""
+        self._collect()
+        out = dict(self.seconds)
+        self.seconds.clear()
+        return out
 
 
 def _no_timer(stage: str) -> contextlib.AbstractContextManager:
@@ -215,7 +265,8 @@ def _grads(loss: torch.Tensor, params: list[torch.Tensor]) -> tuple[list[torch.T
     return grads, torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
 
 
-def update(state: LearnerState, batch: Batch, timer=_no_timer) -> tuple[LearnerState, dict, np.ndarray | None]:
+def update(state: LearnerState, batch: Batch,
+           timer=_no_timer) -> tuple[LearnerState, "UpdateMetrics", np.ndarray | None]:
     """One SAC step. Returns (state, metrics, priorities); priorities (float64 |TD|, aligned with
     batch["key"]) is None when the step was refused, and then no weight or optimizer moved."""
     cfg, nets = state.cfg, state.nets
@@ -226,13 +277,17 @@ def update(state: LearnerState, batch: Batch, timer=_no_timer) -> tuple[LearnerS
     if state.alpha_opt is not None:
         groups.append((state.alpha_opt, [state.log_alpha], out.alpha))
 
-    # checked before any backward or step: a NaN reward must never reach Adam's moments
-    if not bool(torch.isfinite(torch.stack([out.critic, out.actor, out.alpha])).all()):
-        return _refuse(state, out, "loss")
     with timer("backward"):
         grads = [_grads(loss, params) for _, params, loss in groups]
     norms = torch.stack([n for _, n in grads])
-    if not bool(torch.isfinite(norms).all()):
+    # the update's one host sync, before any step: a NaN reward must never reach Adam's moments, and the
+    # finiteness of losses and gradients comes back in the same copy as the priorities
+    ok = torch.stack([torch.isfinite(torch.stack([out.critic, out.actor, out.alpha])).all(),
+                      torch.isfinite(norms).all()])
+    host = torch.cat([ok.double(), out.td_abs.double()]).cpu().numpy()
+    if not host[0]:
+        return _refuse(state, out, "loss")
+    if not host[1]:
         return _refuse(state, out, "grad")
 
     with timer("step"):
@@ -249,14 +304,13 @@ def update(state: LearnerState, batch: Batch, timer=_no_timer) -> tuple[LearnerS
             L.polyak_update(list(nets.policy_average.parameters()), list(nets.policy.parameters()),
                             L.average_weight(cfg.policy_ema_decay, state.step))
     state.step += 1
-    return state, _metrics(state, out, norms, refused=False), out.td_abs.double().cpu().numpy()
+    return state, _metrics(state, out, norms, refused=False), host[2:]
 
 
-def _refuse(state: LearnerState, out: Losses, why: str) -> tuple[LearnerState, dict, None]:
+def _refuse(state: LearnerState, out: Losses, why: str) -> tuple[LearnerState, UpdateMetrics, None]:
     state.skipped += 1
-    m = _metrics(state, out, torch.full((len(GRAD_NETWORKS),), float("nan"), device=out.q.device), refused=True)
-    m["refused_grad" if why == "grad" else "refused_loss"] = 1.0
-    return state, m, None
+    nan = torch.full((len(GRAD_NETWORKS),), float("nan"), device=out.q.device)
+    return state, _metrics(state, out, nan, refused=True, why=why), None
 
 
 # ---- diagnostics ----------------------------------------------------------------------------
@@ -268,13 +322,41 @@ METRIC_NAMES = ("loss_critic", "loss_actor", "loss_alpha", "loss_bc", "bc_share"
                 "td_abs_mean", *(f"td_abs_{q}" for q in TD_QUANTILES), *(f"grad_norm_{n}" for n in GRAD_NETWORKS))
 
 
+@functools.cache
+def _quantile_points(device: torch.device) -> torch.Tensor:
+    # made once per device: a tensor built from a list each update would be a blocking host->device copy
+    return torch.tensor(list(TD_QUANTILES.values()), device=device)
+
+
 def td_quantiles(td_abs: torch.Tensor) -> torch.Tensor:
     """The TD_QUANTILES of |TD| over the batch, in their order (linear interpolation, numpy's default)."""
-    return torch.quantile(td_abs.float(), torch.tensor(list(TD_QUANTILES.values()), device=td_abs.device))
+    return torch.quantile(td_abs.float(), _quantile_points(td_abs.device))
 
 
-def _metrics(state: LearnerState, out: Losses, norms: torch.Tensor, refused: bool) -> dict[str, float]:
-    """Every diagnostic from tensors the update already has (no extra forward), in one host sync.
+class UpdateMetrics(Mapping):
+    """An update's diagnostics as a read-only map: METRIC_NAMES in one device tensor (`values`), read back in
+    one copy when first asked for, and the host's counters (step, refusals), which cost nothing."""
+
+    def __init__(self, values: torch.Tensor, host: dict[str, float]):
+        self.values, self.host = values, host
+        self._read: dict[str, float] | None = None
+
+    def __getitem__(self, key: str) -> float:
+        if key in self.host:
+            return self.host[key]
+        if self._read is None:
+            self._read = dict(zip(METRIC_NAMES, self.values.tolist()))
+        return self._read[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter((*METRIC_NAMES, *self.host))
+
+    def __len__(self) -> int:
+        return len(METRIC_NAMES) + len(self.host)
+
+
+def _metrics(state: LearnerState, out: Losses, norms: torch.Tensor, refused: bool, why: str = "") -> UpdateMetrics:
+    """Every diagnostic from tensors the update already has (no extra forward), kept on the device.
 
     `norms` are the global gradient norms before any clipping, one per optimizer group; with a
     fixed alpha there is no third group and grad_norm_alpha is NaN (no such network).
@@ -285,8 +367,7 @@ def _metrics(state: LearnerState, out: Losses, norms: torch.Tensor, refused: boo
                         state.log_alpha.detach().exp(),
                         -out.logp.mean(), out.q.mean(), out.q.max(), out.target.float().mean(),
                         out.td_abs.mean()]).float()
-    vals = torch.cat([head, td_quantiles(out.td_abs), norms.float()]).tolist()
-    m = dict(zip(METRIC_NAMES, vals))
-    m.update(step=float(state.step), skipped_total=float(state.skipped),
-             refused=float(refused), refused_loss=0.0, refused_grad=0.0)
-    return m
+    values = torch.cat([head, td_quantiles(out.td_abs), norms.float()])
+    return UpdateMetrics(values, {"step": float(state.step), "skipped_total": float(state.skipped),
+                                  "refused": float(refused), "refused_loss": float(why == "loss"),
+                                  "refused_grad": float(why == "grad")})

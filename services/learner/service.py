@@ -18,6 +18,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +33,8 @@ from common.spec import Spec
 from common.transport import Keys, close_session, latest_value_publisher, open_session, reliable_publisher, weights_key
 from common.wire import Schemas, WireError, encode, seal
 from services.learner.checkpoint import restore_latest, save_checkpoint
-from services.learner.sac import (GRAD_NETWORKS, METRIC_NAMES, TD_QUANTILES, LearnerState, StageTimer, batch_from_wire,
+from services.learner.feed import Feeder, Staged
+from services.learner.sac import (GRAD_NETWORKS, METRIC_NAMES, TD_QUANTILES, LearnerState, StageTimer, UpdateMetrics,
                                   export_policy, make_learner_state, update)
 from services.replay.client import Prefetcher, ReplayClient
 
@@ -42,18 +44,19 @@ STOP_POLL_S = 0.2  # how often a learner waiting for a batch looks at its stop e
 
 class BatchSource:
     """Batches from a replay client (Zenoh or in-process), `depth` sample queries kept in flight once
-    `start` says how many batches the learner's restored state has consumed."""
+    `start` says how many batches the learner's restored state has consumed, each staged for the learner's
+    device in the prefetch thread (services/learner/feed.py)."""
 
     def __init__(self, client, batch_size: int, depth: int):
         self.client, self.batch_size, self.depth = client, batch_size, depth
         self.prefetch: Prefetcher | None = None
 
-    def start(self, consumed_batches: int) -> None:
+    def start(self, consumed_batches: int, feeder: Feeder) -> None:
         # The samples behind the restored state, for the replay's rate limiter (services/replay/client.Prefetcher).
         self.prefetch = Prefetcher(self.client, self.batch_size, depth=self.depth,
-                                   drawn=consumed_batches * self.batch_size)
+                                   drawn=consumed_batches * self.batch_size, prepare=feeder.stage)
 
-    def next_batch(self, timeout_s: float) -> dict[str, np.ndarray]:
+    def next_batch(self, timeout_s: float) -> Staged:
         if self.prefetch is None:
             raise RuntimeError("BatchSource.start() first: the learner says what its restored state consumed")
         return self.prefetch.get(timeout_s)
@@ -118,31 +121,42 @@ DIAGNOSTICS: dict[str, tuple[str, M.MetricDef | None, dict[str, str]]] = {
 LOG_FIELDS = ("step", "wall_s", "updates", "refused", *DIAGNOSTICS)
 
 
+_MAX_COLUMNS = [i for i, k in enumerate(METRIC_NAMES) if k.endswith("_max")]  # they keep the largest value
+
+
 class IntervalStats:
     """One logging interval's update metrics, summed; `row()` is their mean over the applied updates
-    (a refused update's numbers are not a step that happened), `*_max` columns the largest."""
+    (a refused update's numbers are not a step that happened), `*_max` columns the largest.
+
+    The sums stay on the update's device, in float64 (the float sums of the values read back, to the bit), so
+    an interval costs one read, in `row()`."""
 
     def __init__(self):
         self.t0 = time.monotonic()
-        self.acc = dict.fromkeys(METRIC_NAMES, 0.0)
+        self.acc: torch.Tensor | None = None  # per METRIC_NAMES: the sum, or for *_max the largest
         self.updates = self.refused = self.items = self.expert = 0
 
-    def add(self, metrics: dict, expert: int | None, items: int) -> None:
+    def add(self, metrics: Mapping, expert: int | None, items: int) -> None:
         if expert is not None:  # None: the replay's expert region size is not known (yet)
             self.expert, self.items = self.expert + expert, self.items + items
         if metrics["refused"]:
             self.refused += 1
             return
         self.updates += 1
-        for k in METRIC_NAMES:
-            if not k.endswith("_max"):
-                self.acc[k] += metrics[k]
-            elif self.updates == 1 or metrics[k] > self.acc[k]:
-                self.acc[k] = metrics[k]
+        values = (metrics.values.double() if isinstance(metrics, UpdateMetrics)
+                  else torch.tensor([metrics[k] for k in METRIC_NAMES], dtype=torch.float64))
+        if self.acc is None:
+            self.acc = values.clone()
+            return
+        summed = self.acc + values
+        for i in _MAX_COLUMNS:  # integer indexing: views, no index tensor to copy to the device
+            summed[i] = torch.fmax(self.acc[i], values[i])
+        self.acc = summed
 
     def row(self, step: int, wall_s: float) -> dict[str, float]:
         n, dt = self.updates, time.monotonic() - self.t0
-        means = {k: (v if k.endswith("_max") else v / n) if n else math.nan for k, v in self.acc.items()}
+        acc = dict(zip(METRIC_NAMES, self.acc.tolist())) if self.acc is not None else dict.fromkeys(METRIC_NAMES)
+        means = {k: (v if k.endswith("_max") else v / n) if n else math.nan for k, v in acc.items()}
         return {"step": step, "wall_s": round(wall_s, 3), "updates": n, "refused": self.refused, **means,
                 "expert_ratio": self.expert / self.items if self.items else math.nan,
                 "updates_per_s": n / dt if dt > 0 else math.nan}
@@ -293,11 +307,12 @@ class Learner:
             torch.set_num_threads(lc.threads)
         self.state = make_learner_state(spec, lc, seed=seed)
         self.timer = StageTimer(self.state.runtime.device)
+        self.feeder = Feeder(self.state.runtime.device)
         path, _ = restore_latest(self.checkpoints, self.state)
         self.resumed_from = path
         if path:
             log.info("resumed from %s at update %d", path, self.state.step)
-        source.start(self.state.step + self.state.skipped)  # a refused update consumed its batch too
+        source.start(self.state.step + self.state.skipped, self.feeder)  # a refused update consumed its batch too
         self.version = -1
         self.t_start, self.interval, self.logged = time.monotonic(), IntervalStats(), self.state.step
         self.expert_items = ExpertCounter(source)
@@ -315,7 +330,7 @@ class Learner:
         deadline = t0 + timeout_s
         while True:
             try:
-                fields = self.source.next_batch(min(STOP_POLL_S, max(0.0, deadline - time.perf_counter())))
+                staged = self.source.next_batch(min(STOP_POLL_S, max(0.0, deadline - time.perf_counter())))
                 break
             except TimeoutError as e:
                 if stop is not None and stop.is_set():
@@ -324,18 +339,17 @@ class Learner:
                     log.warning("no batch: %s", e)
                     return None
         self.metrics(M.LEARNER_BATCH_WAIT).observe(time.perf_counter() - t0)
-        expert = self.expert_items(fields["key"], self.logged)
-        batch = batch_from_wire(fields, self.state.runtime.device, self.expert_items.rows)
+        expert = self.expert_items(staged.key, self.logged)
+        batch = self.feeder.take(staged, self.expert_items.rows)
         self.state, out, priorities = update(self.state, batch, self.timer)
-        for stage, seconds in self.timer.seconds.items():
-            self.metrics(M.LEARNER_STAGE_SECONDS, stage=stage).inc(seconds)
-        self.timer.seconds.clear()
+        if not self.timer.pending:  # on CPU every update; a CUDA timer's events wait for a logging step
+            self._count_stage_seconds()
         if priorities is None:
             self.metrics(M.LEARNER_SKIPPED).inc()
         else:
-            self.source.update_priorities(fields["key"], priorities)
+            self.source.update_priorities(staged.key, priorities)
             self.metrics(M.LEARNER_UPDATES).inc()
-        self.interval.add(out, expert, len(fields["key"]))
+        self.interval.add(out, expert, len(staged.key))
         cfg = self.lc
         if self.state.step % cfg.log_every == 0 and self.state.step != self.logged:
             self.log_interval()
@@ -346,8 +360,13 @@ class Learner:
             self.checkpoint()
         return out
 
+    def _count_stage_seconds(self) -> None:
+        for stage, seconds in self.timer.read().items():
+            self.metrics(M.LEARNER_STAGE_SECONDS, stage=stage).inc(seconds)
+
     def log_interval(self) -> dict[str, float]:
         """The interval's row to learner.csv, TensorBoard and the gauges; a new interval begins."""
+        self._count_stage_seconds()
         row = self.interval.row(self.state.step, time.monotonic() - self.t_start)
         self.diagnostics.write(row)
         self.interval, self.logged = IntervalStats(), self.state.step

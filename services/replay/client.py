@@ -6,7 +6,7 @@ import queue
 import threading
 import time
 import uuid
-from typing import Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 import zenoh
@@ -144,11 +144,14 @@ class Prefetcher:
     drawn so far (`drawn`: those behind the restored learner state plus every batch received since):
     a replay server's rate limiter takes that count on whenever the asker changes, so a restarted
     learner or replay server goes on at the run's ratio, not at a snapshot's stale count.
+
+    `prepare`, if given, is applied to each batch in the worker thread before it is queued (the learner's
+    copy into pinned memory and onto its device: services/learner/feed.py), and `get()` returns its result.
     """
 
     def __init__(self, client: "ReplayClient | LocalReplayClient", batch_size: int, depth: int = 2,
-                 retry_s: float = 0.05, drawn: int = 0):
-        self.client, self.batch_size, self.retry_s = client, batch_size, retry_s
+                 retry_s: float = 0.05, drawn: int = 0, prepare: Callable[[dict], Any] | None = None):
+        self.client, self.batch_size, self.retry_s, self.prepare = client, batch_size, retry_s, prepare
         self.learner, self.drawn = uuid.uuid4().hex, drawn
         self.ready: queue.Queue = queue.Queue(maxsize=depth)
         self.not_ready = 0
@@ -176,6 +179,14 @@ class Prefetcher:
                     self.errors, self.last_error = self.errors + 1, e
                 self._stop.wait(self.retry_s)
                 continue
+            if self.prepare is not None:
+                try:
+                    batch = self.prepare(batch)
+                except Exception as e:  # noqa: BLE001  (kept for get()'s message, as a failed query is)
+                    with self._count_lock:
+                        self.errors, self.last_error = self.errors + 1, e
+                    self._stop.wait(self.retry_s)
+                    continue
             while not self._stop.is_set():
                 try:
                     self.ready.put(batch, timeout=0.1)
@@ -183,7 +194,7 @@ class Prefetcher:
                 except queue.Full:
                     pass
 
-    def get(self, timeout_s: float) -> dict[str, np.ndarray]:
+    def get(self, timeout_s: float) -> Any:
         """The next batch; raises TimeoutError (with the last error seen, if any) when none comes."""
         try:
             return self.ready.get(timeout=timeout_s)

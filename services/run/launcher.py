@@ -192,9 +192,10 @@ class Run:
         ray.get(self.replay.stats.remote())  # seeded (or restored) and serving before anyone sends
         self.depth, self.depth_model = None, ORACLE_DEPTH
         if cfg.sim.depth_source == "model":  # the paper's setting: the policy sees predicted depth
-            self.depth = remote(ServiceActor, "depth", name, **again).remote("depth", d)
+            self.depth = remote(ServiceActor, "depth", name, num_gpus=cfg.ray.depth_gpus, **again).remote("depth", d)
             self.depth_model = ray.get(self.depth.stats.remote())["model"]  # bf16 only with AMX or CUDA
-        self.learner = remote(ServiceActor, "learner", name, **again).remote("learner", d)
+        self.learner = remote(ServiceActor, "learner", name, num_gpus=cfg.ray.learner_gpus,
+                              **again).remote("learner", d)
         self.evaluator = remote(EvaluatorActor, "evaluator", name, **again).remote(d, str(self.paths.eval_csv))
         placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
         self.actors = [remote(RolloutActor, f"actor-{i}", name, max_restarts=cfg.actor.max_restarts,

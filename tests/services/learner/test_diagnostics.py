@@ -149,9 +149,9 @@ class _KeyRecorder(BatchSource):
         self.keys: list[np.ndarray] = []
 
     def next_batch(self, timeout_s: float):
-        fields = super().next_batch(timeout_s)
-        self.keys.append(np.array(fields["key"]))
-        return fields
+        staged = super().next_batch(timeout_s)
+        self.keys.append(np.array(staged.key))
+        return staged
 
 
 def _masked_crc32c(data: bytes) -> int:
