@@ -29,7 +29,7 @@ import torch
 from common.config import ABLATION_SWITCHES, LearnerConfig, reject_renamed
 from common.durable import atomic_open
 from common.networks import AVERAGE_PREFIX, POLICY_PREFIX
-from services.learner.sac import LearnerState
+from services.learner.sac import LearnerState, adam_options
 
 log = logging.getLogger(__name__)
 
@@ -166,14 +166,22 @@ def load_into(state: LearnerState, body: dict[str, Any], source: str = "checkpoi
         state.nets.load_state_dict(_with_average(state, body["nets"], source))
     except RuntimeError as e:  # another image size or stack depth
         raise CheckpointError(f"{source}: weights do not fit this network ({e})") from None
-    state.critic_opt.load_state_dict(body["critic_opt"])
-    state.actor_opt.load_state_dict(body["actor_opt"])
+    flags = adam_options(state.runtime.device)
+    state.critic_opt.load_state_dict(_on_this_device(body["critic_opt"], flags))
+    state.actor_opt.load_state_dict(_on_this_device(body["actor_opt"], flags))
     if state.alpha_opt is not None:
-        state.alpha_opt.load_state_dict(body["alpha_opt"])
+        state.alpha_opt.load_state_dict(_on_this_device(body["alpha_opt"], flags))
     with torch.no_grad():
         state.log_alpha.copy_(body["log_alpha"])  # in place: the alpha optimizer holds this tensor
     state.step, state.skipped = int(body["step"]), int(body["skipped"])
     _set_rng_state(state, body["rng"])
+
+
+def _on_this_device(opt_state: dict[str, Any], flags: dict[str, Any]) -> dict[str, Any]:
+    """An optimizer state_dict with this runtime's Adam flags (sac.adam_options): a checkpoint written on a GPU
+    (fused) resumed on a CPU stays foreach, and the reverse fused, its step counters on the device fused Adam
+    keeps them on (the load places them by these flags)."""
+    return {**opt_state, "param_groups": [{**g, **flags} for g in opt_state["param_groups"]]}
 
 
 def _with_average(state: LearnerState, nets: dict[str, torch.Tensor], source: str) -> dict[str, torch.Tensor]:

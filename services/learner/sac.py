@@ -284,10 +284,10 @@ def update(state: LearnerState, batch: Batch,
     # finiteness of losses and gradients comes back in the same copy as the priorities
     ok = torch.stack([torch.isfinite(torch.stack([out.critic, out.actor, out.alpha])).all(),
                       torch.isfinite(norms).all()])
-    host = torch.cat([ok.double(), out.td_abs.double()]).cpu().numpy()
-    if not host[0]:
+    finite_losses, finite_grads, *priorities = torch.cat([ok.double(), out.td_abs.double()]).tolist()
+    if not finite_losses:
         return _refuse(state, out, "loss")
-    if not host[1]:
+    if not finite_grads:
         return _refuse(state, out, "grad")
 
     with timer("step"):
@@ -304,7 +304,7 @@ def update(state: LearnerState, batch: Batch,
             L.polyak_update(list(nets.policy_average.parameters()), list(nets.policy.parameters()),
                             L.average_weight(cfg.policy_ema_decay, state.step))
     state.step += 1
-    return state, _metrics(state, out, norms, refused=False), host[2:]
+    return state, _metrics(state, out, norms, refused=False), np.array(priorities, dtype=np.float64)
 
 
 def _refuse(state: LearnerState, out: Losses, why: str) -> tuple[LearnerState, UpdateMetrics, None]:

@@ -161,3 +161,13 @@ def test_migrate_moves_old_keys_to_their_new_names_in_place():
     assert list(new) == ["expert", "replay", "learner", "depth", "depth_train", "train"]
     del new["learner"]["vector"]  # (not a config key: it only marks the position)
     assert config_from_dict(new).depth_train.epochs == 2
+
+
+def test_ray_gpu_requests_are_a_share_of_one_card_or_whole_cards():
+    assert (Config().ray.learner_gpus, Config().ray.depth_gpus) == (0.0, 0.0)  # today's run: no GPU asked for
+    cfg = load_config("default", ["ray.learner_gpus=0.5", "ray.depth_gpus=2"])
+    assert (cfg.ray.learner_gpus, cfg.ray.depth_gpus) == (0.5, 2.0)
+    with pytest.raises(ConfigError, match=r"ray.learner_gpus=1.5: above 1 GPU it must be a whole number"):
+        load_config("default", ["ray.learner_gpus=1.5"])
+    with pytest.raises(ConfigError, match=r"ray.depth_gpus"):
+        load_config("default", ["ray.depth_gpus=-1"])

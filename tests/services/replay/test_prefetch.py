@@ -68,3 +68,27 @@ def test_queries_name_the_incarnation_and_count_the_samples_drawn_from_the_resto
     finally:
         again.close()
     assert client.asked[-1][0] != learners[0]  # a new incarnation, which the rate limiter takes on
+
+
+def test_prepare_runs_in_the_worker_thread_and_a_failing_one_is_named():
+    threads = []
+
+    def prepare(batch):
+        threads.append(threading.current_thread().name)
+        return ("prepared", batch["reward"].shape)
+
+    p = Prefetcher(ScriptedClient([]), batch_size=4, depth=1, prepare=prepare)
+    try:
+        assert p.get(5.0) == ("prepared", (4,)) and threads[0] == "prefetch-0"
+    finally:
+        p.close()
+
+    def broken(batch):
+        raise RuntimeError("no pinned memory")
+
+    p = Prefetcher(ScriptedClient([]), batch_size=4, depth=1, retry_s=0.001, prepare=broken)
+    try:
+        with pytest.raises(TimeoutError, match=r"the last: no pinned memory"):
+            p.get(0.2)
+    finally:
+        p.close()

@@ -98,3 +98,25 @@ def test_what_outlives_the_grace_is_killed_and_named_and_what_ended_is_left_alon
     assert killed == [f"{sys.executable} -c import time; time.sleep(60)"]
     assert stuck.wait(10) == -signal.SIGKILL
     assert reap({stuck.pid}, grace_s=5.0) == []  # a zombie or a gone process ends the wait at once
+
+
+@pytest.mark.parametrize("gpus", [(), ("ray.learner_gpus=0.5", "ray.depth_gpus=0.5")])
+def test_the_learner_and_depth_actors_ask_ray_for_the_configured_gpus(tmp_path, monkeypatch, gpus):
+    """Run's Ray actors with the options Ray is given (Ray itself stood in for: no cluster needed)."""
+    import services.run.launcher as launcher
+    import services.run.ray_actors as ray_actors
+
+    asked = {}
+
+    def remote(cls, instance, run, **options):
+        asked[instance] = options
+        handle = SimpleNamespace(stats=SimpleNamespace(remote=lambda: {"model": "m"}))
+        return SimpleNamespace(remote=lambda *a, **kw: handle)
+
+    monkeypatch.setattr(ray_actors, "remote", remote)
+    monkeypatch.setattr(launcher.ray, "get", lambda ref: ref)
+    cfg = load_config("tiny", [f"run.dir={tmp_path}", "sim.depth_source=model", *gpus])
+    launcher.Run(cfg, router=None)
+    want = 0.5 if gpus else 0.0
+    assert asked["learner"]["num_gpus"] == asked["depth"]["num_gpus"] == want
+    assert "num_gpus" not in asked["replay"] and "num_gpus" not in asked["actor-0"]
