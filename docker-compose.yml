@@ -5,6 +5,8 @@
 # Host ports bind to 127.0.0.1 only: Grafana http://127.0.0.1:3000, Prometheus :9090.
 # `docker compose down` stops it cleanly (SIGTERM: learner checkpoint, replay snapshot);
 # `docker compose up` again resumes from the volumes.
+# With an NVIDIA GPU (docs/deploy/gpu.md): the `gpu` profile's learner and depth server from the CUDA image,
+# in place of the CPU ones: `docker compose --profile gpu up --scale learner=0 --scale depth=0`.
 name: sesa
 
 x-project: &project
@@ -19,6 +21,14 @@ x-project: &project
   cpus: 1                      # one core a service (the learner takes more); torch and BLAS threads to match
   environment:
     OMP_NUM_THREADS: "1"
+
+# The gpu profile's services: the CUDA image (deploy/Dockerfile, TORCH_VARIANT) and one NVIDIA GPU reserved
+# (the NVIDIA Container Toolkit on the host). Card 0 for both by default: they share it (SESA_*_GPU to split).
+x-cuda-image: &cuda-image
+  context: .
+  dockerfile: deploy/Dockerfile
+  args:
+    TORCH_VARIANT: cu128
 
 x-after-router: &after-router
   zenoh:
@@ -65,7 +75,7 @@ services:
       <<: *health
       test: ["CMD", "sesa", "health", "replay", "--preset", "compose"]
 
-  depth:
+  depth: &depth
     <<: *project
     command: ["python", "-m", "services.depth", "--preset", "compose"]
     depends_on: *after-router
@@ -73,7 +83,7 @@ services:
       <<: *health
       test: ["CMD", "sesa", "health", "depth", "--preset", "compose"]
 
-  learner:
+  learner: &learner
     <<: *project
     command: ["python", "-m", "services.learner", "--preset", "compose"]
     depends_on:
@@ -90,6 +100,40 @@ services:
       <<: *health
       test: ["CMD", "sesa", "health", "learner", "--preset", "compose"]
 
+  learner-gpu:
+    <<: *learner
+    profiles: [gpu]
+    build: *cuda-image
+    image: sesa-sac:0.1.0-cuda
+    command: ["python", "-m", "services.learner", "--preset", "compose", "learner.device=cuda"]
+    networks:
+      default:
+        aliases: [learner]     # where Prometheus scrapes the learner (deploy/prometheus/compose.yml)
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              device_ids: ["${SESA_LEARNER_GPU:-0}"]
+              capabilities: [gpu]
+
+  depth-gpu:
+    <<: *depth
+    profiles: [gpu]
+    build: *cuda-image
+    image: sesa-sac:0.1.0-cuda
+    command: ["python", "-m", "services.depth", "--preset", "compose", "depth.device=cuda"]
+    networks:
+      default:
+        aliases: [depth]
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              device_ids: ["${SESA_DEPTH_GPU:-0}"]
+              capabilities: [gpu]
+
   actor-0: &actor
     <<: *project
     command: ["python", "-m", "services.actor", "--index", "0", "--preset", "compose"]
@@ -99,6 +143,9 @@ services:
         condition: service_healthy
       depth:
         condition: service_healthy
+      depth-gpu:               # the gpu profile's, in its place (absent without the profile)
+        condition: service_healthy
+        required: false
     volumes:
       - runs:/runs
     healthcheck:

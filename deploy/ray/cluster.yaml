@@ -7,6 +7,7 @@
 #       --runtime-env deploy/ray/runtime_env.yaml -- python -m services.cli train --preset default \
 #       actor.actors=8 actor.resource=rollout train.router_listen=tcp/HEAD_IP:7447
 # (8265 reached through `ray dashboard deploy/ray/cluster.yaml`, which forwards it to 127.0.0.1.)
+# With GPUs for the learner and the depth server: deploy/ray/cluster-gpu.yaml (a GPU worker node type).
 cluster_name: sesa
 max_workers: 2
 upscaling_speed: 1.0

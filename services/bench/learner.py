@@ -3,8 +3,9 @@
 `run_learner_bench(cfg)` times, for each variant and mode, `repeats` runs of `updates` SAC
 updates (modes taken round-robin, after warm-up) on one synthetic wire batch (64x64 x 4
 frames, batch 128 by default), split into
-  prep     decoding the wire `batch` message and `batch_from_wire` (what the learner pays per
-           sample when the replay server has the batch ready),
+  prep     decoding the wire `batch` message and staging it for the device as the learner's
+           prefetch thread does (services/learner/feed.py; what the learner pays per sample when the
+           replay server has the batch ready),
   forward  Eq. 2 target, critic and actor forwards and the losses,
   backward the gradients of the three losses,
   step     the Adam steps and the Polyak update,
@@ -33,6 +34,7 @@ from common.runtime import CPU_BF16_ENV, resolve_runtime
 from common.spec import ACTION, VECTOR, make_spec, quantize_depth
 from services.bench.names import MODES, VARIANTS
 from services.learner import sac
+from services.learner.feed import Feeder
 
 STAGES = ("prep", "forward", "backward", "step")
 
@@ -51,23 +53,29 @@ def synthetic_batch_message(spec, batch_size: int, seed: int = 0) -> bytes:
 
 def _one_run(state: sac.LearnerState, schemas: dict, raw: bytes, updates: int, warmup: int) -> dict | None:
     dev = state.runtime.device
-    for _ in range(warmup):  # oneDNN builds its primitives on the first calls
-        sac.update(state, sac.batch_from_wire(wire.decode(schemas["batch"], raw), dev))
+    feeder = Feeder(dev)
+
+    def batch():
+        return feeder.take(feeder.stage(wire.decode(schemas["batch"], raw)))
+
+    for _ in range(warmup):  # oneDNN builds its primitives on the first calls (torch.compile its code)
+        sac.update(state, batch())
     if updates == 0:
         return None
     timer = sac.StageTimer(device=dev)
     t0 = time.perf_counter()
     for _ in range(updates):
         with timer("prep"):
-            batch = sac.batch_from_wire(wire.decode(schemas["batch"], raw), dev)
-        state, _, _ = sac.update(state, batch, timer)
+            b = batch()
+        state, _, _ = sac.update(state, b, timer)
+    seconds = timer.read()  # on CUDA the one sync of the run: its end
     wall = time.perf_counter() - t0
     t1 = time.perf_counter()
     wire.encode(schemas["weights"], {"version": state.step, "variant": state.cfg.variant,
                                      "params": sac.export_policy(state)})
-    out = {stage: timer.seconds[stage] / updates for stage in STAGES}
+    out = {stage: seconds[stage] / updates for stage in STAGES}
     out["publish"] = time.perf_counter() - t1
-    out["update"] = (wall - timer.seconds["prep"]) / updates
+    out["update"] = (wall - seconds["prep"]) / updates
     return out
 
 
@@ -83,8 +91,9 @@ def run_learner_bench(cfg: Config | None = None, updates: int = 6, repeats: int 
     states = {}
     for variant in variants:
         for mode in (m for m in modes if m not in skipped):
-            precision, fmt = MODES[mode]
-            lcfg = dataclasses.replace(cfg.learner, variant=variant, precision=precision, memory_format=fmt)
+            precision, fmt, compiled = MODES[mode]
+            lcfg = dataclasses.replace(cfg.learner, variant=variant, precision=precision, memory_format=fmt,
+                                       compile=compiled)
             states[variant, mode] = sac.make_learner_state(spec, lcfg, seed=0)
             _one_run(states[variant, mode], schemas, raw, updates=0, warmup=warmup)
     runs: dict = {key: [] for key in states}
@@ -112,7 +121,7 @@ def run_learner_bench(cfg: Config | None = None, updates: int = 6, repeats: int 
 
 def mode_unavailable(cfg: Config, mode: str) -> str | None:
     """Why this machine cannot run `mode` (the runtime's own refusal), or None where it can."""
-    precision, fmt = MODES[mode]
+    precision, fmt, _ = MODES[mode]
     try:
         runtime = resolve_runtime(cfg.learner.device, precision, fmt, what="learner")
     except RuntimeError as e:
@@ -130,9 +139,9 @@ def profile_update(cfg: Config | None = None, variant: str = "sesa", mode: str =
     spec = make_spec(cfg.sim)
     schemas = wire.make_schemas(spec)
     raw = synthetic_batch_message(spec, cfg.learner.batch_size)
-    precision, fmt = MODES[mode]
+    precision, fmt, compiled = MODES[mode]
     state = sac.make_learner_state(spec, dataclasses.replace(cfg.learner, variant=variant, precision=precision,
-                                                             memory_format=fmt))
+                                                             memory_format=fmt, compile=compiled))
     batch = sac.batch_from_wire(wire.decode(schemas["batch"], raw), state.runtime.device)
     for _ in range(2):
         sac.update(state, batch)

@@ -6,9 +6,10 @@ from dataclasses import fields
 
 from common.config import LearnerConfig
 
-# mode -> (precision, memory_format)
-MODES = {"fp32": ("fp32", "contiguous"), "fp32_cl": ("fp32", "channels_last"),
-         "bf16": ("bf16", "channels_last"), "bf16_contig": ("bf16", "contiguous")}
+# mode -> (precision, memory_format, learner.compile)
+MODES = {"fp32": ("fp32", "contiguous", False), "fp32_cl": ("fp32", "channels_last", False),
+         "bf16": ("bf16", "channels_last", False), "bf16_contig": ("bf16", "contiguous", False),
+         "fp32_compiled": ("fp32", "contiguous", True), "bf16_compiled": ("bf16", "channels_last", True)}
 VARIANTS = next(f for f in fields(LearnerConfig) if f.name == "variant").metadata["choices"]
 
 # what `sesa bench fuzz` sends bad messages as

@@ -32,6 +32,7 @@ from tests.deploy.helpers import ROOT, compose, get_text
 from tests.stall import isolated, unstalled
 
 METRICS_SERVICES = ("replay", "depth", "learner", "actor-0", "actor-1", "evaluator")  # long-running, our image
+GPU_SERVICES = {"learner-gpu": "learner", "depth-gpu": "depth"}  # the gpu profile's, each in place of its twin
 # The Compose Specification's JSON schema, as published (github.com/compose-spec/compose-spec,
 # schema/compose-spec.json at 170098ba07d9, Apache-2.0), checked with the jsonschema library.
 COMPOSE_SCHEMA = Path(__file__).with_name("compose-spec.json")
@@ -91,7 +92,8 @@ def mounts(svc: dict) -> dict[str, str]:
 
 def test_every_service_command_exists_and_its_config_loads():
     services = compose()["services"]
-    assert set(METRICS_SERVICES) | {"zenoh", "collect-expert", "prometheus", "grafana"} == set(services)
+    assert set(METRICS_SERVICES) | {"zenoh", "collect-expert", "prometheus", "grafana", *GPU_SERVICES} \
+        == set(services)
     for name, svc in project_services().items():
         cmd = svc["command"]
         if cmd[0] != "sesa":
@@ -227,7 +229,35 @@ def test_prometheus_and_grafana_are_pinned_and_wired_together():
 
 def health_name(service: str) -> str:
     """The name a compose service answers `sesa health` under (common/health.py)."""
-    return {"zenoh": "router"}.get(service, service)
+    return {"zenoh": "router", **GPU_SERVICES}.get(service, service)
+
+
+def test_the_gpu_profile_runs_the_learner_and_depth_server_on_a_reserved_gpu_from_the_cuda_image():
+    services = compose()["services"]
+    assert {n for n, s in services.items() if "profiles" in s} == set(GPU_SERVICES)  # the rest run by default
+    for name, twin in GPU_SERVICES.items():
+        gpu, cpu = services[name], services[twin]
+        assert gpu["profiles"] == ["gpu"], name
+        # the twin's service but for the image, the device and the reservation
+        own = ("profiles", "build", "image", "command", "networks", "deploy")
+        assert {k: v for k, v in gpu.items() if k not in own} == {k: v for k, v in cpu.items() if k not in own}, name
+        assert gpu["command"] == [*cpu["command"], f"{twin}.device=cuda"]  # no GPU: it fails, not a CPU run
+        cfg = command_config(gpu["command"])
+        assert getattr(cfg, twin).device == "cuda" and cfg.transport == command_config(cpu["command"]).transport
+        assert gpu["image"] == cpu["image"] + "-cuda" and gpu["build"]["args"]["TORCH_VARIANT"].startswith("cu")
+        assert {k: v for k, v in gpu["build"].items() if k != "args"} == cpu["build"]  # the one Dockerfile
+        (device,) = gpu["deploy"]["resources"]["reservations"]["devices"]
+        assert device["driver"] == "nvidia" and device["capabilities"] == ["gpu"] and len(device["device_ids"]) == 1
+        # the twin's hostname, so Prometheus scrapes it where it scrapes the twin
+        assert gpu["networks"]["default"]["aliases"] == [twin]
+    for name, svc in services.items():  # whoever waits for the depth server waits for the gpu one in its place
+        deps = svc.get("depends_on", {})
+        if "depth" in deps:
+            assert deps["depth-gpu"] == {**deps["depth"], "required": False}, name
+    text = dockerfile()  # the CUDA image is a build argument of the one Dockerfile; the default stays CPU
+    assert re.search(r"^ARG TORCH_VARIANT=cpu$", text, re.M)
+    assert re.search(r"^ARG TORCH_INDEX=https://download.pytorch.org/whl/\$\{TORCH_VARIANT\}$", text, re.M)
+    assert "+${TORCH_VARIANT}" in text and "+cpu" not in text
 
 
 def test_each_container_has_its_cpus_and_threads_to_match():

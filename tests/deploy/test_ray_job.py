@@ -101,3 +101,21 @@ def test_cluster_example_is_a_valid_ray_cluster_config():
     assert re.search(r"apt-get install [^\n]*\brsync\b", (ROOT / "deploy" / "Dockerfile").read_text())  # `ray up`
     env = yaml.safe_load((ROOT / "deploy" / "ray" / "runtime_env.yaml").read_text())
     assert {".venv", "runs", "data"} <= set(env["excludes"])
+
+
+def test_the_gpu_cluster_example_has_a_gpu_worker_node_type_running_the_cuda_image():
+    import yaml
+    from ray.autoscaler._private.util import prepare_config, validate_config
+
+    cfg = yaml.safe_load((ROOT / "deploy" / "ray" / "cluster-gpu.yaml").read_text())
+    validate_config(prepare_config(cfg))
+    types = cfg["available_node_types"]
+    gpu = [t for t in types.values() if t["resources"].get("GPU", 0) >= 1]
+    assert len(gpu) == 1 and "rollout" not in gpu[0]["resources"]  # the rollout actors stay on CPU workers
+    assert any(t["resources"].get("rollout") for t in types.values())
+    assert types[cfg["head_node_type"]]["resources"].get("GPU", 0) == 0
+    services = compose()["services"]
+    assert gpu[0]["docker"]["worker_image"].endswith("/" + services["learner-gpu"]["image"])
+    assert cfg["docker"]["image"].endswith("/" + services["learner"]["image"]) and cfg["docker"]["pull_before_run"]
+    assert "--gpus all" in gpu[0]["docker"]["worker_run_options"]
+    assert "ray.learner_gpus=" in (ROOT / "deploy" / "ray" / "cluster-gpu.yaml").read_text()  # how a run asks
