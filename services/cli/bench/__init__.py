@@ -6,10 +6,10 @@ import argparse
 
 from common.config import Config
 
-from . import chaos, collect, commits, depth, env, fuzz, learner, policy, replay, robot, stall
+from . import chaos, collect, commits, depth, env, fuzz, gpu, learner, policy, replay, robot, stall
 
 # in the order `sesa bench --help` lists them; each module's name is its subcommand's
-BENCHES = (env, collect, policy, replay, learner, commits, depth, fuzz, chaos, robot, stall)
+BENCHES = (env, collect, policy, replay, learner, commits, depth, fuzz, chaos, robot, stall, gpu)
 
 
 def _name(module) -> str:
