@@ -334,18 +334,18 @@ def td_quantiles(td_abs: torch.Tensor) -> torch.Tensor:
 
 
 class UpdateMetrics(Mapping):
-    """An update's diagnostics as a read-only map: METRIC_NAMES in one device tensor (`values`), read back in
+    """An update's diagnostics as a read-only map: METRIC_NAMES in one device tensor (`vector`), read back in
     one copy when first asked for, and the host's counters (step, refusals), which cost nothing."""
 
-    def __init__(self, values: torch.Tensor, host: dict[str, float]):
-        self.values, self.host = values, host
+    def __init__(self, vector: torch.Tensor, host: dict[str, float]):
+        self.vector, self.host = vector, host
         self._read: dict[str, float] | None = None
 
     def __getitem__(self, key: str) -> float:
         if key in self.host:
             return self.host[key]
         if self._read is None:
-            self._read = dict(zip(METRIC_NAMES, self.values.tolist()))
+            self._read = dict(zip(METRIC_NAMES, self.vector.tolist()))
         return self._read[key]
 
     def __iter__(self) -> Iterator[str]:

@@ -143,7 +143,7 @@ class IntervalStats:
             self.refused += 1
             return
         self.updates += 1
-        values = (metrics.values.double() if isinstance(metrics, UpdateMetrics)
+        values = (metrics.vector.double() if isinstance(metrics, UpdateMetrics)
                   else torch.tensor([metrics[k] for k in METRIC_NAMES], dtype=torch.float64))
         if self.acc is None:
             self.acc = values.clone()

@@ -340,12 +340,17 @@ def test_hadolint_finds_nothing_in_the_dockerfile():
 
 # ---- the commands, run ----------------------------------------------------------------------------
 
+def needed(svc: dict) -> dict:
+    """A service's depends_on without what it does not require (the gpu profile's, absent by default)."""
+    return {d: c for d, c in svc.get("depends_on", {}).items() if c.get("required", True)}
+
+
 def start_order() -> list[str]:
     """The project services but the router (started first) in an order depends_on allows."""
     services, order = {n: s for n, s in project_services().items() if n != "zenoh"}, []
     while len(order) < len(services):
         for name, svc in services.items():
-            if name not in order and all(d in order or d == "zenoh" for d in svc.get("depends_on", {})):
+            if name not in order and all(d in order or d == "zenoh" for d in needed(svc)):
                 order.append(name)
     return order
 
@@ -436,7 +441,7 @@ def test_every_service_command_and_health_check_runs_locally(tmp_path):
         assert {n: p.wait(timeout=300) for n, p in before.items()} == dict.fromkeys(METRICS_SERVICES, 1)
         for name in start_order():
             svc = services[name]
-            for dep, cond in svc.get("depends_on", {}).items():
+            for dep, cond in needed(svc).items():
                 if cond["condition"] == "service_completed_successfully":
                     wait(f"{dep} to finish", lambda: procs[dep].poll() == 0, 300)
                 else:
