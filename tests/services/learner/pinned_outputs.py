@@ -3,9 +3,10 @@
     PYTHONPATH=<a checkout> python -m tests.services.learner.pinned_outputs > main_outputs.json
 
 main_outputs.json was written this way from main's code at 886be9a (981f692 writes the same), before the
-GPU feeding (pinned buffers, the one-sync update, lazy diagnostics), this file copied into that checkout. Two paths: bare
-`sac.update` on seeded batches, a refused one among them, and the learner service on an in-process replay
-with an expert region (behaviour cloning on), its learner.csv rows and the priorities it sent.
+GPU feeding (pinned buffers, the one-sync update, lazy diagnostics), this file copied into that checkout.
+Two paths: bare `sac.update` on seeded batches, a refused one among them, and the learner service on an
+in-process replay with an expert region (behaviour cloning on), its learner.csv rows and the priorities
+it sent.
 """
 
 from __future__ import annotations
