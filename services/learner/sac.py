@@ -35,7 +35,7 @@ from common.networks import ActorHead, Encoder, Networks, QHead, make_networks, 
 from common.runtime import Runtime, cpu_bf16_is_fast  # noqa: F401  (re-exported for callers)
 from common.runtime import resolve_runtime as _resolve_runtime
 from services.learner import losses as L
-from services.learner.feed import BATCH_FLOAT_FIELDS, Batch, assemble, host_tensor  # noqa: F401  (re-exported)
+from services.learner.feed import BATCH_FLOAT_FIELDS, Batch, assemble, host_tensor
 
 
 # ---- where and how torch runs (common.runtime, shared with the depth server) -----------------
