@@ -20,7 +20,7 @@ from pathlib import Path
 
 from common.config import ConfigError
 
-NOT_TRAINING = ("run.name", "run.dir", "transport.", "metrics.", "robot.",
+NOT_TRAINING = ("run.name", "run.dir", "transport.", "metrics.", "robot.", "ray.",
                 "learner.threads", "learner.checkpoint_keep", "learner.checkpoint_every", "learner.checkpoint_dir",
                 "learner.log_every", "learner.tensorboard",
                 "replay.expert_dir", "replay.snapshot_dir", "replay.snapshot_every_s", "replay.wal", "replay.wal_fsync",
@@ -33,7 +33,13 @@ NOT_TRAINING = ("run.name", "run.dir", "transport.", "metrics.", "robot.",
                 "train.service_restarts")
 PROTOCOL_KEYS = ("run.seed", "train.total_env_steps")  # set by the protocol's study for each seed
 # key added after a shipped card -> why its default trains as the card's config did
-KEPT_BEHAVIOUR: dict[str, str] = {}
+KEPT_BEHAVIOUR: dict[str, str] = {
+    "replay.shards": "1: one replay server holding every item, as before",
+    "replay.shard": "0: the one server's index; its keys are the unsharded ones",
+    "depth.servers": "1: one depth server for every actor, as before",
+    "actor.depth_pipeline": "1: the blocking loop, as before (and rows do not depend on it)",
+    "learner.compile": "false: the eager update, as before",
+}
 
 # the protocol's own words (docs/protocol/v1.md): "as of commit `f04daca4e60d` (`sesa config show --preset
 # default` there has sha256 `...`)"

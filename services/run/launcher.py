@@ -197,11 +197,12 @@ class Run:
         ray.get([r.stats.remote() for r in self.replays])  # seeded (or restored) and serving before anyone sends
         self.depths, self.depth_model = [], ORACLE_DEPTH
         if cfg.sim.depth_source == "model":  # the paper's setting: the policy sees predicted depth
-            self.depths = [remote(ServiceActor, Keys.depth_service(i), name, **again).remote("depth", d, i)
-                           for i in range(cfg.depth.servers)]  # actor i asks server i % K
+            self.depths = [remote(ServiceActor, Keys.depth_service(i), name, num_gpus=cfg.ray.depth_gpus,
+                                  **again).remote("depth", d, i) for i in range(cfg.depth.servers)]  # actor i: i % K
             self.depth_model = ray.get([s.stats.remote() for s in self.depths])[0]["model"]  # bf16 only with AMX or CUDA
         self.depth = self.depths[0] if self.depths else None  # server 0, the evaluator's
-        self.learner = remote(ServiceActor, "learner", name, **again).remote("learner", d)
+        self.learner = remote(ServiceActor, "learner", name, num_gpus=cfg.ray.learner_gpus,
+                              **again).remote("learner", d)
         self.evaluator = remote(EvaluatorActor, "evaluator", name, **again).remote(d, str(self.paths.eval_csv))
         placement = {"resources": {cfg.actor.resource: 1}} if cfg.actor.resource else {}
         self.actors = [remote(RolloutActor, f"actor-{i}", name, max_restarts=cfg.actor.max_restarts,
