@@ -68,3 +68,28 @@ def test_export_under_a_protocol_puts_it_and_the_runs_config_on_the_card(tmp_pat
     assert main(["export-policy", "--checkpoint", str(ckpt), "--format", "onnx", "--out", str(out),
                  "--protocol", PROTOCOL]) == 1
     assert "no config.yaml in its run directory" in capsys.readouterr().err
+
+
+def test_todays_default_preset_trains_as_the_one_protocol_v1_names(tmp_path):
+    """The protocol's preset, rebuilt from git at the commit it names: its `sesa config show --preset default`
+    hashes to the protocol's config_sha256, and today's default differs from it on no key that changes
+    training (keys added since are declared in KEPT_BEHAVIOUR)."""
+    import hashlib
+    import os
+    import subprocess
+    import sys
+
+    import yaml
+
+    named = protocol_preset((PROJECT_ROOT / PROTOCOL).read_text(), PROTOCOL)
+    tree = tmp_path / "at-protocol"
+    subprocess.run(["git", "-C", str(PROJECT_ROOT), "worktree", "add", "--detach", str(tree),
+                    named["preset_commit"]], check=True, capture_output=True)
+    try:
+        env = {**os.environ, "PYTHONPATH": str(tree)}
+        shown = subprocess.run([sys.executable, "-m", "services.cli", "config", "show", "--preset", "default"],
+                               cwd=tree, env=env, check=True, capture_output=True).stdout
+    finally:
+        subprocess.run(["git", "-C", str(PROJECT_ROOT), "worktree", "remove", "--force", str(tree)], check=True)
+    assert hashlib.sha256(shown).hexdigest() == named["config_sha256"]
+    assert training_differences(yaml.safe_load(shown), to_dict(load_config("default"))) == []
