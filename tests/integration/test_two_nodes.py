@@ -1,8 +1,10 @@
-"""The same run on a two-node Ray cluster on 127.0.0.1, with the actors on the second node."""
+"""The same run on a two-node Ray cluster on 127.0.0.1, with the actors on the second node: a router on
+each node, the actors on the second node's."""
 
 import pytest
 
 from services.run.launcher import prepare, train
+from tests.integration.routers import assert_router_per_node
 
 
 @pytest.fixture
@@ -15,8 +17,9 @@ def two_node_cluster(monkeypatch):
     monkeypatch.setenv("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     monkeypatch.setattr(ray._private.ray_constants, "ENABLE_RAY_CLUSTER", False)
     cluster = Cluster(initialize_head=True, head_node_args={
-        "num_cpus": 3, "resources": {"head": 1}, "node_ip_address": "127.0.0.1", "include_dashboard": False})
-    cluster.add_node(num_cpus=2, resources={"rollout": 10}, node_ip_address="127.0.0.1")
+        "num_cpus": 4, "resources": {"head": 1}, "node_ip_address": "127.0.0.1", "include_dashboard": False})
+    # each node's router holds a CPU (train.router_cpus), as each rollout actor does (actor.resource)
+    cluster.add_node(num_cpus=3, resources={"rollout": 10}, node_ip_address="127.0.0.1")
     try:
         yield cluster.address
     finally:
@@ -30,3 +33,4 @@ def test_run_on_two_nodes_with_actors_on_the_second(two_node_cluster, tmp_path):
     assert out["rows_sent"] == out["rows_stored"] > 0 and out["replay_gaps"] == 0
     assert out["updates"] > 0 and out["last_eval"]["weight_version"] >= 0
     assert len(set(out["actor_nodes"])) == 1 and out["actor_nodes"][0] != out["driver_node"]
+    assert_router_per_node(out, nodes=2)
