@@ -8,6 +8,7 @@ how it is measured (tests/test_layering.py holds the tree to that).
   learner.py  `sesa bench learner`: updates/s per variant and precision, an update's time split
   depth.py    `sesa bench depth`: the depth server batched vs unbatched
   pipeline.py `sesa bench pipeline`: an actor's envs in groups (actor.depth_pipeline) vs the blocking loop
+  scale.py    `sesa bench scale`: replay shards, depth servers and the router with stub actors and learner
   env.py      `sesa bench env`: the simulator's step, render and physics costs
   fuzz.py     hostile messages for every endpoint, and `sesa bench fuzz` (the fuzz test shares them)
   stall.py    `sesa bench stall`: messages lost when a receiver stalls, Zenoh's transport vs ours

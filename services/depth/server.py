@@ -351,5 +351,5 @@ class DepthService:
             self.http.close()
 
 
-def serve(cfg: Config, stop: threading.Event) -> None:
-    DepthService(cfg).run(stop)
+def serve(cfg: Config, stop: threading.Event, index: int = 0) -> None:
+    DepthService(cfg, index).run(stop)

@@ -6,10 +6,10 @@ import argparse
 
 from common.config import Config
 
-from . import chaos, collect, commits, depth, env, fuzz, learner, pipeline, policy, replay, robot, stall
+from . import chaos, collect, commits, depth, env, fuzz, learner, pipeline, policy, replay, robot, scale, stall
 
 # in the order `sesa bench --help` lists them; each module's name is its subcommand's
-BENCHES = (env, collect, policy, replay, learner, commits, depth, pipeline, fuzz, chaos, robot, stall)
+BENCHES = (env, collect, policy, replay, learner, commits, depth, pipeline, scale, fuzz, chaos, robot, stall)
 
 
 def _name(module) -> str:
