@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import os
+import queue
 import socket
 import statistics
 import sys
@@ -230,7 +231,7 @@ def _insert_phase(cfg: Config, services: Services, actors: int, steps: int, envs
             services.check_alive()
             try:
                 results.append(out.get(timeout=1.0))
-            except Exception:  # queue.Empty: nothing yet
+            except queue.Empty:
                 if not any(p.is_alive() for p in procs) and out.empty():
                     raise RuntimeError("a stub actor ended without a result") from None
     finally:
