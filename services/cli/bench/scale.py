@@ -58,9 +58,9 @@ def run(args: argparse.Namespace, cfg: Config) -> int:
     if cfg.replay.samples_per_insert <= 0:
         raise ConfigError("sesa bench scale: replay.samples_per_insert must be > 0: the learner's need of inserts "
                           "(what saturates first) is its samples over it")
-    if not 1 <= args.pipeline_groups <= args.pipeline_envs:
-        raise ConfigError(f"sesa bench scale: --pipeline-groups {args.pipeline_groups} must be in "
-                          f"[1, --pipeline-envs {args.pipeline_envs}]")
+    from services.bench.pipeline import bench_config
+
+    bench_config(cfg, args.pipeline_envs, args.pipeline_groups)  # a G the envs cannot make refused before the runs
     pipeline = {"envs": args.pipeline_envs, "groups": args.pipeline_groups, "latency_ms": args.pipeline_latency_ms,
                 "steps": args.pipeline_steps, "repeats": args.pipeline_repeats}
     res = run_scale_bench(cfg, shards=args.shards, actors=args.actors, steps=args.steps, envs=args.envs,

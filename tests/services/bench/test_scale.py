@@ -45,3 +45,8 @@ def test_cpu_s_counts_this_process():
     before = cpu_s(os.getpid())
     sum(i * i for i in range(3_000_000))  # some CPU work, well over one clock tick
     assert cpu_s(os.getpid()) > before
+
+
+def test_bad_pipeline_groups_refused_before_the_runs(capsys):
+    assert main(["bench", "scale", "--pipeline-envs", "4", "--pipeline-groups", "5"]) != 0
+    assert "depth_pipeline" in capsys.readouterr().err
