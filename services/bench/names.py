@@ -14,3 +14,7 @@ VARIANTS = next(f for f in fields(LearnerConfig) if f.name == "variant").metadat
 
 # what `sesa bench fuzz` sends bad messages as
 KINDS = ("transitions", "sample_request", "priorities", "depth_request", "weights")
+
+# `sesa bench pipeline`'s steps per measurement: each ends with a drain (the last groups' depth waited for, ~L),
+# which a run has once; at 10 steps that drain was ~7% of the pipelined loop's time per step at L = 20 ms
+PIPELINE_STEPS = 40

@@ -27,6 +27,7 @@ from common.config import Config, TransportConfig, validate
 from common.spec import Spec, make_spec
 from common.transport import Keys, close_session, free_port, open_session
 from common.wire import decode, encode, make_schemas
+from services.bench.names import PIPELINE_STEPS
 
 ZERO, DELAYED = 0, 1   # the stub's two depth servers (Keys.depth_of): latency 0 and latency L
 
@@ -127,7 +128,7 @@ def _seconds_per_step(worker, steps: int) -> float:
     return (time.perf_counter() - t0) / steps
 
 
-def run_pipeline_bench(cfg: Config, envs: int = 16, groups: int = 4, latency_ms: float = 20.0, steps: int = 10,
+def run_pipeline_bench(cfg: Config, envs: int = 16, groups: int = 4, latency_ms: float = 20.0, steps: int = PIPELINE_STEPS,
                        warmup: int = 5, repeats: int = 9, log=print) -> dict:
     """C, L, G, speedup (the blocking loop's s/step over the pipelined one's at L) and of_ideal (speedup over
     the ideal): the medians over the repeats of each repeat's own figures."""

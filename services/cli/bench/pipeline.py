@@ -6,6 +6,7 @@ import argparse
 import json
 
 from common.config import Config
+from services.bench.names import PIPELINE_STEPS
 
 from ..common import config_args
 
@@ -16,7 +17,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--envs", type=int, default=16, help="envs of the actor")
     p.add_argument("--groups", type=int, default=4, help="G, the groups of the pipelined loop")
     p.add_argument("--latency-ms", type=float, default=20.0, help="L, the stub depth server's reply latency")
-    p.add_argument("--steps", type=int, default=10, help="steps of every env per measurement")
+    p.add_argument("--steps", type=int, default=PIPELINE_STEPS, help="steps of every env per measurement (each "
+                   "ends by draining the pipeline, which a run does once: enough steps make that what a run sees)")
     p.add_argument("--repeats", type=int, default=9, help="measurements of each loop, alternating; medians reported")
     config_args(p)
 
