@@ -36,7 +36,7 @@ from services.learner.checkpoint import restore_latest, save_checkpoint
 from services.learner.feed import Feeder, Staged
 from services.learner.sac import (GRAD_NETWORKS, METRIC_NAMES, TD_QUANTILES, LearnerState, StageTimer, UpdateMetrics,
                                   export_policy, make_learner_state, update)
-from services.replay.client import Prefetcher, ReplayClient
+from services.replay.client import Prefetcher, ReplayClient, ReplayNotReady
 from services.replay.shards import ShardedReplayClient
 
 log = logging.getLogger("sesa.learner")
@@ -398,11 +398,34 @@ def learner_from(cfg: Config, source: BatchSource, publish, built: Built | None 
                    cfg.run.seed)
 
 
+class OneServer:
+    """The one replay server's client, with `sesa_replay_shard_up{shard="0"}` set by whether it answers, as the
+    sharded client sets each shard's: the dashboard's panel reads one metric at any replay.shards."""
+
+    def __init__(self, client: ReplayClient, metrics: M.Metrics):
+        self.client, self.up = client, metrics(M.REPLAY_SHARD_UP, shard="0")
+
+    def sample(self, *args, **kwargs):
+        try:
+            batch = self.client.sample(*args, **kwargs)
+        except ReplayNotReady:  # it answered: up, not yet ready
+            self.up.set(1)
+            raise
+        except TimeoutError:
+            self.up.set(0)
+            raise
+        self.up.set(1)
+        return batch
+
+    def __getattr__(self, name: str):  # update_priorities, stats, ...: the client's own
+        return getattr(self.client, name)
+
+
 def replay_client(cfg: Config, session: zenoh.Session, built: Built, metrics: M.Metrics):
     """The replay server's client, or with replay.shards > 1 the shards' drawn as one table."""
     K = cfg.replay.shards
     if K == 1:
-        return ReplayClient(session, built.keys, built.spec)
+        return OneServer(ReplayClient(session, built.keys, built.spec), metrics)
     keys = Keys(cfg.run.name)
     return ShardedReplayClient([ReplayClient(session, keys.for_shard(i, K), built.spec) for i in range(K)],
                                cfg.replay, metrics, cfg.run.seed)

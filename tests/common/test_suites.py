@@ -112,10 +112,11 @@ def test_the_test_split_is_refused_without_a_committed_protocol(tmp_path):
 
 def test_nothing_but_sesa_eval_asks_for_the_key():
     """Only `sesa eval --split test --protocol FILE` makes a Protocol (common/protocol.py's check): no study,
-    in-run evaluation or bench can reach a test episode."""
+    in-run evaluation or bench can reach a test episode. `sesa export-policy --protocol` makes one too, to
+    name it on a card: it drives no episode."""
     callers = sorted(str(f.relative_to(ROOT)) for top in ("common", "services", "studies")
                      for f in (ROOT / top).rglob("*.py") if "committed_protocol(" in f.read_text())
-    assert callers == ["common/protocol.py", "services/cli/eval.py"]
+    assert callers == ["common/protocol.py", "services/cli/eval.py", "services/cli/export_policy.py"]
 
 
 def test_evaluation_episode_counts_the_config_allows_fit_a_half_suite():

@@ -41,7 +41,7 @@ class ScriptedPolicy:
     def __init__(self, seed: int):
         self.rng = np.random.default_rng(seed)
 
-    def __call__(self, stacks, pos, generator=None, deterministic=False):
+    def __call__(self, stacks, pos, generator=None, deterministic=False, noise=None):
         import torch
 
         return torch.from_numpy(self.rng.uniform(-1, 1, (len(stacks), 2)).astype(np.float32))

@@ -60,7 +60,8 @@ def test_a_node_that_does_not_start_in_time_is_replaced_and_giving_up_ends_the_p
     assert rc == 0, err[-3000:]
     lines = out.splitlines()  # a loaded machine may time a real node out too: then a third try starts
     assert lines[0] == "ray: the local node did not start in time (try 1 of 3); starting another"
-    assert lines[-1] == f"started {len(lines)} 5.0"  # a node started, with the tiny preset's CPUs (actors + 3)
+    # a node started, with the tiny preset's CPUs: its 2 actors + 2 + a replay shard + a router
+    assert lines[-1] == f"started {len(lines)} 6.0"
     out, err, rc = done["give up"]
     assert rc == 3, err[-3000:]
     assert out.startswith("gave up: The current node timed out during startup") and out.count("\n") == 1

@@ -1,9 +1,11 @@
 """The learner's outputs on CPU for a fixed seed: what tests/services/learner/test_device_feed.py pins.
 
-    PYTHONPATH=<a checkout> python -m tests.services.learner.pinned_outputs > main_outputs.json
+    PYTHONPATH=<a checkout> python -m tests.services.learner.pinned_outputs
 
-main_outputs.json was written this way from main's code at 886be9a (981f692 writes the same), before the
-GPU feeding (pinned buffers, the one-sync update, lazy diagnostics), this file copied into that checkout.
+test_device_feed.py runs it so on main's code at BEFORE_FEED (before the GPU feeding: pinned buffers, the
+one-sync update, lazy diagnostics; this file copied into that checkout) and on this tree, on the same machine
+and with one torch thread each: CPU reductions sum in another order with another thread count, and a
+machine with AMX or without may pick other kernels, so only a same-machine run is the same to the bit.
 Two paths: bare `sac.update` on seeded batches, a refused one among them, and the learner service on an
 in-process replay with an expert region (behaviour cloning on), its learner.csv rows and the priorities
 it sent.
@@ -25,6 +27,7 @@ from tests.services.learner.helpers import make_batch, make_state, snapshot
 from tests.services.learner.test_diagnostics import _server_with_experts
 from tests.services.learner.test_service import config
 
+BEFORE_FEED = "886be9a"  # main's commit before the GPU feeding
 UPDATES = 6
 REFUSED_AT = 3  # the bare path's batch with a NaN reward
 
@@ -89,5 +92,8 @@ def outputs() -> dict:
 
 
 if __name__ == "__main__":
+    import torch
+
+    torch.set_num_threads(1)  # the order CPU reductions sum in depends on it
     json.dump(outputs(), sys.stdout, indent=1, sort_keys=True)
     sys.stdout.write("\n")

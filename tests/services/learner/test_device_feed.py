@@ -6,6 +6,7 @@ import contextlib
 import csv
 import json
 import math
+import os
 import threading
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from tests.services.learner.helpers import make_batch, make_state
 from tests.services.learner.test_diagnostics import _KeyRecorder, _server_with_experts
 from tests.services.learner.test_service import config
 
-FIXTURE = Path(__file__).parent / "fixtures" / "main_outputs.json"
+ROOT = Path(__file__).resolve().parents[3]
 
 # every call that makes the host wait for the device (a CUDA tensor's read-back, an explicit synchronize)
 TENSOR_SYNCS = ("item", "cpu", "tolist", "numpy", "__float__", "__bool__", "__int__")
@@ -110,11 +111,28 @@ def test_a_bare_update_syncs_once_also_when_it_refuses():
         assert calls == ["tolist"] and m["refused"] == refused
 
 
-def test_the_outputs_on_cpu_are_mains():
+def test_the_outputs_on_cpu_are_mains(tmp_path):
     """Losses, metrics, priorities, learner.csv rows and every weight and optimizer moment after the updates of
-    tests/services/learner/pinned_outputs.py, to the bit, as main's code at 886be9a computed them."""
-    got = json.dumps(pinned_outputs.outputs(), indent=1, sort_keys=True) + "\n"
-    assert got == FIXTURE.read_text()
+    tests/services/learner/pinned_outputs.py, to the bit, as main's code before the GPU feeding computes them on
+    this machine (git worktree at pinned_outputs.BEFORE_FEED, the script copied in; one torch thread each)."""
+    import shutil
+    import subprocess
+    import sys
+
+    def run(tree: Path) -> str:
+        return subprocess.run([sys.executable, "-m", "tests.services.learner.pinned_outputs"], cwd=tree, check=True,
+                              env={**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1"},
+                              capture_output=True, text=True, timeout=600).stdout
+
+    before = tmp_path / "before"
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(before), pinned_outputs.BEFORE_FEED],
+                   check=True, capture_output=True)
+    try:
+        shutil.copy(Path(pinned_outputs.__file__), before / "tests" / "services" / "learner" / "pinned_outputs.py")
+        want = run(before)
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(before)], check=True)
+    assert json.loads(want)["bare"] and run(ROOT) == want
 
 
 # ---- the CUDA paths, with stand-ins for CUDA's events and streams --------------------------------------------
