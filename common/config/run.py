@@ -79,6 +79,9 @@ class TrainConfig:
     poll_s: float = opt(2.0, "seconds between progress/stat polls of the launcher", lo=0.1, hi=600.0)
     service_restarts: int = opt(-1, "times Ray restarts a crashed replay, learner, depth or evaluator process "
                                 "(-1 = always); each comes back from its snapshot or checkpoint", lo=-1, hi=10**6)
+    placement_timeout_s: float = opt(600.0, "seconds the run's Ray actors get to start before the run fails naming "
+                                     "those no node had the resources for (0 = wait as long as it takes, e.g. "
+                                     "for an autoscaler)", lo=0.0, hi=86400.0)
 
 
 @dataclass

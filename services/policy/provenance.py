@@ -30,7 +30,7 @@ NOT_TRAINING = ("run.name", "run.dir", "transport.", "metrics.", "robot.", "ray.
                 "actor.ack_window", "actor.ack_timeout_s", "actor.max_restarts", "actor.resource",
                 "actor.eval_every_steps", "actor.eval_episodes", "actor.final_eval_episodes",
                 "train.max_minutes", "train.ray_address", "train.router_listen", "train.router_cpus", "train.poll_s",
-                "train.service_restarts")
+                "train.placement_timeout_s", "train.service_restarts")
 PROTOCOL_KEYS = ("run.seed", "train.total_env_steps")  # set by the protocol's study for each seed
 # key added after a shipped card -> why its default trains as the card's config did
 KEPT_BEHAVIOUR: dict[str, str] = {

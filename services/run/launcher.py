@@ -193,6 +193,7 @@ class Run:
         # calls made meanwhile wait for it (max_task_retries) instead of failing the run.
         again = {"max_restarts": cfg.train.service_restarts, "max_task_retries": -1}
         self.replays = start_replays(cfg, again)
+        wait_placed({f"replay-{i}": r for i, r in enumerate(self.replays)}, cfg.train.placement_timeout_s)
         self.replay = self.replays[0]  # the one server, or shard 0 (the benches and fault tests kill it)
         ray.get([r.stats.remote() for r in self.replays])  # seeded (or restored) and serving before anyone sends
         self.depths, self.depth_model = [], ORACLE_DEPTH
@@ -208,6 +209,9 @@ class Run:
         self.actors = [remote(RolloutActor, f"actor-{i}", name, max_restarts=cfg.actor.max_restarts,
                               max_task_retries=-1, **placement).remote(d, i, str(self.paths.episodes / f"actor-{i}.csv"))
                        for i in range(cfg.actor.actors)]
+        wait_placed({"learner": self.learner, "evaluator": self.evaluator, **{f"depth-{i}": d for i, d in
+                     enumerate(self.depths)}, **{f"actor-{i}": a for i, a in enumerate(self.actors)}},
+                    cfg.train.placement_timeout_s)
         self.evals: list[dict] = []
         self.last_eval: ray.ObjectRef | None = None
 
@@ -251,6 +255,21 @@ class Run:
         else:
             ray.get(self.evaluator.close.remote())
         ray.get([s.stop.remote() for s in self.depths])
+
+
+def wait_placed(actors: dict, timeout_s: float) -> None:
+    """Every one of `actors` ({name: handle}) started within `timeout_s` (0: as long as it takes), else a
+    RuntimeError naming those Ray could not place: a run whose actors fit no node would sit at 0 env steps."""
+    if not timeout_s:
+        return
+    refs = {a.pid.remote(): name for name, a in actors.items()}
+    _, pending = ray.wait(list(refs), num_returns=len(refs), timeout=timeout_s)
+    if pending:
+        free = {k: round(v, 2) for k, v in sorted(ray.available_resources().items()) if not k.startswith("node:")}
+        raise RuntimeError(f"{', '.join(sorted(refs[r] for r in pending))} not started within "
+                           f"train.placement_timeout_s={timeout_s:g}: no node has the resources they ask for "
+                           f"(free now: {free}); add nodes or CPUs, or ask for less (actor.actors, actor.resource, "
+                           "replay.shards, train.router_cpus, ray.*_gpus)")
 
 
 def start_replays(cfg: Config, options: dict) -> list:
