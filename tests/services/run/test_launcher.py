@@ -115,7 +115,8 @@ def test_the_learner_and_depth_actors_ask_ray_for_the_configured_gpus(tmp_path, 
 
     monkeypatch.setattr(ray_actors, "remote", remote)
     monkeypatch.setattr(launcher.ray, "get", lambda ref: ref)
-    cfg = load_config("tiny", [f"run.dir={tmp_path}", "sim.depth_source=model", *gpus])
+    # train.placement_timeout_s=0: no waiting for the stand-ins to start (tests/integration/test_placement.py)
+    cfg = load_config("tiny", [f"run.dir={tmp_path}", "sim.depth_source=model", "train.placement_timeout_s=0", *gpus])
     launcher.Run(cfg, router=None)
     want = 0.5 if gpus else 0.0
     assert asked["learner"]["num_gpus"] == asked["depth"]["num_gpus"] == want
