@@ -74,10 +74,11 @@ def export_policy(cfg: Config, checkpoint: str | Path, fmt: str, out: str | Path
         cfg = load_config(run_config)
         named = protocol_preset((PROJECT_ROOT / protocol.path).read_text(), protocol.path)
         config = to_dict(cfg)
+        keys = flat(config)
         provenance = {"protocol": {"path": protocol.path, "commit": protocol.commit,
                                    "preset_commit": named["preset_commit"]},
                       "config_sha256": named["config_sha256"],
-                      "protocol_keys": {k: flat(config)[k] for k in PROTOCOL_KEYS}, "config": config}
+                      "protocol_keys": {k: keys[k] for k in PROTOCOL_KEYS}, "config": config}
     net, body = load_deployed(cfg, checkpoint, critic_samples=critic_samples)
     spec = make_spec(cfg.sim)
     example = (torch.rand(2, spec.frame_stack, spec.image_size, spec.image_size) * cfg.sim.depth_max_m,

@@ -55,13 +55,18 @@ def _hostile(chunk: dict, what: str) -> dict:
     return c
 
 
-def test_hostile_rows_are_refused_by_reason_and_the_real_stream_stores_every_row(tmp_path):
-    cfg = _config(tmp_path)
-    server = build_server(cfg)
+def _recorded_worker(cfg, server):
+    """actor-0's rollout worker writing to `server`, every chunk it sends also kept in `sent`."""
     writer, sent = LocalTransitionWriter(server, "actor-0"), []
     send = writer.send
     writer.send = lambda env, rows: (sent.append(rows), send(env, rows))[1]
-    worker = worker_from(cfg, "actor-0", 0, OracleDepth(), writer)
+    return worker_from(cfg, "actor-0", 0, OracleDepth(), writer), writer, sent
+
+
+def test_hostile_rows_are_refused_by_reason_and_the_real_stream_stores_every_row(tmp_path):
+    cfg = _config(tmp_path)
+    server = build_server(cfg)
+    worker, writer, sent = _recorded_worker(cfg, server)
     for _ in range(30):
         worker.step()
     real = next(r for r in sent if (r["step_type"] == STEP_MID).all())  # a mid-episode chunk to dress up
@@ -130,10 +135,7 @@ def test_a_forged_first_chunk_costs_only_itself_and_the_real_stream_stores_every
     forged = [_forge_first(server, "actor-0", 10**12),  # a start nobody can prove
               _forge_first(server, "actor-0", cfg.actor.ack_window, held=0),  # past seq 0 plus the window
               _forge_first(server, "actor-0", 1, held=1)]  # a claimed gap before any chunk
-    writer, sent = LocalTransitionWriter(server, "actor-0"), []
-    send = writer.send
-    writer.send = lambda env, rows: (sent.append(rows), send(env, rows))[1]
-    worker = worker_from(cfg, "actor-0", 0, OracleDepth(), writer)
+    worker, writer, sent = _recorded_worker(cfg, server)
     for _ in range(60):
         worker.step()
     worker.close()
